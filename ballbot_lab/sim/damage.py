@@ -1,0 +1,123 @@
+"""Per-episode damage statistics, updated chunk by chunk in numpy (no per-contact Python loop).
+
+The quantities follow the thesis' chapter 3 (eqs. 3.3-3.7):
+- contact force on body b at simulator step t, cf_b(t), from the floor (world frame, newtons);
+- S_c(t) = sum_b ||cf_b(t)||^2, the overall contact force;
+- joint yank S_y(t) = sum_i (df_i(t) - df_i(t-1))^2 over the 14 actuated joints, df_i the joint's
+  actuator torque (zero at an episode's first step, which has no previous value);
+- momentum change S_m(t) = sum_b ||m_b a_b(t)||^2.
+Bodies outside `damage_mask` (by default the ball, which carries the weight) are left out of every
+sum and maximum, but their per-body maximum F_z is still kept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TOP_K = 5
+"""Values kept for the thesis' mean-based reward (mean of the five largest, eq. 3.7)."""
+IMPACT_FORCE_N = 1.0
+"""A damage body touching the floor with more than this counts as the first impact."""
+
+
+class DamageAccumulator:
+    """Running per-simulation maxima over an episode, fed with chunks of simulator steps."""
+
+    def __init__(self, nsim: int, damage_mask: np.ndarray, dt: float, trace_steps: int | None = None):
+        self.nsim, self.nbody, self.dt = nsim, len(damage_mask), dt
+        self.mask = np.asarray(damage_mask, bool)
+        self.trace = np.zeros((nsim, trace_steps, self.nbody)) if trace_steps else None
+        self.reset(np.arange(nsim))
+
+    def reset(self, ids: np.ndarray) -> None:
+        """Start new episodes in simulations `ids`."""
+        if not hasattr(self, "max_norm"):
+            n, nb = self.nsim, self.nbody
+            self.max_norm = np.zeros(n)
+            self.max_fz = np.zeros(n)
+            self.max_fz_body = np.zeros(n, int)
+            self.max_fz_step = np.zeros(n, int)
+            self.body_max_fz = np.zeros((n, nb))
+            self.max_sc = np.zeros(n)
+            self.max_sy = np.zeros(n)
+            self.max_sm = np.zeros(n)
+            self.top_sc = np.zeros((n, TOP_K))
+            self.top_sy = np.zeros((n, TOP_K))
+            self.impact_step = np.full(n, -1)
+            self.prev_df = np.zeros((n, 0))
+            self.has_prev = np.zeros(n, bool)
+        for arr in (self.max_norm, self.max_fz, self.max_fz_body, self.max_fz_step, self.body_max_fz,
+                    self.max_sc, self.max_sy, self.max_sm, self.top_sc, self.top_sy):
+            arr[ids] = 0
+        self.impact_step[ids] = -1
+        self.has_prev[ids] = False
+        if self.trace is not None:
+            self.trace[ids] = 0.0
+
+    def update(self, ids: np.ndarray, step0: np.ndarray, force: np.ndarray, joint_force: np.ndarray,
+               mass_acc: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+        """Fold in one chunk: for simulations `ids` (n,), records of K steps starting at `step0` (n,).
+
+        force, mass_acc: (n, K, nbody, 3) world-frame force on each body and m_b a_b;
+        joint_force: (n, K, njoint); valid: (n, K) which records belong to the episode.
+        Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need them.
+        """
+        n, k = valid.shape
+        force = np.where(valid[:, :, None, None], force, 0.0)
+        mass_acc = np.where(valid[:, :, None, None], mass_acc, 0.0)
+        fz = force[..., 2]
+        norm2 = np.einsum("nkbj,nkbj->nkb", force, force)
+        dmg_norm2 = np.where(self.mask, norm2, 0.0)
+
+        step_norm = np.sqrt(dmg_norm2.max(axis=2))
+        self.max_norm[ids] = np.maximum(self.max_norm[ids], step_norm.max(axis=1))
+
+        dmg_fz = np.where(self.mask, fz, -np.inf)
+        step_fz = dmg_fz.max(axis=2)
+        best = step_fz.argmax(axis=1)
+        best_fz = step_fz[np.arange(n), best]
+        better = best_fz > self.max_fz[ids]
+        upd = ids[better]
+        self.max_fz[upd] = best_fz[better]
+        self.max_fz_step[upd] = step0[better] + best[better]
+        self.max_fz_body[upd] = dmg_fz[better, best[better]].argmax(axis=1)
+        self.body_max_fz[ids] = np.maximum(self.body_max_fz[ids], fz.max(axis=1))
+
+        touching = (dmg_norm2 > IMPACT_FORCE_N**2).any(axis=2) & valid
+        first = touching.argmax(axis=1)
+        new_impact = touching.any(axis=1) & (self.impact_step[ids] < 0)
+        self.impact_step[ids[new_impact]] = step0[new_impact] + first[new_impact]
+
+        sc = dmg_norm2.sum(axis=2)
+        sm = np.where(self.mask, np.einsum("nkbj,nkbj->nkb", mass_acc, mass_acc), 0.0).sum(axis=2)
+        sy = self._yank(ids, joint_force, valid)
+        self.max_sc[ids] = np.maximum(self.max_sc[ids], sc.max(axis=1))
+        self.max_sy[ids] = np.maximum(self.max_sy[ids], sy.max(axis=1))
+        self.max_sm[ids] = np.maximum(self.max_sm[ids], sm.max(axis=1))
+        self.top_sc[ids] = _top_k(np.concatenate([self.top_sc[ids], sc], axis=1))
+        self.top_sy[ids] = _top_k(np.concatenate([self.top_sy[ids], sy], axis=1))
+
+        if self.trace is not None:
+            cols = step0[:, None] + np.arange(k)[None, :]
+            keep = valid & (cols < self.trace.shape[1])
+            rows = np.broadcast_to(ids[:, None], cols.shape)
+            self.trace[rows[keep], cols[keep]] = fz[keep]
+        return {"sc": sc, "sy": sy, "sm": sm}
+
+    def _yank(self, ids: np.ndarray, joint_force: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        if self.prev_df.shape[1] != joint_force.shape[2]:
+            self.prev_df = np.zeros((self.nsim, joint_force.shape[2]))
+        prev = np.where(self.has_prev[ids, None], self.prev_df[ids], joint_force[:, 0])
+        series = np.concatenate([prev[:, None], joint_force], axis=1)
+        sy = (np.diff(series, axis=1) ** 2).sum(axis=2)
+        sy = np.where(valid, sy, 0.0)
+        last = np.where(valid.any(axis=1), valid.shape[1] - 1 - valid[:, ::-1].argmax(axis=1), 0)
+        self.prev_df[ids] = joint_force[np.arange(len(ids)), last]
+        self.has_prev[ids] |= valid.any(axis=1)
+        return sy
+
+
+def _top_k(values: np.ndarray) -> np.ndarray:
+    """The TOP_K largest of each row, in descending order."""
+    part = -np.partition(-values, TOP_K - 1, axis=1)[:, :TOP_K]
+    return -np.sort(-part, axis=1)
