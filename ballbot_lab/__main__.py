@@ -1,0 +1,3 @@
+from ballbot_lab.cli.main import main
+
+main()

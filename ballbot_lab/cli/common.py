@@ -1,0 +1,63 @@
+"""What every command shares: the --db option, opening the store, turning user errors into exit 2."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ballbot_lab.errors import UserError
+from ballbot_lab.store import Store, normalize_url, open_store
+
+DEFAULT_DB = "sqlite:///results.sqlite"
+
+Db = Annotated[str, typer.Option(
+    "--db", envvar="BALLBOT_LAB_DB",
+    help="Results database: any SQLAlchemy URL; a bare path means SQLite. Default: ./results.sqlite.")]
+Jobs = Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes running at once.")]
+RunRoot = Annotated[Path | None, typer.Option(
+    "--run-root", help="Folder of the run directories (artifacts). Default: runs/ beside a SQLite file, else ./runs.")]
+Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
+
+
+def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Print a UserError as one line on stderr and exit with code 2; nothing else is caught."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except UserError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+
+    return wrapper
+
+
+def open_db(url: str, *, create: bool) -> Store:
+    """Open the results store; a missing database for a read-only command is a user error."""
+    try:
+        return open_store(normalize_url(url), create=create)
+    except UserError:
+        raise
+    except Exception as exc:  # a driver missing or a server unreachable: say which URL
+        raise UserError(f"cannot open database {url}: {exc}") from None
+
+
+def run_root_for(url: str, run_root: Path | None) -> Path:
+    """Where run directories live: explicit, else beside the SQLite file, else ./runs."""
+    if run_root is not None:
+        return run_root.resolve()
+    normalized = normalize_url(url)
+    if normalized.startswith("sqlite:///") and normalized != "sqlite:///:memory:":
+        return Path(normalized.removeprefix("sqlite:///")).resolve().parent / "runs"
+    return Path.cwd() / "runs"
+
+
+def exit_interrupted(message: str) -> None:
+    typer.echo(message, err=True)
+    sys.exit(130)

@@ -1,0 +1,166 @@
+"""Commands that read the database: `runs`, `show`, `status`, `report`, `db info`, `db upgrade`."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from datetime import datetime
+from typing import Annotated
+
+import pandas as pd
+import typer
+
+from ballbot_lab.cli.common import DEFAULT_DB, Db, open_db, user_errors
+from ballbot_lab.errors import UserError
+from ballbot_lab.report.format import FORMATS, render
+from ballbot_lab.report.tables import TABLES, build_table
+from ballbot_lab.store import info as db_info_of
+from ballbot_lab.store import normalize_url, repo, upgrade
+
+STATUSES = ("queued", "running", "done", "failed", "interrupted")
+db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is_help=True)
+
+
+def _check_choice(flag: str, value: str | None, choices: tuple[str, ...]) -> None:
+    if value is not None and value not in choices:
+        raise UserError(f"{flag} {value!r}: choose one of {', '.join(choices)}")
+
+
+@user_errors
+def runs(
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (by name).")] = None,
+    status: Annotated[str | None, typer.Option(help=f"Only runs in this status: {', '.join(STATUSES)}.")] = None,
+    kind: Annotated[str | None, typer.Option(help="Only runs of this kind (freefall, ...).")] = None,
+    fmt: Annotated[str, typer.Option("--format", help="table, json or csv.")] = "table",
+    db: Db = DEFAULT_DB,
+) -> None:
+    """List stored runs: id, sweeps, kind, status, attempts, start and end, error.
+
+    Example: ballbot-lab runs --sweep freefall --status failed --format json
+    """
+    _check_choice("--status", status, STATUSES)
+    _check_choice("--format", fmt, ("table", "json", "csv"))
+    store = open_db(db, create=False)
+    with store.session() as s:
+        records = repo.list_runs(s, sweep=sweep, status=status, kind=kind)
+    rows = [{"id": r.id, "sweep": ",".join(r.sweeps), "kind": r.kind, "status": r.status, "attempts": r.attempts,
+             "started_at": _iso(r.started_at), "ended_at": _iso(r.ended_at), "host": r.host, "error": _first_line(r.error)}
+            for r in records]
+    if fmt == "json":
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    frame = pd.DataFrame(rows, columns=["id", "sweep", "kind", "status", "attempts", "started_at", "ended_at", "host", "error"])
+    typer.echo(render(frame.fillna("-"), "csv" if fmt == "csv" else "table", f"{len(rows)} runs", []))
+
+
+@user_errors
+def show(
+    run: Annotated[str, typer.Argument(help="Run id, or a unique prefix of it.")],
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Everything stored about one run: spec, status, versions, metrics, artifacts, episodes.
+
+    Example: ballbot-lab show 3f2a
+    """
+    store = open_db(db, create=False)
+    with store.session() as s:
+        record = repo.resolve_run(s, run)
+        metrics = repo.get_metrics(s, record.id)
+        artifacts = repo.list_artifacts(s, record.id)
+        episodes = repo.freefall_episodes(s, [record.id]).get(record.id, [])
+    typer.echo(f"run {record.id}  kind {record.kind}  status {record.status}  attempts {record.attempts}")
+    typer.echo(f"sweeps: {', '.join(record.sweeps) or '-'}   host: {record.host or '-'}   pid: {record.pid or '-'}")
+    typer.echo(f"started {_iso(record.started_at) or '-'}  ended {_iso(record.ended_at) or '-'}  dir {record.run_dir or '-'}")
+    if record.error:
+        typer.echo(f"error:\n{record.error}")
+    typer.echo("spec: " + json.dumps(record.spec["spec"], indent=2, sort_keys=True))
+    if record.versions:
+        typer.echo("versions: " + ", ".join(f"{k} {v}" for k, v in record.versions.items()))
+    for key, step, value in metrics:
+        typer.echo(f"  metric {key}[{step}] = {value:.6g}")
+    for a in artifacts:
+        typer.echo(f"  artifact {a.name}: {a.path} ({a.size} bytes, sha256 {a.sha256[:12]})")
+    for e in episodes:
+        typer.echo(f"  episode {e.episode}: max F_z {e.max_fz:.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s, "
+                   f"max ||F|| {e.max_force_norm:.1f} N, yank {e.max_joint_yank:.3g}, momentum {e.max_momentum_change:.3g}, "
+                   f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}{', FLAGGED: ' + e.flag_reason if e.flagged else ''}")
+
+
+@user_errors
+def status(
+    sweep: Annotated[str | None, typer.Option(help="Only this sweep.")] = None,
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Runs per status for each sweep, and what failed.
+
+    Example: ballbot-lab status
+    """
+    store = open_db(db, create=False)
+    with store.session() as s:
+        sweeps = [w for w in repo.list_sweeps(s) if sweep is None or w.name == sweep]
+        if sweep is not None and not sweeps:
+            raise UserError(f"no sweep named {sweep!r} in {store.url}")
+        total = repo.status_counts(s)
+        failed = repo.list_runs(s, sweep=sweep, status="failed")
+    rows = [{"sweep": w.name, **{st: w.counts.get(st, 0) for st in STATUSES}} for w in sweeps]
+    if sweep is None:
+        rows.append({"sweep": "(all runs)", **{st: total.get(st, 0) for st in STATUSES}})
+    typer.echo(render(pd.DataFrame(rows, columns=["sweep", *STATUSES]), "table", f"Runs in {store.url}", []))
+    for r in failed:
+        typer.echo(f"failed {r.id}: {_first_line(r.error)}")
+
+
+@user_errors
+def report(
+    table: Annotated[str, typer.Option("--table", help=f"Table to print: {', '.join(TABLES)}.")] = "freefall",
+    fmt: Annotated[str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")] = "table",
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
+    paper: Annotated[bool, typer.Option("--paper", help="Add the thesis' published values beside ours.")] = False,
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Print a thesis table computed from the database only.
+
+    Example: ballbot-lab report --table freefall --format latex
+    """
+    _check_choice("--format", fmt, FORMATS)
+    if table not in TABLES:
+        build_table(None, table)  # raises the UserError naming the valid tables
+    store = open_db(db, create=False)
+    with store.session() as s:
+        result = build_table(s, table, sweep=sweep, paper=paper)
+    typer.echo(render(result.frame, fmt, result.title, result.notes))
+
+
+@db_app.command("info")
+@user_errors
+def db_info(db: Db = DEFAULT_DB) -> None:
+    """Schema version, migration revision and row counts of the database.
+
+    Example: ballbot-lab db info --db results.sqlite
+    """
+    store = open_db(db, create=False)
+    facts = dataclasses.asdict(db_info_of(store))
+    for key, value in facts.items():
+        typer.echo(f"{key}: {value}")
+
+
+@db_app.command("upgrade")
+@user_errors
+def db_upgrade(db: Db = DEFAULT_DB) -> None:
+    """Migrate the database to this version's schema (Alembic); a new file is created at it.
+
+    Example: ballbot-lab db upgrade --db results.sqlite
+    """
+    before, after = upgrade(normalize_url(db))
+    typer.echo(f"schema version {before} -> {after}" if before != after else f"schema version {after}: up to date")
+
+
+def _iso(value: datetime | None) -> str | None:
+    return value.isoformat(timespec="seconds") if value else None
+
+
+def _first_line(text: str | None) -> str | None:
+    if not text:
+        return None
+    lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else None

@@ -1,0 +1,28 @@
+"""The `ballbot-lab` command line: a thin layer over the Python API, one module per command group."""
+
+from __future__ import annotations
+
+import typer
+
+from ballbot_lab.cli import inspect_cmds, run_cmds
+from ballbot_lab.cli.bench_cmds import bench_app
+
+app = typer.Typer(
+    name="ballbot-lab",
+    help="Reproduce and extend the experiments of a thesis on RL for humanoid ballbots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command()(run_cmds.sweep)
+app.command()(run_cmds.freefall)
+app.command()(inspect_cmds.runs)
+app.command()(inspect_cmds.show)
+app.command()(inspect_cmds.status)
+app.command()(inspect_cmds.report)
+app.add_typer(inspect_cmds.db_app, name="db")
+app.add_typer(bench_app, name="bench")
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,134 @@
+"""Commands that execute runs: `sweep` and `freefall`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ballbot_lab.cli.common import DEFAULT_DB, Db, Jobs, Progress, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.dispatch.local import Task, run_tasks
+from ballbot_lab.dispatch.plan import preview, tasks_to_run
+from ballbot_lab.errors import UserError
+from ballbot_lab.report.format import FORMATS, render
+from ballbot_lab.report.tables import freefall_table
+from ballbot_lab.spec import canonical_json, run_id, spec_from_dict
+from ballbot_lab.store import repo
+from ballbot_lab.sweep import load_sweep
+
+
+@user_errors
+def sweep(
+    path: Annotated[Path, typer.Argument(help="Sweep file (TOML): [grid], [[cases]], seeds, [base].")],
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the expanded runs and their stored status; run nothing.")] = False,
+    jobs: Jobs = 1,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Run every run again, discarding stored results.")] = False,
+    run_root: RunRoot = None,
+    progress: Progress = True,
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Expand a sweep file into runs and execute those not done yet; finished runs are never re-run.
+
+    Example: ballbot-lab sweep sweeps/freefall.toml --jobs 2
+    """
+    plan = load_sweep(path)
+    if dry_run:
+        store = open_db(db, create=False) if _exists(db) else None
+        rows = preview(store, plan) if store else None
+        typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs ({plan.kind})")
+        for i, r in enumerate(plan.runs):
+            status = rows[i].status if rows else "new"
+            typer.echo(f"  {r.id}  {status:<11}  {_summary(r.spec)}")
+        return
+    store = open_db(db, create=True)
+    root = run_root_for(db, run_root)
+    tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force)
+    already = len(plan.runs) - len(tasks)
+    typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run", err=True)
+    try:
+        out = run_tasks(store, tasks, root, jobs=jobs, progress=progress, label=plan.name)
+    except KeyboardInterrupt:
+        exit_interrupted(f"interrupted: finished runs are stored; rerun `ballbot-lab sweep {path}` to finish the rest")
+        return
+    typer.echo(f"done {out.done}, failed {out.failed}, skipped (claimed elsewhere) {out.skipped}", err=True)
+    if out.failed:
+        typer.echo(f"see `ballbot-lab runs --sweep {plan.name} --status failed`; rerun with --retry-failed", err=True)
+        raise typer.Exit(1)
+
+
+@user_errors
+def freefall(
+    arms: Annotated[str, typer.Option(help="Arm configuration: along, left_bent, right_bent, both_bent.")] = "along",
+    episodes: Annotated[int, typer.Option(help="Number of falls.")] = 10,
+    seed: Annotated[int, typer.Option(help="Seed of the fall initiation.")] = 0,
+    sim_hz: Annotated[float, typer.Option("--sim-hz", help="Simulator rate, Hz.")] = 50.0,
+    count_ball: Annotated[bool, typer.Option("--count-ball/--no-count-ball", help="Count the ball's floor contact in the metrics.")] = False,
+    fmt: Annotated[str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")] = "table",
+    run_root: RunRoot = None,
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Run one free-fall job (no policy) and store it; the same settings again reuse the stored run.
+
+    Example: ballbot-lab freefall --arms along --episodes 10
+    """
+    if fmt not in FORMATS:
+        raise UserError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
+    spec = spec_from_dict("freefall", {"arms": arms, "episodes": episodes, "seed": seed, "count_ball": count_ball,
+                                       "sim": {"sim_hz": sim_hz, "control_hz": sim_hz}}, where="freefall")
+    store = open_db(db, create=True)
+    rid = run_id(spec)
+    with store.session() as s:
+        repo.register_run(s, rid, spec.kind, canonical_json(spec))
+        stored = repo.get_run(s, rid)
+    if stored.status != "done":
+        if stored.status == "failed":
+            with store.session() as s:
+                repo.requeue(s, [rid])
+        try:
+            run_tasks(store, [Task(rid, spec)], run_root_for(db, run_root), jobs=1, progress=False)
+        except KeyboardInterrupt:
+            exit_interrupted("interrupted: the run is marked interrupted; run the same command to redo it")
+            return
+    with store.session() as s:
+        record = repo.get_run(s, rid)
+        if record.status != "done":
+            raise typer.Exit(_fail(record))
+        episodes_rows = repo.freefall_episodes(s, [rid])[rid]
+    typer.echo(f"run {rid}: {len(episodes_rows)} episodes stored in {store.url}")
+    for e in episodes_rows:
+        typer.echo(f"  episode {e.episode}: max F_z {e.max_fz:8.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s"
+                   f"{'  FLAGGED: ' + e.flag_reason if e.flagged else ''}")
+    with store.session() as s:
+        report = freefall_table(s)
+    mine = report.frame[report.frame["Arms"] == arms]
+    typer.echo(render(mine, fmt, f"All stored free falls, arms {arms}", report.notes[:1]))
+
+
+def _fail(record: repo.RunRecord) -> int:
+    typer.echo(f"run {record.id} {record.status}: {record.error}", err=True)
+    return 1
+
+
+def _summary(spec: object) -> str:
+    """The fields that differ from the kind's defaults, dotted: what tells the runs apart."""
+    ours, defaults = _flat(json.loads(canonical_json(spec))["spec"]), _flat(json.loads(canonical_json(type(spec)()))["spec"])
+    changed = {k: v for k, v in ours.items() if defaults.get(k) != v or k in ("arms", "seed")}
+    return " ".join(f"{k}={v}" for k, v in changed.items())
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
+
+
+def _exists(db: str) -> bool:
+    from ballbot_lab.store import normalize_url
+
+    url = normalize_url(db)
+    return not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists()
+

@@ -1,0 +1,258 @@
+"""The local executor: each run in its own worker process, at most `jobs` at a time.
+
+The coordinating process (this one) is the only writer of the database: workers compute and send
+their result back through a pipe. A run is claimed atomically before its worker starts, so two
+sweeps on one database never run one run twice. One process per run means a worker that dies
+(SIGKILL, out of memory) takes only its own run down: that run becomes `failed` with the cause and
+the sweep goes on. Ctrl-C or SIGTERM: finished runs stay `done`, running ones become `interrupted`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import socket
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from ballbot_lab.dispatch.jobs import execute, versions
+from ballbot_lab.jobs.freefall import JobResult
+from ballbot_lab.store import Store, repo
+
+HEARTBEAT_S = 10.0
+"""How often the coordinator stamps its running runs as alive."""
+
+
+@dataclass(frozen=True)
+class Task:
+    run_id: str
+    spec: Any
+
+
+@dataclass
+class Outcome:
+    """What a call of `run_tasks` did."""
+
+    done: int = 0
+    failed: int = 0
+    skipped: int = 0
+    interrupted: int = 0
+
+
+@dataclass
+class _Worker:
+    task: Task
+    process: Any
+    conn: Connection
+    message: tuple | None = None
+
+
+def default_threads(jobs: int) -> int:
+    """MuJoCo batch threads per worker: the machine's cores shared among the workers."""
+    return max(1, (os.cpu_count() or 1) // max(1, jobs))
+
+
+def recover_orphans(store: Store) -> int:
+    """Runs left `running` by a coordinator of this host that no longer exists become `interrupted`."""
+    host = socket.gethostname()
+    with store.session() as s:
+        stale = [r.id for r in repo.list_runs(s, status="running")
+                 if r.host == host and r.pid is not None and not _alive(r.pid)]
+        return repo.interrupt_runs(s, stale) if stale else 0
+
+
+def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int = 1,
+              nthread: int | None = None, progress: bool = True, label: str = "runs") -> Outcome:
+    """Run `tasks` (already registered and queued) on `jobs` worker processes; store each result.
+
+    Raises KeyboardInterrupt after recording the interruption when Ctrl-C or SIGTERM arrives.
+    """
+    nthread = nthread or default_threads(jobs)
+    ctx = mp.get_context("fork")
+    outcome = Outcome()
+    pending = list(tasks)
+    workers: dict[str, _Worker] = {}
+    host, pid = socket.gethostname(), os.getpid()
+    previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    bar = _progress(progress, label, len(tasks))
+    task_id = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
+    last_beat = time.monotonic()
+    try:
+        if bar:
+            bar.start()
+        while pending or workers:
+            while pending and len(workers) < jobs:
+                task = pending.pop(0)
+                with store.session() as s:
+                    claimed = repo.claim_run(s, task.run_id, host=host, pid=pid)
+                if not claimed:
+                    outcome.skipped += 1
+                    continue
+                workers[task.run_id] = _start(ctx, task, run_root, nthread)
+            if not workers:
+                break
+            ready = wait([w.process.sentinel for w in workers.values()] + [w.conn for w in workers.values()],
+                         timeout=HEARTBEAT_S)
+            for w in list(workers.values()):
+                if w.conn in ready and w.message is None:
+                    w.message = _receive(w.conn)
+                if w.process.sentinel in ready or not w.process.is_alive():
+                    if w.message is None:
+                        w.message = _receive(w.conn)
+                    w.process.join()
+                    ok = _record(store, w, run_root)
+                    outcome.done += ok
+                    outcome.failed += not ok
+                    del workers[w.task.run_id]
+            if time.monotonic() - last_beat > HEARTBEAT_S and workers:
+                with store.session() as s:
+                    repo.heartbeat(s, list(workers))
+                last_beat = time.monotonic()
+            if bar:
+                finished = outcome.done + outcome.failed + outcome.skipped
+                bar.update(task_id, completed=finished, done=outcome.done, failed=outcome.failed,
+                           remaining=len(tasks) - finished)
+    except KeyboardInterrupt:
+        outcome.interrupted = _interrupt(store, workers, run_root, outcome)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
+        if bar:
+            bar.stop()
+    return outcome
+
+
+def _start(ctx: Any, task: Task, run_root: Path, nthread: int) -> _Worker:
+    reader, writer = ctx.Pipe(duplex=False)
+    process = ctx.Process(target=_child, args=(writer, task.spec, run_root / task.run_id, nthread),
+                          name=f"ballbot-run-{task.run_id}", daemon=True)
+    process.start()
+    writer.close()
+    return _Worker(task, process, reader)
+
+
+def _child(conn: Connection, spec: Any, run_dir: Path, nthread: int) -> None:
+    # The coordinator decides what Ctrl-C means; a worker only stops when it is told to (SIGTERM).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent()
+    try:
+        result = execute(spec, run_dir, nthread)
+        conn.send(("ok", result))
+    except BaseException:  # noqa: BLE001 - the worker's whole failure goes to the database
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+def _die_with_parent() -> None:
+    """A worker whose coordinator was killed has nobody to report to: let the kernel end it too."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _receive(conn: Connection) -> tuple | None:
+    try:
+        if conn.poll():
+            return conn.recv()
+    except (EOFError, OSError):
+        pass
+    return None
+
+
+def _record(store: Store, w: _Worker, run_root: Path) -> bool:
+    """Store a finished worker's result (done) or its cause of death (failed)."""
+    run_id = w.task.run_id
+    if w.message is None:
+        code = w.process.exitcode
+        cause = (f"worker process killed by signal {signal.Signals(-code).name}" if code is not None and code < 0
+                 else f"worker process exited with code {code} without a result")
+        with store.session() as s:
+            repo.fail_run(s, run_id, cause)
+        return False
+    status, payload = w.message
+    if status != "ok":
+        with store.session() as s:
+            repo.fail_run(s, run_id, payload)
+        return False
+    store_result(store, run_id, payload, run_root)
+    return True
+
+
+def store_result(store: Store, run_id: str, result: JobResult, run_root: Path) -> None:
+    """One transaction: the run's metrics, episodes and artifacts, and its `done` status."""
+    with store.session() as s:
+        record = repo.get_run(s, run_id)
+        if record is None or record.status != "running":
+            return  # requeued or finished elsewhere meanwhile: a late duplicate never overwrites
+        repo.add_metrics(s, run_id, result.metrics + [("sim_steps", 0, float(result.sim_steps))])
+        if result.episodes:
+            repo.add_freefall_episodes(s, run_id, result.episodes)
+        for a in result.artifacts:
+            repo.add_artifact(s, run_id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)
+        repo.finish_run(s, run_id, versions=versions(), run_dir=str(run_root / run_id))
+
+
+def _interrupt(store: Store, workers: dict[str, _Worker], run_root: Path, outcome: Outcome) -> int:
+    """Keep what already finished, stop the rest and mark it `interrupted`."""
+    stopped = []
+    for w in workers.values():
+        if w.message is None:
+            w.message = _receive(w.conn)
+        if w.message is not None and w.message[0] == "ok":
+            store_result(store, w.task.run_id, w.message[1], run_root)
+            outcome.done += 1
+            continue
+        w.process.terminate()
+        stopped.append(w.task.run_id)
+    for w in workers.values():
+        w.process.join(timeout=10)
+        if w.process.is_alive():
+            w.process.kill()
+            w.process.join()
+    if stopped:
+        with store.session() as s:
+            repo.interrupt_runs(s, stopped)
+    return len(stopped)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _progress(enabled: bool, label: str, total: int) -> Progress | None:
+    if not enabled or total == 0:
+        return None
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("done {task.fields[done]}  failed {task.fields[failed]}  remaining {task.fields[remaining]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=False,
+    )

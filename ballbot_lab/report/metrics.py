@@ -1,0 +1,38 @@
+"""The five chapter 3 metrics (thesis section 3.3) and their reductions against the free fall."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+METRICS = ("max_force_norm", "max_fz_worst_env", "max_fz_best_env", "mean_max_fz", "p95_max_fz")
+"""Keys, in the column order of Tables 3.5-3.12."""
+
+HEADERS = {
+    "max_force_norm": "Max ||F|| (global)",
+    "max_fz_worst_env": "Max F_z over max env",
+    "max_fz_best_env": "Max F_z over min env",
+    "mean_max_fz": "Mean F_z over all env",
+    "p95_max_fz": "95-th percentile F_z over all env",
+}
+
+
+def five_metrics(max_force_norms: Sequence[float], max_fzs: Sequence[float]) -> dict[str, float]:
+    """From each episode's max ||F|| and max F_z: the global max norm, the max F_z of the worst and
+    of the best episode, the mean and the 95th percentile (linear interpolation) of the max F_z."""
+    if len(max_fzs) == 0:
+        raise ValueError("no episodes to summarise")
+    fz = np.asarray(max_fzs, float)
+    return {
+        "max_force_norm": float(np.max(max_force_norms)),
+        "max_fz_worst_env": float(fz.max()),
+        "max_fz_best_env": float(fz.min()),
+        "mean_max_fz": float(fz.mean()),
+        "p95_max_fz": float(np.percentile(fz, 95)),
+    }
+
+
+def reduction(free: float, policy: float) -> float:
+    """P = (free - policy) / free x 100 (thesis eq. 3.11)."""
+    return (free - policy) / free * 100.0
