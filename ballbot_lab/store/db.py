@@ -1,0 +1,429 @@
+"""Opening the results database: URLs, engines, schema checks, migrations.
+
+A database is checked before anything is written to it: a file that is not SQLite, a SQLite
+database holding someone else's tables, or one at another schema version is refused with a
+UserError and left as it was (the checks read through a separate read-only connection, because
+even switching a SQLite file to WAL mode rewrites its header).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from sqlalchemy import Engine, create_engine, delete, event, func, inspect, insert, select
+from sqlalchemy.engine import URL, Connection, make_url
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
+from sqlalchemy.orm import Session
+from sqlalchemy.pool import NullPool, StaticPool
+
+from ballbot_lab.errors import UserError
+from ballbot_lab.store.models import (
+    RUN_STATUSES,
+    SCHEMA_VERSION,
+    Artifact,
+    EpisodeBodyForce,
+    FreefallEpisode,
+    Metric,
+    Run,
+    SchemaInfo,
+    Sweep,
+    SweepRun,
+)
+
+if TYPE_CHECKING:
+    from alembic.config import Config
+
+DEFAULT_URL = "sqlite:///results.sqlite"
+
+# Seconds a SQLite connection waits for another writer's lock before failing: long enough that
+# two sweeps sharing one file queue up behind each other's short transactions.
+_SQLITE_TIMEOUT_S = 30
+
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+_MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
+
+
+# --------------------------------------------------------------------------- URLs
+
+
+def _mask_text(text: str) -> str:
+    """Hide a password in a URL string that SQLAlchemy may not be able to parse."""
+    return re.sub(r"(://[^:/@]*:)[^@/]*@", r"\1***@", text)
+
+
+def mask_url(url: str) -> str:
+    """The URL with its password (if any) replaced by ``***``, for messages and ``info``."""
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except ArgumentError:
+        return _mask_text(url)
+
+
+def normalize_url(text: str) -> str:
+    """A SQLAlchemy URL for what the user typed.
+
+    A URL (anything with ``://``) passes through unchanged once it parses and names a dialect
+    and driver SQLAlchemy knows (the driver package itself is only needed when connecting).
+    Anything else is a path to a SQLite file, made absolute so the URL means the same file
+    whatever the working directory later is. Raises UserError naming the URL otherwise.
+    """
+    text = text.strip()
+    if not text:
+        raise UserError("empty database URL")
+    if "://" not in text:
+        path = os.path.abspath(os.path.expanduser(text))
+        return URL.create("sqlite", database=path).render_as_string(hide_password=False)
+    try:
+        url = make_url(text)
+    except ArgumentError:
+        raise UserError(f"malformed database URL '{_mask_text(text)}'") from None
+    try:
+        dialect = url.get_dialect()
+    except NoSuchModuleError:
+        raise UserError(
+            f"unknown database dialect or driver '{url.drivername}' in '{mask_url(text)}'"
+        ) from None
+    if getattr(dialect, "is_async", False):
+        raise UserError(
+            f"'{url.drivername}' in '{mask_url(text)}' is an asyncio driver; "
+            "use a synchronous one (e.g. sqlite:// or postgresql+psycopg://)"
+        )
+    return text
+
+
+def _sqlite_file(url: URL) -> Path | None:
+    """The file of a file-backed SQLite URL; None for other dialects and in-memory SQLite."""
+    if url.get_backend_name() != "sqlite":
+        return None
+    database = url.database
+    if not database or database == ":memory:" or database.startswith("file:"):
+        # file: URIs (uri=true) are passed to SQLite as they are; no file checks for them.
+        return None
+    return Path(database)
+
+
+# --------------------------------------------------------------------------- engines
+
+
+def _sqlite_on_connect(dbapi_connection: Any, _record: Any) -> None:
+    # SQLAlchemy, not the sqlite3 module, decides where transactions begin (see _sqlite_on_begin);
+    # the pragmas below must run outside a transaction anyway.
+    dbapi_connection.isolation_level = None
+    cursor = dbapi_connection.cursor()
+    try:
+        # busy_timeout first: switching to WAL itself may have to wait for another process.
+        cursor.execute(f"PRAGMA busy_timeout={_SQLITE_TIMEOUT_S * 1000}")
+        # WAL: readers never block the writer, and concurrent sweeps serialise only on commits.
+        cursor.execute("PRAGMA journal_mode=WAL")
+        # SQLite ignores foreign keys unless asked, per connection.
+        cursor.execute("PRAGMA foreign_keys=ON")
+    finally:
+        cursor.close()
+
+
+def _sqlite_on_begin(connection: Connection) -> None:
+    # IMMEDIATE takes the write lock up front, waiting (busy_timeout) for another process's
+    # transaction to end. A deferred transaction that reads and then writes would instead
+    # fail at once with SQLITE_BUSY if another process committed in between; this also
+    # makes migrations atomic, since SQLite DDL is transactional once BEGIN is explicit.
+    connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for a normalised URL, with ballbot-lab's SQLite settings where it is SQLite.
+
+    No connection is made and nothing is checked; use :func:`open_store` for that.
+    """
+    sa_url = make_url(url)
+    try:
+        if sa_url.get_backend_name() == "sqlite":
+            kwargs: dict[str, Any] = {"connect_args": {"timeout": _SQLITE_TIMEOUT_S}}
+            if sa_url.database in (None, "", ":memory:"):
+                # A private in-memory database exists once per connection: share one.
+                kwargs = {
+                    "connect_args": {"check_same_thread": False},
+                    "poolclass": StaticPool,
+                }
+            engine = create_engine(sa_url, **kwargs)
+            event.listen(engine, "connect", _sqlite_on_connect)
+            event.listen(engine, "begin", _sqlite_on_begin)
+            return engine
+        return create_engine(sa_url, pool_pre_ping=True)
+    except ImportError as exc:
+        raise UserError(f"cannot open '{mask_url(url)}': driver not installed ({exc})") from None
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check_sqlite_header(path: Path) -> None:
+    """Refuse a path that is not a SQLite file, reading only its first bytes."""
+    if path.is_dir():
+        raise UserError(f"{path} is not a ballbot-lab database: it is a directory")
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(_SQLITE_MAGIC))
+    except OSError as exc:
+        raise UserError(f"{path} cannot be read: {exc.strerror}") from None
+    # A zero-byte file is a valid, empty SQLite database (sqlite3 creates files that way).
+    if head and head != _SQLITE_MAGIC:
+        raise UserError(f"{path} is not a ballbot-lab database: not a SQLite file")
+
+
+def _stored_version(connection: Connection, where: str) -> int | None:
+    """The schema version recorded in the database; None for a database with no tables.
+
+    Raises UserError for a database with tables but no schema_info (someone else's), and
+    reads only.
+    """
+    tables = set(inspect(connection).get_table_names())
+    if not tables:
+        return None
+    if SchemaInfo.__tablename__ not in tables:
+        shown = ", ".join(sorted(tables)[:8]) + (", ..." if len(tables) > 8 else "")
+        raise UserError(
+            f"{where} is not a ballbot-lab database: it has other tables ({shown}) "
+            "and no schema_info"
+        )
+    version = connection.execute(select(func.max(SchemaInfo.version))).scalar()
+    # A schema_info without a row is an interrupted initialisation: old enough to upgrade.
+    return 0 if version is None else int(version)
+
+
+def _probe_sqlite_file(path: Path) -> int | None:
+    """:func:`_stored_version` of an existing SQLite file, through a read-only connection."""
+    uri = path.resolve().as_uri() + "?mode=ro"
+    engine = create_engine(
+        "sqlite://",
+        creator=lambda: sqlite3.connect(uri, uri=True, timeout=_SQLITE_TIMEOUT_S),
+        poolclass=NullPool,
+    )
+    try:
+        with engine.connect() as connection:
+            return _stored_version(connection, str(path))
+    except DBAPIError as exc:
+        raise UserError(f"{path} is not a ballbot-lab database: {exc.orig}") from None
+    finally:
+        engine.dispose()
+
+
+def _probe(engine: Engine, where: str) -> int | None:
+    """:func:`_stored_version` for a server database (or in-memory SQLite)."""
+    try:
+        with engine.connect() as connection:
+            return _stored_version(connection, where)
+    except DBAPIError as exc:
+        raise UserError(f"cannot open database {where}: {exc.orig}") from None
+
+
+def _newer_error(where: str, version: int) -> UserError:
+    return UserError(
+        f"database {where} has schema version {version}, newer than this ballbot-lab "
+        f"({SCHEMA_VERSION}): upgrade ballbot-lab"
+    )
+
+
+def _alembic_config(url: str) -> Config:
+    """Alembic configuration built in code: no alembic.ini on disk is needed."""
+    # Imported here: alembic is only needed when migrating, not on every import of the store.
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(_MIGRATIONS_DIR))
+    # configparser interpolation: a literal % (e.g. in a quoted password) must be doubled.
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return config
+
+
+def _migrate(engine: Engine, url: str, where: str) -> None:
+    """Alembic ``upgrade head`` and the schema_info row, in one transaction.
+
+    On SQLite the transaction starts with BEGIN IMMEDIATE, so two processes initialising the
+    same new file take turns, and the second finds the schema at head and does nothing.
+    """
+    from alembic import command
+
+    config = _alembic_config(url)
+    try:
+        with engine.begin() as connection:
+            config.attributes["connection"] = connection
+            command.upgrade(config, "head")
+            connection.execute(delete(SchemaInfo))
+            connection.execute(insert(SchemaInfo).values(version=SCHEMA_VERSION))
+    except DBAPIError as exc:
+        # e.g. a read-only file or directory, a full disk, a server refusing the connection.
+        raise UserError(f"cannot write database {where}: {exc.orig}") from None
+
+
+def _open(text: str, *, create: bool) -> tuple[str, Engine, str, int | None]:
+    """URL, engine, display name and stored version of a database, after read-only checks."""
+    url = normalize_url(text)
+    path = _sqlite_file(make_url(url))
+    if path is None:
+        where = mask_url(url)
+        engine = make_engine(url)
+        try:
+            return url, engine, where, _probe(engine, where)
+        except BaseException:
+            engine.dispose()
+            raise
+    if path.exists():
+        _check_sqlite_header(path)
+        version = _probe_sqlite_file(path)
+    elif not create:
+        raise UserError(f"{path} does not exist: no ballbot-lab database there")
+    else:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot create {path}: {exc.strerror}") from None
+        version = None
+    return url, make_engine(url), str(path), version
+
+
+# --------------------------------------------------------------------------- store
+
+
+class Store:
+    """An open, checked results database: an engine and a way to get sessions from it."""
+
+    def __init__(self, url: str, engine: Engine) -> None:
+        self.url = url
+        self.engine = engine
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        """A session inside one transaction: committed if the block succeeds, else rolled back.
+
+        On SQLite every session holds the database's write lock for its duration (see
+        _sqlite_on_begin), so keep them short, one unit of work each, and never open a second
+        session while one is open: it would wait for the first until busy_timeout and fail.
+        """
+        with Session(self.engine) as session, session.begin():
+            yield session
+
+    def close(self) -> None:
+        """Close all pooled connections (the Store is unusable afterwards)."""
+        self.engine.dispose()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Store({mask_url(self.url)!r})"
+
+
+def open_store(url: str, *, create: bool = True) -> Store:
+    """Open the results database at ``url`` (a URL or a SQLite path), checking it first.
+
+    A missing SQLite file (or an empty database) is created at the current schema when
+    ``create`` is true. Raises UserError, leaving the database untouched, for a missing file
+    with ``create=False``, a file that is not SQLite, a database with foreign tables, or a
+    schema version other than this code's (older: run ``ballbot-lab db upgrade``).
+    """
+    url, engine, where, version = _open(url, create=create)
+    try:
+        if version is None:
+            if not create:
+                raise UserError(f"{where} has no ballbot-lab tables (it was never initialised)")
+            _migrate(engine, url, where)
+        elif version > SCHEMA_VERSION:
+            raise _newer_error(where, version)
+        elif version < SCHEMA_VERSION:
+            raise UserError(
+                f"database {where} has schema version {version}, older than this ballbot-lab "
+                f"({SCHEMA_VERSION}): run `ballbot-lab db upgrade`"
+            )
+    except BaseException:
+        engine.dispose()
+        raise
+    return Store(url, engine)
+
+
+def upgrade(url: str) -> tuple[int, int]:
+    """Bring the database at ``url`` to the current schema; returns (from, to) versions.
+
+    ``from`` is 0 for a new or empty database, which is created. A database newer than this
+    code, or not a ballbot-lab database, is refused with UserError and left untouched.
+    """
+    url, engine, where, version = _open(url, create=True)
+    try:
+        if version is not None and version > SCHEMA_VERSION:
+            raise _newer_error(where, version)
+        _migrate(engine, url, where)
+        with engine.connect() as connection:
+            to_version = connection.execute(select(func.max(SchemaInfo.version))).scalar_one()
+    finally:
+        engine.dispose()
+    return (version or 0, int(to_version))
+
+
+# --------------------------------------------------------------------------- info
+
+
+@dataclass(frozen=True)
+class DbInfo:
+    """What ``ballbot-lab db info`` shows."""
+
+    url: str  # password masked
+    dialect: str
+    schema_version: int | None
+    alembic_revision: str | None
+    counts: dict[str, int]  # rows per table
+    runs_by_status: dict[str, int]  # every status, zeros included
+    file_size: int | None  # bytes of the SQLite file and its WAL; None if not a file
+
+
+def _sqlite_size(path: Path) -> int | None:
+    # Until a checkpoint, recent writes live in the -wal file, so the main file alone understates.
+    if not path.exists():
+        return None
+    wal = path.with_name(path.name + "-wal")
+    return path.stat().st_size + (wal.stat().st_size if wal.exists() else 0)
+
+
+def info(store: Store) -> DbInfo:
+    """Schema version, Alembic revision and row counts of an open store."""
+    from alembic.runtime.migration import MigrationContext
+
+    tables = (Sweep, Run, SweepRun, Metric, Artifact, FreefallEpisode, EpisodeBodyForce)
+    with store.session() as session:
+        connection = session.connection()
+        revision = MigrationContext.configure(connection).get_current_revision()
+        version = session.execute(select(func.max(SchemaInfo.version))).scalar()
+        counts = {
+            model.__tablename__: int(
+                session.execute(select(func.count()).select_from(model)).scalar_one()
+            )
+            for model in tables
+        }
+        by_status = dict.fromkeys(RUN_STATUSES, 0)
+        for status, n in session.execute(select(Run.status, func.count()).group_by(Run.status)):
+            by_status[status] = int(n)
+    path = _sqlite_file(store.engine.url)
+    return DbInfo(
+        url=mask_url(store.url),
+        dialect=store.engine.dialect.name,
+        schema_version=None if version is None else int(version),
+        alembic_revision=revision,
+        counts=counts,
+        runs_by_status=by_status,
+        file_size=None if path is None else _sqlite_size(path),
+    )

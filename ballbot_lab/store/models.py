@@ -1,0 +1,240 @@
+"""ORM tables of the results database.
+
+Narrow tables with natural unique keys, metrics in long form (one row per run, key and step),
+and a one-row ``schema_info`` table whose version the code checks before touching anything.
+The Alembic migrations in ``migrations/versions`` must produce exactly these tables: a test
+compares them.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    Boolean,
+    CheckConstraint,
+    DateTime,
+    Dialect,
+    Double,
+    ForeignKey,
+    ForeignKeyConstraint,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
+
+# Bump together with a new Alembic revision that writes the new number into schema_info.
+SCHEMA_VERSION = 1
+
+RUN_STATUSES: tuple[str, ...] = ("queued", "running", "done", "failed", "interrupted")
+
+# Explicit constraint names: Alembic (and SQLite batch mode in later migrations) can only
+# alter or drop a constraint it can name, and the names must agree across dialects.
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_N_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """Timezone-aware UTC datetimes, stored as naive UTC.
+
+    SQLite has no time zones and PostgreSQL's ``timestamp with time zone`` converts on read, so
+    storing naive UTC everywhere keeps both dialects identical; values read back are aware again.
+    """
+
+    impl = DateTime
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            # A naive datetime is ambiguous (local or UTC?); refuse rather than guess.
+            raise ValueError(f"naive datetime {value!r}: pass a timezone-aware datetime")
+        return value.astimezone(UTC).replace(tzinfo=None)
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        return None if value is None else value.replace(tzinfo=UTC)
+
+
+class NanDouble(TypeDecorator[float]):
+    """A double where NaN survives the round trip, stored as NULL.
+
+    SQLite cannot store NaN (it silently turns it into NULL), and a diverged simulation does
+    produce NaN; so NULL in such a column means NaN, on every dialect alike.
+    """
+
+    impl = Double
+    cache_ok = True
+
+    def process_bind_param(self, value: float | None, dialect: Dialect) -> float | None:
+        if value is None:
+            return None
+        value = float(value)
+        return None if math.isnan(value) else value
+
+    def process_result_value(self, value: float | None, dialect: Dialect) -> float:
+        return math.nan if value is None else float(value)
+
+
+class Base(DeclarativeBase):
+    """Declarative base with the shared naming convention."""
+
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+    type_annotation_map: dict[Any, Any] = {datetime: UTCDateTime()}
+
+
+class SchemaInfo(Base):
+    """One row: the schema version this database is at."""
+
+    __tablename__ = "schema_info"
+
+    version: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+
+
+class Sweep(Base):
+    """A sweep file as it was when last run; its runs are linked through ``sweep_runs``."""
+
+    __tablename__ = "sweeps"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String, unique=True)
+    source_path: Mapped[str] = mapped_column(String)
+    source_text: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime]
+
+
+class Run(Base):
+    """One experiment, keyed by the hash of its canonical spec so equal specs share results."""
+
+    __tablename__ = "runs"
+    __table_args__ = (
+        CheckConstraint(
+            "status IN (" + ", ".join(f"'{s}'" for s in RUN_STATUSES) + ")", name="status"
+        ),
+        Index(None, "status"),
+    )
+
+    id: Mapped[str] = mapped_column(String(16), primary_key=True)
+    kind: Mapped[str] = mapped_column(String)
+    spec_json: Mapped[str] = mapped_column(Text)
+    status: Mapped[str] = mapped_column(String, default="queued")
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    error: Mapped[str | None] = mapped_column(Text)
+    host: Mapped[str | None] = mapped_column(String)
+    pid: Mapped[int | None] = mapped_column(Integer)
+    heartbeat_at: Mapped[datetime | None]
+    started_at: Mapped[datetime | None]
+    ended_at: Mapped[datetime | None]
+    created_at: Mapped[datetime]
+    versions_json: Mapped[str | None] = mapped_column(Text)
+    run_dir: Mapped[str | None] = mapped_column(String)
+
+
+class SweepRun(Base):
+    """Membership of a run in a sweep, with its order there; a run may be in several sweeps."""
+
+    __tablename__ = "sweep_runs"
+    # The primary key serves lookups by sweep; this one serves "which sweeps is this run in".
+    __table_args__ = (Index(None, "run_id"),)
+
+    sweep_id: Mapped[int] = mapped_column(
+        ForeignKey("sweeps.id", ondelete="CASCADE"), primary_key=True
+    )
+    run_id: Mapped[str] = mapped_column(
+        String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True
+    )
+    position: Mapped[int] = mapped_column(Integer)
+
+
+class Metric(Base):
+    """One scalar of a run at one step (long form: new metrics need no schema change)."""
+
+    __tablename__ = "metrics"
+    __table_args__ = (
+        UniqueConstraint("run_id", "key", "step"),
+        Index(None, "run_id", "key"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(String(16), ForeignKey("runs.id", ondelete="CASCADE"))
+    key: Mapped[str] = mapped_column(String)
+    step: Mapped[int] = mapped_column(Integer)
+    # Nullable only because NULL is how NaN is stored (see NanDouble).
+    value: Mapped[float] = mapped_column(NanDouble, nullable=True)
+
+
+class Artifact(Base):
+    """A file a run produced, by path relative to the run root, with its checksum."""
+
+    __tablename__ = "artifacts"
+    __table_args__ = (UniqueConstraint("run_id", "name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(String(16), ForeignKey("runs.id", ondelete="CASCADE"))
+    name: Mapped[str] = mapped_column(String)
+    path: Mapped[str] = mapped_column(String)
+    sha256: Mapped[str] = mapped_column(String(64))
+    size: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[datetime]
+
+
+class FreefallEpisode(Base):
+    """Summary of one free-fall episode: peak contact forces and what flagged it.
+
+    The measured maxima are NaN-able (NULL means NaN): a diverged episode is still recorded,
+    flagged, rather than losing the whole run to a NOT NULL error.
+    """
+
+    __tablename__ = "freefall_episodes"
+
+    run_id: Mapped[str] = mapped_column(
+        String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True
+    )
+    episode: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    seed: Mapped[int] = mapped_column(Integer)
+    arms: Mapped[str] = mapped_column(String)
+    duration: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    on_ground: Mapped[bool] = mapped_column(Boolean)
+    flagged: Mapped[bool] = mapped_column(Boolean)
+    flag_reason: Mapped[str | None] = mapped_column(Text)
+    max_force_norm: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    max_fz: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    max_fz_body: Mapped[str] = mapped_column(String)
+    max_fz_body_id: Mapped[int] = mapped_column(Integer)
+    max_fz_time: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    max_joint_yank: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    max_momentum_change: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    # Kept apart from max_fz: the ball carries the robot's weight, so it would dominate.
+    ball_max_fz: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    # NULL here means "never hit the ground", not NaN: a plain double.
+    impact_time: Mapped[float | None] = mapped_column(Double)
+
+
+class EpisodeBodyForce(Base):
+    """Peak vertical contact force per body within one free-fall episode."""
+
+    __tablename__ = "episode_body_forces"
+    __table_args__ = (
+        ForeignKeyConstraint(
+            ["run_id", "episode"],
+            ["freefall_episodes.run_id", "freefall_episodes.episode"],
+            ondelete="CASCADE",
+        ),
+    )
+
+    run_id: Mapped[str] = mapped_column(String(16), primary_key=True)
+    episode: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    body: Mapped[str] = mapped_column(String, primary_key=True)
+    max_fz: Mapped[float] = mapped_column(NanDouble, nullable=True)
