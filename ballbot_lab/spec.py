@@ -98,7 +98,7 @@ class GroundRule:
     trunk_height_m: float = 0.45
     """The upper trunk's centre of mass must be below this height (upright it is about 0.7 m)."""
     max_speed_mps: float = 0.15
-    """...and no body's centre of mass may move faster than this..."""
+    """...and move slower than this..."""
     settle_s: float = 0.2
     """...for this long without a break."""
 

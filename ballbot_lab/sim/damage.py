@@ -23,9 +23,11 @@ IMPACT_FORCE_N = 1.0
 class DamageAccumulator:
     """Running per-simulation maxima over an episode, fed with chunks of simulator steps."""
 
-    def __init__(self, nsim: int, damage_mask: np.ndarray, dt: float, trace_steps: int | None = None):
+    def __init__(self, nsim: int, damage_mask: np.ndarray, body_mass: np.ndarray, dt: float,
+                 trace_steps: int | None = None):
         self.nsim, self.nbody, self.dt = nsim, len(damage_mask), dt
         self.mask = np.asarray(damage_mask, bool)
+        self.mass2 = np.where(self.mask, np.asarray(body_mass, float) ** 2, 0.0)
         self.trace = np.zeros((nsim, trace_steps, self.nbody)) if trace_steps else None
         self.reset(np.arange(nsim))
 
@@ -54,42 +56,48 @@ class DamageAccumulator:
         if self.trace is not None:
             self.trace[ids] = 0.0
 
-    def update(self, ids: np.ndarray, step0: np.ndarray, force: np.ndarray, joint_force: np.ndarray,
-               mass_acc: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+    def update(self, ids: np.ndarray, step0: np.ndarray, sensed_force: np.ndarray, joint_force: np.ndarray,
+               acc: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
         """Fold in one chunk: for simulations `ids` (n,), records of K steps starting at `step0` (n,).
 
-        force, mass_acc: (n, K, nbody, 3) world-frame force on each body and m_b a_b;
-        joint_force: (n, K, njoint); valid: (n, K) which records belong to the episode.
-        Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need them.
+        sensed_force, acc: (n, K, nbody, 3) minus the world-frame floor force on each body (as the
+        contact sensor reports it) and the acceleration of its centre of mass; joint_force: (n, K, njoint); valid: (n, K) which records belong to the
+        episode. Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need them.
         """
         n, k = valid.shape
-        force = np.where(valid[:, :, None, None], force, 0.0)
-        mass_acc = np.where(valid[:, :, None, None], mass_acc, 0.0)
-        fz = force[..., 2]
-        norm2 = np.einsum("nkbj,nkbj->nkb", force, force)
-        dmg_norm2 = np.where(self.mask, norm2, 0.0)
+        all_valid = bool(valid.all())
+        if not all_valid:
+            sensed_force = np.where(valid[:, :, None, None], sensed_force, 0.0)
+            acc = np.where(valid[:, :, None, None], acc, 0.0)
+        fz = -sensed_force[..., 2]
+        dmg_norm2 = np.einsum("nkbj,nkbj->nkb", sensed_force, sensed_force)
+        dmg_norm2[..., ~self.mask] = 0.0
+        step_norm2 = dmg_norm2.max(axis=2)
+        self.max_norm[ids] = np.maximum(self.max_norm[ids], np.sqrt(step_norm2.max(axis=1)))
 
-        step_norm = np.sqrt(dmg_norm2.max(axis=2))
-        self.max_norm[ids] = np.maximum(self.max_norm[ids], step_norm.max(axis=1))
-
-        dmg_fz = np.where(self.mask, fz, -np.inf)
-        step_fz = dmg_fz.max(axis=2)
+        dmg_fz = fz.copy()
+        dmg_fz[..., ~self.mask] = -np.inf
+        step_body = dmg_fz.argmax(axis=2)
+        step_fz = np.take_along_axis(dmg_fz, step_body[..., None], axis=2)[..., 0]
         best = step_fz.argmax(axis=1)
-        best_fz = step_fz[np.arange(n), best]
+        rows = np.arange(n)
+        best_fz = step_fz[rows, best]
         better = best_fz > self.max_fz[ids]
         upd = ids[better]
         self.max_fz[upd] = best_fz[better]
         self.max_fz_step[upd] = step0[better] + best[better]
-        self.max_fz_body[upd] = dmg_fz[better, best[better]].argmax(axis=1)
+        self.max_fz_body[upd] = step_body[rows, best][better]
         self.body_max_fz[ids] = np.maximum(self.body_max_fz[ids], fz.max(axis=1))
 
-        touching = (dmg_norm2 > IMPACT_FORCE_N**2).any(axis=2) & valid
-        first = touching.argmax(axis=1)
+        touching = step_norm2 > IMPACT_FORCE_N**2
+        if not all_valid:
+            touching &= valid
         new_impact = touching.any(axis=1) & (self.impact_step[ids] < 0)
-        self.impact_step[ids[new_impact]] = step0[new_impact] + first[new_impact]
+        if new_impact.any():
+            self.impact_step[ids[new_impact]] = step0[new_impact] + touching[new_impact].argmax(axis=1)
 
         sc = dmg_norm2.sum(axis=2)
-        sm = np.where(self.mask, np.einsum("nkbj,nkbj->nkb", mass_acc, mass_acc), 0.0).sum(axis=2)
+        sm = np.einsum("nkbj,nkbj,b->nk", acc, acc, self.mass2)
         sy = self._yank(ids, joint_force, valid)
         self.max_sc[ids] = np.maximum(self.max_sc[ids], sc.max(axis=1))
         self.max_sy[ids] = np.maximum(self.max_sy[ids], sy.max(axis=1))
@@ -100,8 +108,8 @@ class DamageAccumulator:
         if self.trace is not None:
             cols = step0[:, None] + np.arange(k)[None, :]
             keep = valid & (cols < self.trace.shape[1])
-            rows = np.broadcast_to(ids[:, None], cols.shape)
-            self.trace[rows[keep], cols[keep]] = fz[keep]
+            sims = np.broadcast_to(ids[:, None], cols.shape)
+            self.trace[sims[keep], cols[keep]] = fz[keep]
         return {"sc": sc, "sy": sy, "sm": sm}
 
     def _yank(self, ids: np.ndarray, joint_force: np.ndarray, valid: np.ndarray) -> np.ndarray:

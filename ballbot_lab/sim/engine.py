@@ -8,6 +8,7 @@ statistics (`damage.DamageAccumulator`). Python runs once per chunk, not once pe
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
@@ -77,8 +78,19 @@ class FallEngine:
         self.batch = mjbatch.Batch(fm.model, nsim, nthread=nthread)
         mask = np.ones(fm.nbody, bool)
         mask[fm.ball_index] = count_ball
-        self.acc = DamageAccumulator(nsim, mask, fm.model.opt.timestep, trace_steps)
+        self.acc = DamageAccumulator(nsim, mask, fm.body_mass, fm.model.opt.timestep, trace_steps)
         self.steps_run = 0
+        self._record_sizes = {"sensordata": fm.model.nsensordata, "actuator_force": fm.model.nu}
+        self._out: dict[tuple[int, int, int], dict[str, np.ndarray]] = {}
+
+    def _buffers(self, slot: int, n: int, k: int) -> dict[str, np.ndarray]:
+        """Record arrays reused across chunks, two slots (one being filled, one being read): fresh
+        multi-megabyte arrays every call would cost page faults inside the native loop."""
+        key = (slot, n, k)
+        if key not in self._out:
+            self._out = {kk: v for kk, v in self._out.items() if kk[0] != slot}
+            self._out[key] = {name: np.empty((n, k, size)) for name, size in self._record_sizes.items()}
+        return self._out[key]
 
     def reset(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray) -> None:
         """Start every simulation from the given (nsim, ...) states and arm targets."""
@@ -91,53 +103,95 @@ class FallEngine:
         self.acc.reset(np.arange(self.nsim))
 
     def run(self, max_steps: int, ground: GroundRule) -> list[EpisodeOutcome]:
-        """Step all simulations until each lies on the ground, is flagged, or reaches `max_steps`."""
-        fm, b, n = self.fm, self.batch, self.nsim
-        dt = fm.model.opt.timestep
-        settle_needed = max(1, round(ground.settle_s / dt))
-        step = np.zeros(n, int)
-        settled = np.zeros(n, int)
-        active = np.ones(n, bool)
-        on_ground = np.zeros(n, bool)
-        reasons: list[str | None] = [None] * n
-        warnings_before = b.warning[:, :, 1].copy()
-        mass = fm.body_mass[None, None, :, None]
-        gravity = fm.gravity
-        trunk = fm.trunk_index
-        while active.any():
-            ids = np.flatnonzero(active)
-            k = int(min(self.chunk_steps, max_steps - step[ids].max()))
-            rec = b.rollout(k, record=RECORD, ids=ids)
-            self.steps_run += k * len(ids)
-            sens = rec["sensordata"]
-            force = -sens[:, :, fm.force_slice].reshape(len(ids), k, fm.nbody, 3)
-            acc = sens[:, :, fm.acc_slice].reshape(len(ids), k, fm.nbody, 3) + gravity
-            vel = sens[:, :, fm.vel_slice].reshape(len(ids), k, fm.nbody, 3)
-            trunk_z = sens[:, :, fm.pos_slice][..., 2]
-            joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
+        """Step all simulations until each lies on the ground, is flagged, or reaches `max_steps`.
 
-            finite = np.isfinite(sens).all(axis=2) & np.isfinite(joint_force).all(axis=2)
-            valid = np.cumprod(finite, axis=1).astype(bool)
-            speed = np.sqrt((vel**2).sum(axis=3)).max(axis=2)
-            still = (trunk_z < ground.trunk_height_m) & (speed < ground.max_speed_mps)
-            end_at = np.full(len(ids), k)
-            for j in range(k):
-                settled[ids] = np.where(still[:, j], settled[ids] + 1, 0)
-                done_now = (settled[ids] >= settle_needed) & (end_at == k) & valid[:, j]
-                end_at[done_now] = j + 1
-                on_ground[ids[done_now]] = True
-            valid &= np.arange(k)[None, :] < end_at[:, None]
-            self.acc.update(ids, step[ids], force, joint_force, mass * acc, valid)
-
-            step[ids] += valid.sum(axis=1)
-            warned = (b.warning[ids, :, 1] > warnings_before[ids]).any(axis=1)
-            for i in np.flatnonzero(warned | ~finite.all(axis=1)):
-                sim = ids[i]
-                reasons[sim] = _flag_reason(b.warning[sim, :, 1] - warnings_before[sim], finite[i].all())
-            stopped = on_ground[ids] | warned | ~finite.all(axis=1) | (step[ids] >= max_steps)
-            active[ids[stopped]] = False
-        return [EpisodeOutcome(int(step[i]), bool(on_ground[i]), reasons[i] is not None, reasons[i])
+        Pipelined: while numpy folds chunk i into the statistics, MuJoCo's threads already step
+        chunk i+1 of every simulation that was active when chunk i was recorded. A simulation that
+        ended in chunk i is thus stepped one chunk too far; those records are dropped unread. The
+        statistics are the same as without the overlap, which only hides numpy's serial time.
+        """
+        n = self.nsim
+        st = _RunState(n, max(1, round(ground.settle_s / self.fm.model.opt.timestep)))
+        warnings_before = self.batch.warning[:, :, 1].copy()
+        launched = np.zeros(n, int)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjbatch") as pool:
+            pending = self._launch(pool, np.arange(n), launched, max_steps, slot=0)
+            while pending is not None:
+                future, ids, k, slot = pending
+                rec = future.result()
+                warned = (self.batch.warning[ids, :, 1] > warnings_before[ids]).any(axis=1)
+                deltas = self.batch.warning[ids, :, 1] - warnings_before[ids]
+                nxt = ids[st.active[ids] & (launched[ids] < max_steps)]
+                pending = self._launch(pool, nxt, launched, max_steps, 1 - slot) if len(nxt) else None
+                keep = st.active[ids]
+                if keep.all():
+                    self._fold(st, ids, rec, k, ground, max_steps, warned, deltas)
+                elif keep.any():
+                    self._fold(st, ids[keep], {f: a[keep] for f, a in rec.items()}, k, ground, max_steps,
+                               warned[keep], deltas[keep])
+        return [EpisodeOutcome(int(st.step[i]), bool(st.on_ground[i]), st.reasons[i] is not None, st.reasons[i])
                 for i in range(n)]
+
+    def _launch(self, pool: ThreadPoolExecutor, ids: np.ndarray, launched: np.ndarray, max_steps: int,
+                slot: int) -> tuple:
+        k = int(min(self.chunk_steps, max_steps - launched[ids].max()))
+        launched[ids] += k
+        future = pool.submit(self.batch.rollout, k, record=RECORD, ids=ids, out=self._buffers(slot, len(ids), k))
+        return future, ids, k, slot
+
+    def _fold(self, st: _RunState, ids: np.ndarray, rec: dict[str, np.ndarray], k: int, ground: GroundRule,
+              max_steps: int, warned: np.ndarray, warning_delta: np.ndarray) -> None:
+        """One chunk of the still-running simulations `ids` into the episode statistics."""
+        fm = self.fm
+        self.steps_run += k * len(ids)
+        sens = rec["sensordata"]
+        # the sensor reports minus the floor's force on the body (DamageAccumulator flips F_z)
+        force = sens[:, :, fm.force_slice].reshape(len(ids), k, fm.nbody, 3)
+        acc = sens[:, :, fm.acc_slice].reshape(len(ids), k, fm.nbody, 3) + fm.gravity
+        trunk_z = sens[:, :, fm.trunk_pos_slice.start + 2]
+        trunk_v = sens[:, :, fm.trunk_vel_slice]
+        joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
+
+        # NaN and inf propagate into sums: one pass instead of an elementwise isfinite
+        finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
+        valid = np.cumprod(finite, axis=1).astype(bool)
+        still = (trunk_z < ground.trunk_height_m) & (
+            np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
+        run = _run_length(still, st.settled[ids])
+        st.settled[ids] = run[:, -1]
+        reached = (run >= st.settle_needed) & valid
+        ends = reached.any(axis=1)
+        valid &= ~ends[:, None] | (np.arange(k)[None, :] <= reached.argmax(axis=1)[:, None])
+        st.on_ground[ids[ends]] = True
+        self.acc.update(ids, st.step[ids], force, joint_force, acc, valid)
+
+        st.step[ids] += valid.sum(axis=1)
+        broken = warned | ~finite.all(axis=1)
+        for i in np.flatnonzero(broken):
+            st.reasons[ids[i]] = _flag_reason(warning_delta[i], bool(finite[i].all()))
+        stopped = ends | broken | (st.step[ids] >= max_steps)
+        st.active[ids[stopped]] = False
+
+
+class _RunState:
+    """Per-simulation bookkeeping of one `FallEngine.run`."""
+
+    def __init__(self, n: int, settle_needed: int):
+        self.settle_needed = settle_needed
+        self.step = np.zeros(n, int)
+        self.settled = np.zeros(n, int)
+        self.active = np.ones(n, bool)
+        self.on_ground = np.zeros(n, bool)
+        self.reasons: list[str | None] = [None] * n
+
+
+def _run_length(flags: np.ndarray, carry: np.ndarray) -> np.ndarray:
+    """Per row, the length of the run of True ending at each column; `carry` continues a run
+    from the previous chunk. (n, K) bool, (n,) int -> (n, K) int."""
+    n, k = flags.shape
+    cols = np.arange(k)
+    last_false = np.maximum.accumulate(np.where(flags, -1, cols[None, :]), axis=1)
+    return np.where(flags, cols[None, :] - last_false + np.where(last_false < 0, carry[:, None], 0), 0)
 
 
 def _flag_reason(warning_delta: np.ndarray, finite: bool) -> str:

@@ -5,8 +5,7 @@ touch the floor goes unmeasured (a policy landing on an unmeasured body would lo
 - a contact sensor, the body as the first party and the floor as the second, `reduce="netforce"`,
   `data="force"`: the net floor force in the world frame, reported as minus the force on the body;
 - `framelinacc` at the body's centre of mass (world frame, gravity offset included, removed below);
-- `framelinvel` at the body's centre of mass, and `framepos` of the upper trunk's centre of mass
-  (for the "lying on the ground" rule).
+- `framepos` and `framelinvel` of the upper trunk's centre of mass (the "lying on the ground" rule).
 """
 
 from __future__ import annotations
@@ -38,9 +37,9 @@ class FallModel:
     """Position of the upper trunk in `body_names` (its height decides 'on the ground')."""
     force_slice: slice
     acc_slice: slice
-    vel_slice: slice
-    pos_slice: slice
-    """Upper-trunk centre of mass, world frame."""
+    trunk_pos_slice: slice
+    trunk_vel_slice: slice
+    """Upper-trunk centre of mass position and velocity, world frame."""
     arm_qpos_adr: np.ndarray
     arm_dof_adr: np.ndarray
     arm_actuator_ids: np.ndarray
@@ -72,10 +71,9 @@ def build_spec(timestep: float) -> mujoco.MjSpec:
     for name in bodies:
         spec.add_sensor(name=f"com_acc/{name}", type=mujoco.mjtSensor.mjSENS_FRAMELINACC,
                         objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name)
-    for name in bodies:
-        spec.add_sensor(name=f"com_vel/{name}", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
-                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name)
     spec.add_sensor(name="trunk_com_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname=C.TRUNK_BODY)
+    spec.add_sensor(name="trunk_com_vel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
                     objtype=mujoco.mjtObj.mjOBJ_BODY, objname=C.TRUNK_BODY)
     return spec
 
@@ -104,8 +102,8 @@ def load_fall_model(timestep: float) -> FallModel:
         trunk_index=names.index(C.TRUNK_BODY),
         force_slice=slice(first, first + 3 * nb),
         acc_slice=slice(first + 3 * nb, first + 6 * nb),
-        vel_slice=slice(first + 6 * nb, first + 9 * nb),
-        pos_slice=slice(first + 9 * nb, first + 9 * nb + 3),
+        trunk_pos_slice=slice(first + 6 * nb, first + 6 * nb + 3),
+        trunk_vel_slice=slice(first + 6 * nb + 3, first + 6 * nb + 6),
         arm_qpos_adr=np.array([j.qposadr[0] for j in arm_joints]),
         arm_dof_adr=np.array([j.dofadr[0] for j in arm_joints]),
         arm_actuator_ids=np.array([model.actuator(a).id for a in C.ARM_ACTUATORS]),
