@@ -174,3 +174,16 @@ def test_engine_matches_a_plain_mjdata_loop():
         fz[fm.ball_index] = -np.inf
         peak = max(peak, fz.max())
     assert engine.acc.max_fz[0] == pytest.approx(peak, rel=1e-12)
+
+
+def test_a_blown_up_episode_is_flagged_and_the_others_finish():
+    spec = spec_at(200.0, episodes=3)
+    fm = load_fall_model(spec.sim.timestep)
+    qpos, qvel, ctrl = initial_states(spec, range(3))
+    qvel[1, fm.root_dof_adr] = 1e12  # a physically absurd push: MuJoCo warns about this robot
+    engine = FallEngine(fm, 3, nthread=1)
+    engine.reset(qpos, qvel, ctrl)
+    outcomes = engine.run(spec.sim.max_steps, spec.ground)
+    assert outcomes[1].flagged and "warning" in outcomes[1].flag_reason.lower()
+    assert not outcomes[0].flagged and not outcomes[2].flagged
+    assert outcomes[0].steps > 100 and outcomes[2].steps > 100

@@ -74,7 +74,8 @@ def test_sweep_key_order_does_not_change_ids(tmp_path):
 
 def test_shipped_freefall_sweep_expands():
     sweep = load_sweep(REPO / "sweeps" / "freefall.toml")
-    assert len(sweep.runs) == 4 * 3
+    assert len(sweep.runs) == 4 * 2 * 3
+    assert {r.spec.sim.sim_hz for r in sweep.runs} == {50.0, 200.0}
     assert {r.spec.arms for r in sweep.runs} == {"along", "left_bent", "right_bent", "both_bent"}
 
 

@@ -96,6 +96,8 @@ class FallEngine:
         """Start every simulation from the given (nsim, ...) states and arm targets."""
         b = self.batch
         b.reset()
+        # before forward(): a state MuJoCo rejects warns (and is auto-reset) already there
+        self._warnings0 = b.warning[:, :, 1].copy()
         b.bind("qpos")[:] = qpos
         b.bind("qvel")[:] = qvel
         b.bind("ctrl")[:] = ctrl
@@ -112,7 +114,7 @@ class FallEngine:
         """
         n = self.nsim
         st = _RunState(n, max(1, round(ground.settle_s / self.fm.model.opt.timestep)))
-        warnings_before = self.batch.warning[:, :, 1].copy()
+        warnings_before = self._warnings0
         launched = np.zeros(n, int)
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjbatch") as pool:
             pending = self._launch(pool, np.arange(n), launched, max_steps, slot=0)

@@ -1,0 +1,169 @@
+"""The command line through Typer's CliRunner: the tour of the README, and bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from ballbot_lab.cli.main import app
+
+REPO = Path(__file__).resolve().parents[1]
+SWEEP = """
+name = "tiny"
+kind = "freefall"
+seeds = [0, 1]
+[base]
+episodes = 3
+[grid]
+arms = ["along", "left_bent"]
+"""
+
+
+@pytest.fixture()
+def runner(tmp_path, monkeypatch) -> CliRunner:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.toml").write_text(SWEEP)
+    return CliRunner()
+
+
+def invoke(runner: CliRunner, *args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def run_count(db: Path) -> int:
+    con = sqlite3.connect(db)
+    try:
+        return con.execute("SELECT count(*) FROM runs").fetchone()[0]
+    finally:
+        con.close()
+
+
+def test_freefall_one_off_is_stored_and_reused(runner, tmp_path):
+    first = invoke(runner, "freefall", "--arms", "along", "--episodes", "3")
+    assert first.exit_code == 0, first.output
+    assert "3 episodes stored" in first.output
+    assert (tmp_path / "results.sqlite").exists()
+    again = invoke(runner, "freefall", "--arms", "along", "--episodes", "3")
+    assert again.exit_code == 0
+    runs = json.loads(invoke(runner, "runs", "--format", "json").output)
+    assert len(runs) == 1 and runs[0]["status"] == "done" and runs[0]["attempts"] == 1
+
+
+def test_sweep_tour(runner, tmp_path):
+    dry = invoke(runner, "sweep", "tiny.toml", "--dry-run")
+    assert dry.exit_code == 0 and dry.output.count(" new ") == 4
+    assert not (tmp_path / "results.sqlite").exists()  # a dry run writes nothing
+    assert invoke(runner, "sweep", "tiny.toml", "--no-progress").exit_code == 0
+    dry = invoke(runner, "sweep", "tiny.toml", "--dry-run")
+    assert dry.output.count(" done ") == 4
+
+    runs = json.loads(invoke(runner, "runs", "--format", "json").output)
+    assert {r["status"] for r in runs} == {"done"} and {r["sweep"] for r in runs} == {"tiny"}
+    assert set(runs[0]) >= {"id", "sweep", "kind", "status", "attempts", "started_at", "ended_at", "error"}
+    shown = invoke(runner, "show", runs[0]["id"][:6])
+    assert shown.exit_code == 0
+    assert "worst_episode_fz" in shown.output and "max_fz_worst_env" in shown.output
+    assert "mujoco 4.0" in shown.output
+    status = invoke(runner, "status")
+    assert status.exit_code == 0 and "tiny" in status.output
+
+    table = invoke(runner, "report", "--table", "freefall")
+    assert table.exit_code == 0
+    assert "along" in table.output and "excluded from the metrics" in table.output
+    assert "right_bent: no free-fall runs stored; run `ballbot-lab sweep sweeps/freefall.toml`" in table.output
+    csv = invoke(runner, "report", "--table", "freefall", "--format", "csv", "--paper").output
+    assert csv.splitlines()[0].startswith("Arms,Sim Hz,Episodes")
+    assert "8.04e3 N" in csv  # the thesis' Table 3.5 free fall, beside ours
+    latex = invoke(runner, "report", "--table", "freefall", "--format", "latex").output
+    assert r"\toprule" in latex and r"\bottomrule" in latex
+    markdown = invoke(runner, "report", "--table", "freefall", "--format", "markdown").output
+    assert "| Arms |" in markdown
+
+    info = invoke(runner, "db", "info")
+    assert info.exit_code == 0 and "schema_version: 1" in info.output
+    assert invoke(runner, "db", "upgrade").exit_code == 0
+
+
+def test_report_numbers_come_from_the_database(runner, tmp_path):
+    invoke(runner, "sweep", "tiny.toml", "--no-progress")
+    con = sqlite3.connect(tmp_path / "results.sqlite")
+    fz = sorted(v for (v,) in con.execute(
+        "SELECT e.max_fz FROM freefall_episodes e JOIN runs r ON r.id = e.run_id "
+        "WHERE r.spec_json LIKE '%\"arms\":\"along\"%'"))
+    con.close()
+    csv = invoke(runner, "report", "--table", "freefall", "--format", "csv").output
+    along = next(line for line in csv.splitlines() if line.startswith("along,"))
+    assert f"{max(fz):.2e}".replace("e+0", "e") + " N" in along
+    assert f"{min(fz):.2e}".replace("e+0", "e") + " N" in along
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["sweep", "missing.toml"], "does not exist"),
+    (["freefall", "--arms", "alng"], "did you mean 'along'"),
+    (["freefall", "--episodes", "0"], "episodes must be at least 1"),
+    (["freefall", "--sim-hz", "-5"], "sim_hz must be > 0"),
+    (["report", "--table", "3.55"], "unknown table"),
+    (["report", "--format", "pdf"], "--format 'pdf'"),
+    (["runs", "--status", "finished"], "--status 'finished'"),
+    (["runs"], "does not exist"),
+    (["show", "abc"], "does not exist"),
+    (["freefall", "--db", "mysql+nodriver://x/y"], "mysql+nodriver://x/y"),
+])
+def test_bad_input_exits_2_with_a_message(runner, args, needle):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert needle in result.output
+
+
+def test_bad_sweep_key_writes_nothing(runner, tmp_path):
+    assert invoke(runner, "sweep", "tiny.toml", "--no-progress").exit_code == 0
+    db = tmp_path / "results.sqlite"
+    before = run_count(db)
+    (tmp_path / "bad.toml").write_text("[grid]\narmz = ['along']\n")
+    result = runner.invoke(app, ["sweep", "bad.toml"])
+    assert result.exit_code == 2
+    assert "unknown key grid.armz (did you mean 'arms'?)" in result.output and "line 2" in result.output
+    assert run_count(db) == before
+
+
+def test_not_a_database_is_refused_and_left_untouched(runner, tmp_path):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my lab notes\n" * 100)
+    digest = hashlib.sha256(notes.read_bytes()).hexdigest()
+    result = runner.invoke(app, ["sweep", "tiny.toml", "--db", str(notes)])
+    assert result.exit_code == 2 and "notes.txt" in result.output
+    assert hashlib.sha256(notes.read_bytes()).hexdigest() == digest
+
+
+def test_newer_schema_is_refused_and_nothing_is_written(runner, tmp_path):
+    assert invoke(runner, "freefall", "--episodes", "2").exit_code == 0
+    db = tmp_path / "results.sqlite"
+    con = sqlite3.connect(db)
+    con.execute("UPDATE schema_info SET version = 99")
+    con.commit()
+    con.close()
+    result = runner.invoke(app, ["sweep", "tiny.toml"])
+    assert result.exit_code == 2 and "99" in result.output
+    assert run_count(db) == 1
+
+
+def test_every_command_has_help_with_an_example(runner):
+    for command in (["sweep"], ["freefall"], ["runs"], ["show"], ["status"], ["report"], ["db", "info"],
+                    ["db", "upgrade"], ["bench", "freefall"]):
+        result = invoke(runner, *command, "--help")
+        assert result.exit_code == 0, command
+        assert "Example: ballbot-lab" in result.output, command
+    readme = (REPO / "README.md").read_text()
+    for name in ("sweep", "freefall", "runs", "show", "status", "report", "db info", "db upgrade", "bench freefall"):
+        assert f"ballbot-lab {name}" in readme, name
+
+
+def test_bench_freefall_prints_the_ratio(runner):
+    result = invoke(runner, "bench", "freefall", "--nsim", "4", "--seconds", "0.2", "--repeats", "1")
+    assert result.exit_code == 0
+    assert "ratio" in result.output and "bare Batch loop" in result.output

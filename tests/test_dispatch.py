@@ -1,0 +1,141 @@
+"""The local executor through real `ballbot-lab sweep` subprocesses: reruns, SIGINT, SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SLOW_SWEEP = """
+name = "slow"
+kind = "freefall"
+seeds = [0, 1, 2, 3]
+[base]
+episodes = 48
+sim = { sim_hz = 200.0, control_hz = 200.0, episode_s = 5.0 }
+# never 'on the ground': every fall runs its full 5 s, so each run takes a second or two
+ground = { trunk_height_m = 0.001 }
+"""
+
+FAST_SWEEP = """
+name = "fast"
+kind = "freefall"
+seeds = [0, 1]
+[base]
+episodes = 3
+[grid]
+arms = ["along", "both_bent"]
+"""
+
+
+def cli(*args: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "ballbot_lab", *args, "--no-progress"]
+                            if args[0] == "sweep" else [sys.executable, "-m", "ballbot_lab", *args],
+                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def statuses(db: Path) -> dict[str, tuple[str, int, str | None, str | None]]:
+    if not db.exists():
+        return {}
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30)
+    try:
+        rows = con.execute("SELECT id, status, attempts, started_at, error FROM runs").fetchall()
+    except sqlite3.OperationalError:
+        return {}
+    finally:
+        con.close()
+    return {r[0]: (r[1], r[2], r[3], r[4]) for r in rows}
+
+
+def wait_for(predicate, timeout: float = 60.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError("condition not reached in time")
+
+
+def children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+@pytest.fixture()
+def workdir(tmp_path: Path) -> Path:
+    (tmp_path / "slow.toml").write_text(SLOW_SWEEP)
+    (tmp_path / "fast.toml").write_text(FAST_SWEEP)
+    return tmp_path
+
+
+def test_rerun_skips_done_runs(workdir):
+    first = cli("sweep", "fast.toml", "--jobs", "2", cwd=workdir)
+    assert first.wait(120) == 0, first.stderr.read()
+    before = statuses(workdir / "results.sqlite")
+    assert len(before) == 4 and all(s[0] == "done" and s[1] == 1 for s in before.values())
+    second = cli("sweep", "fast.toml", cwd=workdir)
+    assert second.wait(120) == 0
+    assert "4 already stored, 0 to run" in second.stderr.read()
+    assert statuses(workdir / "results.sqlite") == before
+
+
+def test_sigint_keeps_finished_runs_and_a_rerun_completes(workdir):
+    db = workdir / "results.sqlite"
+    proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
+    wait_for(lambda: sum(s[0] == "done" for s in statuses(db).values()) >= 1)
+    wait_for(lambda: any(s[0] == "running" for s in statuses(db).values()))
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == 130
+    after = statuses(db)
+    done = {k: v for k, v in after.items() if v[0] == "done"}
+    assert len(done) >= 1
+    assert "running" not in {s[0] for s in after.values()}
+    assert "interrupted" in {s[0] for s in after.values()}
+    rerun = cli("sweep", "slow.toml", "--jobs", "2", cwd=workdir)
+    assert rerun.wait(300) == 0, rerun.stderr.read()
+    final = statuses(db)
+    assert all(s[0] == "done" for s in final.values()) and len(final) == 4
+    for run_id, (status, attempts, started, _) in done.items():
+        assert final[run_id][1] == attempts and final[run_id][2] == started  # not re-run
+
+
+def test_sigterm_marks_running_runs_interrupted(workdir):
+    db = workdir / "results.sqlite"
+    proc = cli("sweep", "slow.toml", "--jobs", "2", cwd=workdir)
+    wait_for(lambda: any(s[0] == "running" for s in statuses(db).values()))
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(60) == 130
+    assert "running" not in {s[0] for s in statuses(db).values()}
+    wait_for(lambda: not children(proc.pid), timeout=10)
+
+
+def test_sigkilled_worker_fails_its_run_and_the_sweep_goes_on(workdir):
+    db = workdir / "results.sqlite"
+    proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
+    wait_for(lambda: any(s[0] == "running" for s in statuses(db).values()))
+    wait_for(lambda: bool(children(proc.pid)))
+    victim = children(proc.pid)[0]
+    os.kill(victim, signal.SIGKILL)
+    assert proc.wait(300) == 1  # the sweep finished, with one failure
+    final = statuses(db)
+    failed = [s for s in final.values() if s[0] == "failed"]
+    assert len(failed) == 1 and "SIGKILL" in failed[0][3]
+    assert sum(s[0] == "done" for s in final.values()) == 3
+    retry = cli("sweep", "slow.toml", "--retry-failed", cwd=workdir)
+    assert retry.wait(300) == 0
+    assert all(s[0] == "done" for s in statuses(db).values())
+
+
+def test_two_sweeps_on_one_file_both_succeed_and_never_run_a_run_twice(workdir):
+    a = cli("sweep", "fast.toml", cwd=workdir)
+    b = cli("sweep", "fast.toml", cwd=workdir)
+    assert a.wait(120) == 0, a.stderr.read()
+    assert b.wait(120) == 0, b.stderr.read()
+    final = statuses(workdir / "results.sqlite")
+    assert len(final) == 4 and all(s[0] == "done" and s[1] == 1 for s in final.values())
