@@ -82,7 +82,7 @@ def test_sweep_tour(runner, tmp_path):
     latex = invoke(runner, "report", "--table", "freefall", "--format", "latex").output
     assert r"\toprule" in latex and r"\bottomrule" in latex
     markdown = invoke(runner, "report", "--table", "freefall", "--format", "markdown").output
-    assert "| Arms |" in markdown
+    assert "| Arms |" in markdown and r"Max \|\|F\|\| (global)" in markdown
 
     info = invoke(runner, "db", "info")
     assert info.exit_code == 0 and "schema_version: 1" in info.output

@@ -16,8 +16,9 @@ def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:
     if fmt == "csv":
         return df.to_csv(index=False)
     if fmt == "markdown":
-        head = "| " + " | ".join(df.columns) + " |\n|" + "|".join("---" for _ in df.columns) + "|\n"
-        body = "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in df.itertuples(index=False))
+        cell = _md
+        head = "| " + " | ".join(cell(c) for c in df.columns) + " |\n|" + "|".join("---" for _ in df.columns) + "|\n"
+        body = "".join("| " + " | ".join(cell(v) for v in row) + " |\n" for row in df.itertuples(index=False))
         return f"**{title}**\n\n{head}{body}" + "".join(f"\n{n}\n" for n in notes)
     if fmt == "latex":
         return _latex(df, title, notes)
@@ -44,6 +45,11 @@ def _latex(df: pd.DataFrame, title: str, notes: list[str]) -> str:
     lines += [rf"\par\footnotesize {esc(n)}" for n in notes]
     lines.append(r"\end{table}")
     return "\n".join(lines) + "\n"
+
+
+def _md(value: object) -> str:
+    """A Markdown table cell: a literal '|' (as in ||F||) would end the cell."""
+    return str(value).replace("|", "\\|")
 
 
 def _tex(text: str) -> str:
