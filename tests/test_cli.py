@@ -167,3 +167,17 @@ def test_bench_freefall_prints_the_ratio(runner):
     result = invoke(runner, "bench", "freefall", "--nsim", "4", "--seconds", "0.2", "--repeats", "1")
     assert result.exit_code == 0
     assert "ratio" in result.output and "bare Batch loop" in result.output
+
+
+def test_force_reruns_done_runs_and_retry_failed_leaves_done_ones(runner):
+    assert invoke(runner, "sweep", "tiny.toml", "--no-progress").exit_code == 0
+    first = {r["id"]: r for r in json.loads(invoke(runner, "runs", "--format", "json").output)}
+    assert invoke(runner, "sweep", "tiny.toml", "--retry-failed", "--no-progress").exit_code == 0
+    same = {r["id"]: r for r in json.loads(invoke(runner, "runs", "--format", "json").output)}
+    assert same == first
+    assert invoke(runner, "sweep", "tiny.toml", "--force", "--no-progress").exit_code == 0
+    forced = {r["id"]: r for r in json.loads(invoke(runner, "runs", "--format", "json").output)}
+    assert forced.keys() == first.keys()
+    assert all(r["status"] == "done" and r["attempts"] == 2 for r in forced.values())
+    shown = invoke(runner, "show", next(iter(forced)))
+    assert shown.output.count("  episode ") == 3  # the old results were replaced, not added to

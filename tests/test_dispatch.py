@@ -15,7 +15,7 @@ import pytest
 SLOW_SWEEP = """
 name = "slow"
 kind = "freefall"
-seeds = [0, 1, 2, 3]
+seeds = [0, 1, 2, 3, 4]
 [base]
 episodes = 48
 sim = { sim_hz = 200.0, control_hz = 200.0, episode_s = 5.0 }
@@ -88,8 +88,7 @@ def test_rerun_skips_done_runs(workdir):
 def test_sigint_keeps_finished_runs_and_a_rerun_completes(workdir):
     db = workdir / "results.sqlite"
     proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
-    wait_for(lambda: sum(s[0] == "done" for s in statuses(db).values()) >= 1)
-    wait_for(lambda: any(s[0] == "running" for s in statuses(db).values()))
+    wait_for(lambda: {"done", "running", "queued"} <= {s[0] for s in statuses(db).values()})
     proc.send_signal(signal.SIGINT)
     assert proc.wait(60) == 130
     after = statuses(db)
@@ -100,7 +99,7 @@ def test_sigint_keeps_finished_runs_and_a_rerun_completes(workdir):
     rerun = cli("sweep", "slow.toml", "--jobs", "2", cwd=workdir)
     assert rerun.wait(300) == 0, rerun.stderr.read()
     final = statuses(db)
-    assert all(s[0] == "done" for s in final.values()) and len(final) == 4
+    assert all(s[0] == "done" for s in final.values()) and len(final) == 5
     for run_id, (status, attempts, started, _) in done.items():
         assert final[run_id][1] == attempts and final[run_id][2] == started  # not re-run
 
@@ -108,7 +107,7 @@ def test_sigint_keeps_finished_runs_and_a_rerun_completes(workdir):
 def test_sigterm_marks_running_runs_interrupted(workdir):
     db = workdir / "results.sqlite"
     proc = cli("sweep", "slow.toml", "--jobs", "2", cwd=workdir)
-    wait_for(lambda: any(s[0] == "running" for s in statuses(db).values()))
+    wait_for(lambda: {"running", "queued"} <= {s[0] for s in statuses(db).values()})
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 130
     assert "running" not in {s[0] for s in statuses(db).values()}
@@ -118,7 +117,7 @@ def test_sigterm_marks_running_runs_interrupted(workdir):
 def test_sigkilled_worker_fails_its_run_and_the_sweep_goes_on(workdir):
     db = workdir / "results.sqlite"
     proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
-    wait_for(lambda: any(s[0] == "running" for s in statuses(db).values()))
+    wait_for(lambda: {"running", "queued"} <= {s[0] for s in statuses(db).values()})
     wait_for(lambda: bool(children(proc.pid)))
     victim = children(proc.pid)[0]
     os.kill(victim, signal.SIGKILL)
@@ -126,7 +125,7 @@ def test_sigkilled_worker_fails_its_run_and_the_sweep_goes_on(workdir):
     final = statuses(db)
     failed = [s for s in final.values() if s[0] == "failed"]
     assert len(failed) == 1 and "SIGKILL" in failed[0][3]
-    assert sum(s[0] == "done" for s in final.values()) == 3
+    assert sum(s[0] == "done" for s in final.values()) == 4
     retry = cli("sweep", "slow.toml", "--retry-failed", cwd=workdir)
     assert retry.wait(300) == 0
     assert all(s[0] == "done" for s in statuses(db).values())

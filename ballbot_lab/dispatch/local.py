@@ -30,6 +30,8 @@ from ballbot_lab.store import Store, repo
 
 HEARTBEAT_S = 10.0
 """How often the coordinator stamps its running runs as alive."""
+POLL_S = 0.2
+"""Longest wait between looks at a stop request (Ctrl-C, SIGTERM)."""
 
 
 @dataclass(frozen=True)
@@ -82,7 +84,11 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
     pending = list(tasks)
     workers: dict[str, _Worker] = {}
     host, pid = socket.gethostname(), os.getpid()
-    previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # A signal only records the request; the loop acts on it between database transactions, so a
+    # KeyboardInterrupt is never raised inside one (where a driver or pool could swallow it).
+    stop: list[int] = []
+    handlers = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     bar = _progress(progress, label, len(tasks))
     task_id = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
     last_beat = time.monotonic()
@@ -90,7 +96,9 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
         if bar:
             bar.start()
         while pending or workers:
-            while pending and len(workers) < jobs:
+            if stop:
+                raise KeyboardInterrupt(signal.Signals(stop[0]).name)
+            while pending and len(workers) < jobs and not stop:
                 task = pending.pop(0)
                 with store.session() as s:
                     claimed = repo.claim_run(s, task.run_id, host=host, pid=pid)
@@ -99,9 +107,11 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
                     continue
                 workers[task.run_id] = _start(ctx, task, run_root, nthread)
             if not workers:
+                if stop:
+                    continue
                 break
             ready = wait([w.process.sentinel for w in workers.values()] + [w.conn for w in workers.values()],
-                         timeout=HEARTBEAT_S)
+                         timeout=POLL_S)
             for w in list(workers.values()):
                 if w.conn in ready and w.message is None:
                     w.message = _receive(w.conn)
@@ -125,7 +135,8 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
         outcome.interrupted = _interrupt(store, workers, run_root, outcome)
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous_term)
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
         if bar:
             bar.stop()
     return outcome
@@ -227,10 +238,6 @@ def _interrupt(store: Store, workers: dict[str, _Worker], run_root: Path, outcom
         with store.session() as s:
             repo.interrupt_runs(s, stopped)
     return len(stopped)
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
 
 def _alive(pid: int) -> bool:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ballbot_lab.report.metrics import five_metrics
 from ballbot_lab.sim.engine import FallEngine, arm_targets, tilt_state
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import FreeFallSpec
@@ -120,7 +121,6 @@ def summary_metrics(rows: list[EpisodeRow]) -> list[tuple[str, int, float]]:
     good = [r for r in rows if not r.flagged]
     metrics = [("episodes", 0, float(len(rows))), ("flagged_episodes", 0, float(len(rows) - len(good)))]
     if good:
-        from ballbot_lab.report.metrics import five_metrics
         for key, value in five_metrics([r.max_force_norm for r in good], [r.max_fz for r in good]).items():
             metrics.append((key, 0, value))
     return metrics

@@ -8,9 +8,11 @@ even switching a SQLite file to WAL mode rewrites its header).
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -48,6 +50,9 @@ DEFAULT_URL = "sqlite:///results.sqlite"
 _SQLITE_TIMEOUT_S = 30
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+
+# Pause between tries of a migration that met "database is locked" (see _migrate).
+_LOCKED_RETRY_S = 0.1
 
 _MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 
@@ -253,15 +258,24 @@ def _migrate(engine: Engine, url: str, where: str) -> None:
     from alembic import command
 
     config = _alembic_config(url)
-    try:
-        with engine.begin() as connection:
-            config.attributes["connection"] = connection
-            command.upgrade(config, "head")
-            connection.execute(delete(SchemaInfo))
-            connection.execute(insert(SchemaInfo).values(version=SCHEMA_VERSION))
-    except DBAPIError as exc:
-        # e.g. a read-only file or directory, a full disk, a server refusing the connection.
-        raise UserError(f"cannot write database {where}: {exc.orig}") from None
+    for attempt in itertools.count(1):
+        try:
+            with engine.begin() as connection:
+                config.attributes["connection"] = connection
+                command.upgrade(config, "head")
+                connection.execute(delete(SchemaInfo))
+                connection.execute(insert(SchemaInfo).values(version=SCHEMA_VERSION))
+            return
+        except DBAPIError as exc:
+            # Two processes creating one new file: switching it to WAL can fail at once with
+            # "database is locked", without SQLite's busy handler (seen under load). The migration
+            # is one transaction, so trying again is safe; the later one finds the schema at head.
+            if "locked" in str(exc.orig) and attempt * _LOCKED_RETRY_S < _SQLITE_TIMEOUT_S:
+                engine.dispose()
+                time.sleep(_LOCKED_RETRY_S)
+                continue
+            # e.g. a read-only file or directory, a full disk, a server refusing the connection.
+            raise UserError(f"cannot write database {where}: {exc.orig}") from None
 
 
 def _open(text: str, *, create: bool) -> tuple[str, Engine, str, int | None]:
