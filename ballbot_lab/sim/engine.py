@@ -159,7 +159,7 @@ class FallEngine:
         valid = np.cumprod(finite, axis=1).astype(bool)
         still = (trunk_z < ground.trunk_height_m) & (
             np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
-        run = _run_length(still, st.settled[ids])
+        run = run_length(still, st.settled[ids])
         st.settled[ids] = run[:, -1]
         reached = (run >= st.settle_needed) & valid
         ends = reached.any(axis=1)
@@ -187,7 +187,7 @@ class _RunState:
         self.reasons: list[str | None] = [None] * n
 
 
-def _run_length(flags: np.ndarray, carry: np.ndarray) -> np.ndarray:
+def run_length(flags: np.ndarray, carry: np.ndarray) -> np.ndarray:
     """Per row, the length of the run of True ending at each column; `carry` continues a run
     from the previous chunk. (n, K) bool, (n,) int -> (n, K) int."""
     n, k = flags.shape

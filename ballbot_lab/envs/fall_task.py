@@ -1,0 +1,186 @@
+"""The chapter 3 fall task on `mujoco.batch.Batch`: N robots, arms under velocity control, damage rewards.
+
+Physics accessors (contact forces, accelerations, the ground rule) come from `sim/`; this module
+holds the task logic: observations, actions, rewards, terminations and resets. Both the rsl-rl
+`VecEnv` (`rl/vecenv.py`) and the gymnasium env (`envs/gym_fall.py`) are thin layers over it.
+
+Observation (52): 14 arm joint positions, 14 arm joint velocities, trunk orientation (base
+quaternion, w x y z), trunk linear velocity (world), trunk angular velocity (base frame), the
+previous action (14).
+Action (14): joint velocities in units of `action.max_joint_velocity`, clipped to [-1, 1], integrated
+into position targets over one control step and applied in equal increments at each simulator step
+(thesis Fig. 3.2), the targets kept within the joint limits.
+An episode ends when the robot lies on the ground (`GroundRule`), at `sim.episode_s` (a time-out),
+or when MuJoCo warns or the state turns non-finite (flagged; its rewards are zero).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from ballbot_lab.envs.rewards import reward_terms, total
+from ballbot_lab.sim import constants as C
+from ballbot_lab.sim.damage import DamageAccumulator
+from ballbot_lab.sim.engine import RECORD, run_length, arm_targets, tilt_state
+from ballbot_lab.sim.model import FallModel, load_fall_model
+from ballbot_lab.spec import ARM_CONFIGURATIONS, PolicySpec
+
+OBS_DIM = 52
+ACT_DIM = 14
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One control step of the robots `ids`."""
+
+    ids: np.ndarray
+    obs: np.ndarray
+    reward: np.ndarray
+    terms: dict[str, np.ndarray]
+    done: np.ndarray
+    time_out: np.ndarray
+    flagged: np.ndarray
+
+
+class FallTask:
+    """`num_envs` falling robots whose arms a controller moves."""
+
+    def __init__(self, spec: PolicySpec, num_envs: int, *, nthread: int = 0, seed: int | None = None,
+                 trace_steps: int | None = None):
+        self.spec, self.n = spec, num_envs
+        self.fm: FallModel = load_fall_model(spec.sim.timestep)
+        fm = self.fm
+        self.batch = mjbatch.Batch(fm.model, num_envs, nthread=nthread)
+        mask = np.ones(fm.nbody, bool)
+        mask[fm.ball_index] = spec.count_ball
+        self.acc = DamageAccumulator(num_envs, mask, fm.body_mass, fm.model.opt.timestep, trace_steps)
+        ranges = np.array([fm.model.joint(int(j)).range for j in fm.model.actuator_trnid[fm.arm_actuator_ids, 0]])
+        self.lo, self.hi = ranges[:, 0], ranges[:, 1]
+        self.decimation = spec.sim.decimation
+        self.control_dt = 1.0 / spec.sim.control_hz
+        self.max_steps = spec.sim.max_steps
+        self.max_control_steps = -(-self.max_steps // self.decimation)
+        self.settle_needed = max(1, round(spec.ground.settle_s / fm.model.opt.timestep))
+        self.rng = np.random.default_rng(spec.seed if seed is None else seed)
+        self.target = np.zeros((num_envs, ACT_DIM))
+        self.prev_action = np.zeros((num_envs, ACT_DIM))
+        self.sim_steps = np.zeros(num_envs, int)
+        self.control_steps = np.zeros(num_envs, int)
+        self.settled = np.zeros(num_envs, int)
+        self.on_ground = np.zeros(num_envs, bool)
+        self.episode_arms = ["along"] * num_envs
+        self.flag_reason: list[str | None] = [None] * num_envs
+        self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
+        self._qpos, self._qvel, self._ctrl = (self.batch.bind(f) for f in ("qpos", "qvel", "ctrl"))
+
+    # ------------------------------------------------------------------ resets
+    def draw_state(self, rng: np.random.Generator, arms: str) -> tuple[np.ndarray, np.ndarray, str]:
+        """(qpos, qvel, configuration) of a new fall; `mixed` draws one of the four configurations."""
+        if arms == "mixed":
+            arms = ARM_CONFIGURATIONS[int(rng.integers(len(ARM_CONFIGURATIONS)))]
+        qpos, qvel = tilt_state(self.fm, rng, self.spec.init)
+        qpos[self.fm.arm_qpos_adr] = arm_targets(arms)
+        return qpos, qvel, arms
+
+    def reset(self, ids: np.ndarray | None = None, states: list[tuple[np.ndarray, np.ndarray, str]] | None = None
+              ) -> None:
+        """Start new episodes in `ids` (all by default): from `states`, else drawn from the task's rng."""
+        ids = np.arange(self.n) if ids is None else np.asarray(ids)
+        if states is None:
+            states = [self.draw_state(self.rng, self.spec.arms) for _ in ids]
+        fm, b = self.fm, self.batch
+        b.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self._warnings0[ids] = b.warning[ids, :, 1]
+        for i, (qpos, qvel, arms) in zip(ids, states):
+            self._qpos[i] = qpos
+            self._qvel[i] = qvel
+            self.episode_arms[i] = arms
+            self.flag_reason[i] = None
+        pose = self._qpos[ids][:, fm.arm_qpos_adr]
+        ctrl = np.zeros((len(ids), fm.model.nu))
+        ctrl[:, fm.arm_actuator_ids] = pose
+        self._ctrl[ids] = ctrl
+        b.forward(ids)
+        self.target[ids] = pose
+        self.prev_action[ids] = 0.0
+        self.sim_steps[ids] = 0
+        self.control_steps[ids] = 0
+        self.settled[ids] = 0
+        self.on_ground[ids] = False
+        self.acc.reset(ids)
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, ids: np.ndarray | None = None) -> np.ndarray:
+        fm = self.fm
+        ids = np.arange(self.n) if ids is None else ids
+        qpos, qvel = self._qpos[ids], self._qvel[ids]
+        a, d = fm.root_qpos_adr, fm.root_dof_adr
+        return np.concatenate([qpos[:, fm.arm_qpos_adr], qvel[:, fm.arm_dof_adr], qpos[:, a + 3:a + 7],
+                               qvel[:, d:d + 6], self.prev_action[ids]], axis=1)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> StepResult:
+        """Apply one control step of `actions` (len(ids), 14) to the robots `ids` (all by default)."""
+        fm, b, k = self.fm, self.batch, self.decimation
+        ids = np.arange(self.n) if ids is None else np.asarray(ids)
+        action = np.clip(np.nan_to_num(np.asarray(actions, float)), -1.0, 1.0)
+        start = self.target[ids]
+        goal = np.clip(start + action * self.spec.action.max_joint_velocity * self.control_dt, self.lo, self.hi)
+        fractions = np.arange(1, k + 1)[None, :, None] / k
+        ctrl = np.broadcast_to(self._ctrl[ids][:, None, :], (len(ids), k, fm.model.nu)).copy()
+        ctrl[:, :, fm.arm_actuator_ids] = start[:, None, :] + fractions * (goal - start)[:, None, :]
+        rec = b.rollout(k, control=ctrl, record=RECORD, ids=ids)
+        self.target[ids] = goal
+        self.prev_action[ids] = action
+
+        sens = rec["sensordata"]
+        force = sens[:, :, fm.force_slice].reshape(len(ids), k, fm.nbody, 3)
+        acc = sens[:, :, fm.acc_slice].reshape(len(ids), k, fm.nbody, 3) + fm.gravity
+        joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
+        finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
+        valid = np.cumprod(finite, axis=1).astype(bool) & (self.sim_steps[ids, None] + np.arange(k) < self.max_steps)
+        g = self.spec.ground
+        trunk_v = sens[:, :, fm.trunk_vel_slice]
+        still = (sens[:, :, fm.trunk_pos_slice.start + 2] < g.trunk_height_m) & (
+            np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < g.max_speed_mps**2)
+        run = run_length(still, self.settled[ids])
+        self.settled[ids] = run[:, -1]
+        landed = ((run >= self.settle_needed) & valid).any(axis=1)
+        self.acc.update(ids, self.sim_steps[ids], force, joint_force, acc, valid)
+        self.sim_steps[ids] += valid.sum(axis=1)
+        self.control_steps[ids] += 1
+        self.on_ground[ids] |= landed
+
+        warned = (b.warning[ids, :, 1] > self._warnings0[ids]).any(axis=1)
+        flagged = warned | ~finite.all(axis=1)
+        for i in np.flatnonzero(flagged):
+            sim = ids[i]
+            delta = b.warning[sim, :, 1] - self._warnings0[sim]
+            self.flag_reason[sim] = "; ".join(
+                (["non-finite values in the simulation"] if not finite[i].all() else [])
+                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)])
+        time_out = (self.sim_steps[ids] >= self.max_steps) & ~landed & ~flagged
+        done = landed | flagged | time_out
+
+        joint_speed = np.linalg.norm(np.nan_to_num(self._qvel[ids][:, fm.arm_dof_adr]), axis=1)
+        a = self.acc
+        terms = reward_terms(self.spec.reward, joint_speed=joint_speed, done=done, max_sc=a.max_sc[ids],
+                             max_sy=a.max_sy[ids], max_sm=a.max_sm[ids], top_sc=a.top_sc[ids], top_sy=a.top_sy[ids])
+        for name in terms:
+            terms[name] = np.where(flagged, 0.0, terms[name])
+        obs = np.nan_to_num(self.observe(ids))
+        return StepResult(ids, obs, total(terms), terms, done, time_out, flagged)
+
+
+def scripted_reflex(task: FallTask, obs: np.ndarray, shoulder: float) -> np.ndarray:
+    """Our hand-made baseline: drive both shoulder sagittal joints to `shoulder` at full speed, hold
+    every other joint. A proportional law saturated at |a| = 1, from the first control step."""
+    target = obs[:, :ACT_DIM].copy()
+    for side in C.ARM_SIDES:
+        target[:, C.ARM_JOINTS.index(f"{side}_shoulder_sagittal")] = shoulder
+    gain = 1.0 / (task.spec.action.max_joint_velocity * task.control_dt)
+    return np.clip((target - obs[:, :ACT_DIM]) * gain, -1.0, 1.0)
