@@ -173,3 +173,22 @@ def _line_hint(text: str, message: str) -> str:
             if re.match(rf"\s*(\"?[\w.]*\.)?{re.escape(leaf)}\"?\s*=", line):
                 return f" (line {number})"
     return ""
+
+
+def load_spec_file(path: str | Path, kind: str) -> Any:
+    """One run's spec from a TOML file of its fields (nested tables for sim, ppo, ...)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"spec file {path} does not exist")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        stated = data.pop("kind", kind)
+        if stated != kind:
+            raise UserError(f"kind = {stated!r}, but this command runs {kind!r} specs")
+        return spec_from_dict(kind, data, where="spec")
+    except UserError as exc:
+        raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None

@@ -2,6 +2,17 @@
 # Create .venv with the CPU torch wheel first (so pip never pulls a CUDA build), then the project.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Headless OpenGL for ballbot_lab/render.py (MuJoCo's EGL backend on Mesa's llvmpipe): install the
+# Debian libraries only when one is missing and apt-get exists (CI runs this as root).
+GL_PKGS="libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri"
+missing=""
+for p in $GL_PKGS; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ] && command -v apt-get >/dev/null 2>&1; then
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq && apt-get install -y -qq --no-install-recommends $missing >/dev/null
+fi
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/pip install -q --upgrade pip
 .venv/bin/pip install -q torch==2.13.0

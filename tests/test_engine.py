@@ -176,7 +176,8 @@ def test_engine_matches_a_plain_mjdata_loop():
     assert engine.acc.max_fz[0] == pytest.approx(peak, rel=1e-12)
 
 
-def test_a_blown_up_episode_is_flagged_and_the_others_finish():
+def test_a_blown_up_episode_is_flagged_and_the_others_finish(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory
     spec = spec_at(200.0, episodes=3)
     fm = load_fall_model(spec.sim.timestep)
     qpos, qvel, ctrl = initial_states(spec, range(3))

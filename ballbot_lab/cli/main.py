@@ -16,6 +16,8 @@ app = typer.Typer(
 )
 app.command()(run_cmds.sweep)
 app.command()(run_cmds.freefall)
+app.command()(run_cmds.train)
+app.command()(run_cmds.evaluate)
 app.command()(inspect_cmds.runs)
 app.command()(inspect_cmds.show)
 app.command()(inspect_cmds.status)

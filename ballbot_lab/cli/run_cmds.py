@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated
@@ -16,7 +17,7 @@ from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
 from ballbot_lab.spec import canonical_json, run_id, spec_from_dict
 from ballbot_lab.store import repo
-from ballbot_lab.sweep import load_sweep
+from ballbot_lab.sweep import load_spec_file, load_sweep
 
 
 @user_errors
@@ -41,7 +42,11 @@ def sweep(
         typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs ({plan.kind})")
         for i, r in enumerate(plan.runs):
             status = rows[i].status if rows else "new"
-            typer.echo(f"  {r.id}  {status:<11}  {_summary(r.spec)}")
+            method = getattr(r.spec, "method", None)
+            budget = (f"  [{r.spec.ppo.num_envs} envs x {r.spec.ppo.horizon} steps x {r.spec.ppo.iterations} it "
+                      f"= {r.spec.ppo.num_envs * r.spec.ppo.horizon * r.spec.ppo.iterations:.3g} steps]"
+                      if method and r.spec.controller == "ppo" else "")
+            typer.echo(f"  {r.id}  {status:<11}  {(method or '') + '  ' if method else ''}{_summary(r.spec)}{budget}")
         return
     store = open_db(db, create=True)
     root = run_root_for(db, run_root)
@@ -105,6 +110,91 @@ def freefall(
         report = freefall_table(s)
     mine = report.frame[report.frame["Arms"] == arms]
     typer.echo(render(mine, fmt, f"All stored free falls, arms {arms}", report.notes[:1]))
+
+
+@user_errors
+def train(
+    path: Annotated[Path, typer.Argument(help="A policy run's spec (TOML): arms, controller, [sim], [reward], [ppo], [eval].")],
+    run_root: RunRoot = None,
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Train one chapter 3 policy (PPO, or the scripted reflex) and evaluate it; stored as one run.
+
+    Example: ballbot-lab train my_policy.toml   (then: ballbot-lab evaluate RUN_ID)
+    """
+    spec = load_spec_file(path, "policy")
+    store = open_db(db, create=True)
+    rid = run_id(spec)
+    with store.session() as s:
+        repo.register_run(s, rid, spec.kind, canonical_json(spec))
+        stored = repo.get_run(s, rid)
+        if stored.status == "failed":
+            repo.requeue(s, [rid])
+    if stored.status != "done":
+        doing = (f"training {spec.method} on {spec.arms}, {spec.ppo.iterations} PPO iterations, then evaluating"
+                 if spec.controller == "ppo" else f"evaluating the {spec.method.lower()} on {spec.arms}")
+        typer.echo(f"run {rid}: {doing}", err=True)
+        try:
+            run_tasks(store, [Task(rid, spec)], run_root_for(db, run_root), jobs=1, progress=False)
+        except KeyboardInterrupt:
+            exit_interrupted("interrupted: the run is marked interrupted; the same command resumes its training")
+            return
+    else:
+        typer.echo(f"run {rid} is already stored (done); `ballbot-lab evaluate {rid}` evaluates it again", err=True)
+    with store.session() as s:
+        record = repo.get_run(s, rid)
+        if record.status != "done":
+            raise typer.Exit(_fail(record))
+        typer.echo(_evaluation_summary(rid, repo.get_metrics(s, rid)))
+
+
+@user_errors
+def evaluate(
+    run: Annotated[str, typer.Argument(help="Id (or unique prefix) of a policy run.")],
+    episodes: Annotated[int | None, typer.Option(min=1, help="Test episodes per configuration (default: the run's spec).")] = None,
+    test_arms: Annotated[list[str] | None, typer.Option("--test-arms", help="Test configuration (repeatable; default: the run's).")] = None,
+    run_root: RunRoot = None,
+    db: Db = DEFAULT_DB,
+) -> None:
+    """Evaluate a stored policy run again: its policy and the free fall on the same seeded test falls;
+    the run's evaluation rows are replaced, its training curves kept.
+
+    Example: ballbot-lab evaluate 3f2a --episodes 20
+    """
+    from ballbot_lab.jobs.policy import evaluate_controller
+    from ballbot_lab.spec import spec_from_json
+
+    store = open_db(db, create=False)
+    with store.session() as s:
+        record = repo.resolve_run(s, run)
+    if record.kind != "policy":
+        raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy runs")
+    if record.status != "done":
+        raise UserError(f"run {record.id} is {record.status}; finish it first (ballbot-lab sweep or train)")
+    spec = spec_from_json(json.dumps(record.spec))
+    overrides = {k: v for k, v in {"episodes": episodes, "test_arms": tuple(test_arms or ())}.items() if v}
+    if overrides:
+        spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
+        spec.validate("evaluate")
+    root = run_root_for(db, run_root)
+    rows, files = evaluate_controller(spec, Path(record.run_dir or root / record.id))
+    with store.session() as s:
+        repo.delete_results_with_prefix(s, record.id, ["eval/", "free/", "reduction/", "eval_traces/"])
+        repo.add_metrics(s, record.id, rows)
+        for a in files:
+            repo.add_artifact(s, record.id, a.name, str(a.path.relative_to(root)), a.sha256, a.size)
+        typer.echo(_evaluation_summary(record.id, repo.get_metrics(s, record.id)))
+
+
+def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
+    lines = [f"run {rid}:"]
+    for key, _, value in metrics:
+        parts = key.split("/")
+        if len(parts) == 3 and parts[0] in ("eval", "free") and parts[2] in ("mean_max_fz", "p95_max_fz"):
+            lines.append(f"  {parts[0]:<4} {parts[1]:<10} {parts[2]:<11} {value:9.1f} N")
+        elif len(parts) == 3 and parts[0] == "reduction" and parts[2] in ("mean_max_fz", "p95_max_fz"):
+            lines.append(f"  P    {parts[1]:<10} {parts[2]:<11} {value:8.2f} %")
+    return "\n".join(lines)
 
 
 def _fail(record: repo.RunRecord) -> int:

@@ -9,8 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.jobs.freefall import JobResult, run_freefall
+from ballbot_lab.jobs.policy import run_policy
 
-JOBS = {"freefall": run_freefall}
+JOBS = {"freefall": run_freefall, "policy": run_policy}
 
 
 def execute(spec: Any, run_dir: Path, nthread: int) -> JobResult:

@@ -591,6 +591,27 @@ def get_metrics(
     ]
 
 
+def delete_results_with_prefix(session: Session, run_id: str, prefixes: Sequence[str]) -> None:
+    """Remove a run's metrics and artifacts whose key / name starts with one of `prefixes`
+    (a re-evaluation replaces the evaluation rows and keeps the training curves)."""
+    for prefix in prefixes:
+        session.execute(delete(Metric).where(Metric.run_id == run_id, Metric.key.startswith(prefix, autoescape=True)))
+        session.execute(delete(Artifact).where(Artifact.run_id == run_id,
+                                               Artifact.name.startswith(prefix, autoescape=True)))
+
+
+def metrics_of_runs(session: Session, run_ids: Sequence[str], prefix: str = "") -> dict[str, list[tuple[str, int, float]]]:
+    """(key, step, value) rows of many runs at once, optionally only keys starting with `prefix`."""
+    out: dict[str, list[tuple[str, int, float]]] = {r: [] for r in run_ids}
+    for chunk in _chunks(list(run_ids)):
+        stmt = select(Metric.run_id, Metric.key, Metric.step, Metric.value).where(Metric.run_id.in_(chunk))
+        if prefix:
+            stmt = stmt.where(Metric.key.startswith(prefix, autoescape=True))
+        for run_id, key, step, value in session.execute(stmt.order_by(Metric.run_id, Metric.key, Metric.step)):
+            out[run_id].append((key, int(step), float(value)))
+    return out
+
+
 def add_artifact(
     session: Session, run_id: str, name: str, path: str, sha256: str, size: int
 ) -> None:

@@ -1,0 +1,129 @@
+"""The chapter 3 job: train a controller (PPO) on one arm configuration, then evaluate it.
+
+Evaluation (thesis section 3.3): `eval.episodes` test falls per test configuration with the
+deterministic policy, and the free fall (arms held, no policy) from the very same initial states;
+the five metrics of both and the reductions P = (free - policy) / free x 100. Stored as metric rows:
+`eval/<test>/<metric>`, `free/<test>/<metric>`, `reduction/<test>/<metric>`, the per-episode values
+`eval/<test>/episode_max_fz` (step = episode) and their free-fall twins, and one `.npz` artifact per
+test configuration with both worst episodes' per-step, per-body F_z traces (Appendix A figures).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, scripted_reflex
+from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
+from ballbot_lab.report.metrics import METRICS, five_metrics, reduction
+from ballbot_lab.spec import PolicySpec
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollouts:
+    """Per-episode outcomes of one controller on a batch of test falls."""
+
+    max_force_norm: np.ndarray
+    max_fz: np.ndarray
+    flagged: np.ndarray
+    worst_trace: np.ndarray
+
+
+def run_policy(spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool = True,
+               evaluate: bool = True) -> JobResult:
+    """Train (for `controller = "ppo"`) and evaluate; returns the rows and files to store."""
+    metrics: list[tuple[str, int, float]] = []
+    artifacts: list[Artifact] = []
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if spec.controller == "ppo" and train:
+        from ballbot_lab.rl.train import train as train_ppo
+
+        result = train_ppo(spec, run_dir / "train", nthread=nthread)
+        metrics += [(f"train/{key}", step, value) for key, step, value in result.curves]
+        metrics += [("train/iterations", 0, float(result.iterations)), ("train/wall_s", 0, result.wall_s),
+                    ("train/sim_s", 0, result.sim_s), ("train/learn_s", 0, result.learn_s)]
+        for name, path in (("checkpoint", result.checkpoint), ("policy_torchscript", result.torchscript),
+                           ("policy_onnx", result.onnx)):
+            artifacts.append(_artifact(name, path))
+    if evaluate:
+        rows, files = evaluate_controller(spec, run_dir, nthread=nthread)
+        metrics += rows
+        artifacts += files
+    return JobResult(metrics=metrics, artifacts=artifacts)
+
+
+def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Policy]:
+    """The deterministic controller of a run, bound to a task (the reflex needs its time step)."""
+    if spec.controller == "reflex":
+        return lambda task: (lambda obs: scripted_reflex(task, obs, spec.reflex_shoulder))
+    from ballbot_lab.rl.train import load_policy
+
+    policy = load_policy(run_dir / "train")
+    return lambda task: policy
+
+
+def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
+                        ) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
+    """Policy and free fall on the same seeded test falls, for every test configuration."""
+    make_policy = controller_for(spec, run_dir)
+    rows: list[tuple[str, int, float]] = []
+    files: list[Artifact] = []
+    start = time.perf_counter()
+    for test in spec.test_arms:
+        task = FallTask(spec, spec.eval.episodes, nthread=nthread, trace_steps=spec.sim.max_steps)
+        states = test_falls(task, spec, test)
+        policy = rollout(task, states, make_policy(task))
+        free = rollout(task, states, lambda obs: np.zeros((len(obs), ACT_DIM)))
+        for prefix, r in (("eval", policy), ("free", free)):
+            good = ~r.flagged
+            rows.append((f"{prefix}/{test}/episodes", 0, float(good.sum())))
+            rows.append((f"{prefix}/{test}/flagged", 0, float(r.flagged.sum())))
+            rows += [(f"{prefix}/{test}/episode_max_fz", i, float(v)) for i, v in enumerate(r.max_fz) if good[i]]
+            rows += [(f"{prefix}/{test}/episode_max_force_norm", i, float(v))
+                     for i, v in enumerate(r.max_force_norm) if good[i]]
+        if (~policy.flagged).any() and (~free.flagged).any():
+            ours = five_metrics(policy.max_force_norm[~policy.flagged], policy.max_fz[~policy.flagged])
+            base = five_metrics(free.max_force_norm[~free.flagged], free.max_fz[~free.flagged])
+            for m in METRICS:
+                rows += [(f"eval/{test}/{m}", 0, ours[m]), (f"free/{test}/{m}", 0, base[m]),
+                         (f"reduction/{test}/{m}", 0, reduction(base[m], ours[m]))]
+        path = run_dir / f"eval_{test}.npz"
+        np.savez_compressed(path, policy_fz=policy.worst_trace, free_fz=free.worst_trace,
+                            bodies=np.array(task.fm.body_names), dt=task.fm.model.opt.timestep)
+        files.append(_artifact(f"eval_traces/{test}", path))
+    rows.append(("eval/wall_s", 0, time.perf_counter() - start))
+    return rows, files
+
+
+def test_falls(task: FallTask, spec: PolicySpec, test: str) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """The seeded test falls of one configuration: episode i draws from (eval.seed, i)."""
+    return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, i)), test)
+            for i in range(spec.eval.episodes)]
+
+
+def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
+    """Run every robot of `task` from `states` until its episode ends (no auto-reset)."""
+    task.reset(states=states)
+    active = np.arange(task.n)
+    flagged = np.zeros(task.n, bool)
+    while len(active):
+        result = task.step(policy(task.observe(active)), active)
+        flagged[active[result.flagged]] = True
+        active = active[~result.done]
+    a = task.acc
+    good = np.flatnonzero(~flagged)
+    worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
+    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged,
+                    a.trace[worst, :task.sim_steps[worst]].copy())
+
+
+def _artifact(name: str, path: Path) -> Artifact:
+    data = path.read_bytes()
+    return Artifact(name, path, hashlib.sha256(data).hexdigest(), len(data))
