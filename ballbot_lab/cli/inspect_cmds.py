@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from datetime import datetime
+from pathlib import Path
 from typing import Annotated
 
 import pandas as pd
@@ -13,7 +14,10 @@ import typer
 from ballbot_lab.cli.common import DEFAULT_DB, Db, open_db, user_errors
 from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
-from ballbot_lab.report.tables import TABLES, build_table
+from ballbot_lab.errors import closest
+from ballbot_lab.report.ch3_data import ch3_traces
+from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
+from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
 from ballbot_lab.store import info as db_info_of
 from ballbot_lab.store import normalize_url, repo, upgrade
 
@@ -112,23 +116,38 @@ def status(
 
 @user_errors
 def report(
-    table: Annotated[str, typer.Option("--table", help=f"Table to print: {', '.join(TABLES)}.")] = "freefall",
-    fmt: Annotated[str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")] = "table",
+    table: Annotated[str | None, typer.Option("--table", help=f"Table: {', '.join(TABLES)}.")] = None,
+    figure: Annotated[str | None, typer.Option("--figure", help=f"Figure: {', '.join(FIGURE_IDS)}.")] = None,
+    fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
+    out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
-    paper: Annotated[bool, typer.Option("--paper", help="Add the thesis' published values beside ours.")] = False,
+    paper: Annotated[bool, typer.Option("--paper", help="Tables: add the thesis' published values beside ours.")] = False,
     db: Db = DEFAULT_DB,
 ) -> None:
-    """Print a thesis table computed from the database only.
+    """Print a thesis table, or draw a thesis figure, computed from the database only.
 
-    Example: ballbot-lab report --table freefall --format latex
+    Example: ballbot-lab report --table 3.5 --paper --format latex ; ballbot-lab report --figure A.1
     """
     _check_choice("--format", fmt, FORMATS)
-    if table not in TABLES:
+    if (table is None) == (figure is None):
+        raise UserError("give one of --table or --figure")
+    if table is not None and table not in TABLES:
         build_table(None, table)  # raises the UserError naming the valid tables
+    if figure is not None and figure not in FIGURE_IDS:
+        raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(FIGURE_IDS)}{closest(figure, FIGURE_IDS)}")
     store = open_db(db, create=False)
+    if table is not None:
+        with store.session() as s:
+            result = build_table(s, table, sweep=sweep, paper=paper)
+        typer.echo(render(result.frame, fmt, result.title, result.notes))
+        return
+    train, test = figure_train_test(figure)
     with store.session() as s:
-        result = build_table(s, table, sweep=sweep, paper=paper)
-    typer.echo(render(result.frame, fmt, result.title, result.notes))
+        traces = ch3_traces(s, train, test, sweep)
+    if not traces:
+        typer.echo(f"no evaluation traces stored for {train} -> {test}; run `ballbot-lab sweep {CH3_SWEEP}`", err=True)
+    paths = save_figure(appendix_a_figure(figure, traces), out or Path("figures") / f"figure_{figure}")
+    typer.echo("wrote " + ", ".join(str(p) for p in paths))
 
 
 @db_app.command("info")

@@ -76,6 +76,8 @@ class FallTask:
         self.flag_reason: list[str | None] = [None] * num_envs
         self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
         self._qpos, self._qvel, self._ctrl = (self.batch.bind(f) for f in ("qpos", "qvel", "ctrl"))
+        self.qpos_log: list[np.ndarray] | None = None
+        """Set to a list to collect (len(ids), decimation, nq) joint positions of every step (rendering)."""
 
     # ------------------------------------------------------------------ resets
     def draw_state(self, rng: np.random.Generator, arms: str) -> tuple[np.ndarray, np.ndarray, str]:
@@ -133,7 +135,10 @@ class FallTask:
         fractions = np.arange(1, k + 1)[None, :, None] / k
         ctrl = np.broadcast_to(self._ctrl[ids][:, None, :], (len(ids), k, fm.model.nu)).copy()
         ctrl[:, :, fm.arm_actuator_ids] = start[:, None, :] + fractions * (goal - start)[:, None, :]
-        rec = b.rollout(k, control=ctrl, record=RECORD, ids=ids)
+        record = RECORD if self.qpos_log is None else RECORD + ("qpos",)
+        rec = b.rollout(k, control=ctrl, record=record, ids=ids)
+        if self.qpos_log is not None:
+            self.qpos_log.append(rec["qpos"])
         self.target[ids] = goal
         self.prev_action[ids] = action
 

@@ -12,13 +12,16 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report import thesis
+from ballbot_lab.report.ch3 import TABLE_IDS, ch3_table, table_train_test
+from ballbot_lab.report.ch3_data import ch3_results
 from ballbot_lab.report.format import newtons
 from ballbot_lab.report.metrics import HEADERS, METRICS, five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS
 from ballbot_lab.store import repo
 
-TABLES = ("freefall",)
 FREEFALL_SWEEP = "sweeps/freefall.toml"
+CH3_SWEEP = "sweeps/ch3-quick.toml"
+TABLES = ("freefall", *TABLE_IDS)
 
 
 @dataclass(frozen=True)
@@ -32,7 +35,11 @@ def build_table(s: Session, name: str, *, sweep: str | None = None, paper: bool 
     """The table `name` (see TABLES) from the database behind `s`."""
     if name not in TABLES:
         raise UserError(f"unknown table {name!r}; choose one of {', '.join(TABLES)}{closest(name, TABLES)}")
-    return freefall_table(s, sweep=sweep, paper=paper)
+    if name == "freefall":
+        return freefall_table(s, sweep=sweep, paper=paper)
+    train, test = table_train_test(name)
+    title, frame, notes = ch3_table(name, ch3_results(s, train, test, sweep), paper=paper, sweep_hint=CH3_SWEEP)
+    return Report(title, frame, notes)
 
 
 def freefall_table(s: Session, *, sweep: str | None = None, paper: bool = False) -> Report:
