@@ -310,6 +310,13 @@ class PolicySpec:
         self.ppo.validate(f"{where}.ppo")
         self.eval.validate(f"{where}.eval")
 
+    def normalized(self) -> PolicySpec:
+        """The scripted reflex neither trains nor uses a reward: its ppo and reward sections are
+        reset to their defaults, so that its run id depends only on what changes its results."""
+        if self.controller == "reflex":
+            return dataclasses.replace(self, ppo=PPOSpec(), reward=RewardSpec())
+        return self
+
     @property
     def test_arms(self) -> tuple[str, ...]:
         if self.eval.test_arms:
@@ -354,7 +361,7 @@ def spec_from_dict(kind: str, data: dict[str, Any], where: str = "spec") -> Any:
         raise UserError(f"unknown run kind {kind!r}; choose one of {', '.join(SPEC_KINDS)}{closest(kind, SPEC_KINDS)}")
     spec = _build(SPEC_KINDS[kind], data, where)
     spec.validate(where)
-    return spec
+    return spec.normalized() if hasattr(spec, "normalized") else spec
 
 
 def spec_from_json(text: str) -> Any:
