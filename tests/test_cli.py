@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
+from ballbot_lab.store.models import SCHEMA_VERSION
 
 REPO = Path(__file__).resolve().parents[1]
 SWEEP = """
@@ -85,7 +86,7 @@ def test_sweep_tour(runner, tmp_path):
     assert "| Arms |" in markdown and r"Max \|\|F\|\| (global)" in markdown
 
     info = invoke(runner, "db", "info")
-    assert info.exit_code == 0 and "schema_version: 1" in info.output
+    assert info.exit_code == 0 and f"schema_version: {SCHEMA_VERSION}" in info.output
     assert invoke(runner, "db", "upgrade").exit_code == 0
 
 
@@ -153,13 +154,14 @@ def test_newer_schema_is_refused_and_nothing_is_written(runner, tmp_path):
 
 
 def test_every_command_has_help_with_an_example(runner):
-    for command in (["sweep"], ["freefall"], ["runs"], ["show"], ["status"], ["report"], ["db", "info"],
-                    ["db", "upgrade"], ["bench", "freefall"]):
+    for command in (["sweep"], ["freefall"], ["train"], ["evaluate"], ["render"], ["runs"], ["show"], ["status"],
+                    ["report"], ["db", "info"], ["db", "upgrade"], ["bench", "freefall"], ["bench", "train"]):
         result = invoke(runner, *command, "--help")
         assert result.exit_code == 0, command
         assert "Example: ballbot-lab" in result.output, command
     readme = (REPO / "README.md").read_text()
-    for name in ("sweep", "freefall", "runs", "show", "status", "report", "db info", "db upgrade", "bench freefall"):
+    for name in ("sweep", "freefall", "train", "evaluate", "render", "runs", "show", "status", "report", "db info",
+                 "db upgrade", "bench freefall", "bench train"):
         assert f"ballbot-lab {name}" in readme, name
 
 
@@ -181,3 +183,11 @@ def test_force_reruns_done_runs_and_retry_failed_leaves_done_ones(runner):
     assert all(r["status"] == "done" and r["attempts"] == 2 for r in forced.values())
     shown = invoke(runner, "show", next(iter(forced)))
     assert shown.output.count("  episode ") == 3  # the old results were replaced, not added to
+
+
+def test_bench_train_prints_the_ratio_and_the_split(runner):
+    result = invoke(runner, "bench", "train", "--num-envs", "8", "--horizon", "4", "--steps", "2",
+                    "--iterations", "1")
+    assert result.exit_code == 0, result.output
+    assert "ratio" in result.output and "simulation" in result.output and "learning" in result.output
+    assert runner.invoke(app, ["bench", "train", "--control-hz", "30"]).exit_code == 2

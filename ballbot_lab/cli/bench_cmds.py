@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 
 from ballbot_lab.cli.common import user_errors
+from ballbot_lab.errors import UserError
 
 bench_app = typer.Typer(help="Measure throughput against a baseline in the same run.", no_args_is_help=True)
 
@@ -31,3 +32,32 @@ def freefall(
     typer.echo(f"free-fall engine : {r.engine_steps_per_s:12,.0f} sim steps/s")
     typer.echo(f"bare Batch loop  : {r.bare_steps_per_s:12,.0f} sim steps/s")
     typer.echo(f"ratio            : {r.ratio:.3f}  (target >= 0.9)")
+
+
+@bench_app.command("train")
+@user_errors
+def train(
+    num_envs: Annotated[int, typer.Option("--num-envs", min=4, help="Robots per PPO batch.")] = 512,
+    horizon: Annotated[int, typer.Option(min=1, help="Control steps per robot per PPO iteration.")] = 24,
+    control_hz: Annotated[float, typer.Option("--control-hz", help="Controller rate (the simulator runs at 200 Hz).")] = 12.5,
+    steps: Annotated[int, typer.Option(min=1, help="Env steps timed per repetition.")] = 48,
+    iterations: Annotated[int, typer.Option(min=1, help="PPO iterations timed for the split.")] = 3,
+    threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
+) -> None:
+    """Env steps/s with the policy in the loop against the bare batch engine (the 12.5 Hz method by
+    default), and the time of a PPO iteration split into simulation and learning.
+
+    Example: ballbot-lab bench train --num-envs 512 --control-hz 12.5
+    """
+    from ballbot_lab.bench.train import bench_train
+
+    if abs(200.0 / control_hz - round(200.0 / control_hz)) > 1e-9:
+        raise UserError(f"--control-hz {control_hz} does not divide the 200 Hz simulator rate")
+    r = bench_train(num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps,
+                    iterations=iterations, nthread=threads)
+    typer.echo(f"{r.num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz ({r.decimation} sim steps per env step)")
+    typer.echo(f"bare batch engine  : {r.bare_env_steps_per_s:10,.0f} env steps/s")
+    typer.echo(f"policy in the loop : {r.policy_env_steps_per_s:10,.0f} env steps/s")
+    typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.8)")
+    typer.echo(f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
+               f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s")

@@ -50,7 +50,7 @@ def sweep(
         return
     store = open_db(db, create=True)
     root = run_root_for(db, run_root)
-    tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force)
+    tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force, run_root=root)
     already = len(plan.runs) - len(tasks)
     typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run", err=True)
     try:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
+from pathlib import Path
 
 from ballbot_lab.dispatch.local import Task, recover_orphans
 from ballbot_lab.spec import canonical_json
@@ -39,9 +41,11 @@ def preview(store: Store, sweep: Sweep) -> list[PlanRow]:
     return rows
 
 
-def tasks_to_run(store: Store, sweep: Sweep, *, retry_failed: bool = False, force: bool = False) -> list[Task]:
+def tasks_to_run(store: Store, sweep: Sweep, *, retry_failed: bool = False, force: bool = False,
+                 run_root: Path | None = None) -> list[Task]:
     """Register the sweep, then pick its runs to execute: queued and interrupted ones, plus failed
-    ones with `retry_failed`, plus done ones (results discarded) with `force`."""
+    ones with `retry_failed` (a training resumes from its last checkpoint), plus every done or
+    failed one with `force` (results and run directory discarded: it starts from scratch)."""
     register(store, sweep)
     recover_orphans(store)
     ids = [r.id for r in sweep.runs]
@@ -52,4 +56,7 @@ def tasks_to_run(store: Store, sweep: Sweep, *, retry_failed: bool = False, forc
         if again:
             repo.requeue(s, again)
             status.update({i: "queued" for i in again})
+    if force and run_root is not None:
+        for i in again:
+            shutil.rmtree(run_root / i, ignore_errors=True)
     return [Task(r.id, r.spec) for r in sweep.runs if status[r.id] in RUNNABLE]

@@ -1,0 +1,74 @@
+"""Chapter 3 training throughput: env steps/s with the policy in the loop against the bare batch
+engine on the same model, and the split of a PPO iteration into simulation and learning.
+
+"Env step" = one control step of one robot (at 12.5 Hz on a 200 Hz simulator: 16 simulator steps).
+The bare engine steps the same number of robots, `decimation` simulator steps per env step, with
+`Batch.step` and nothing else; the loop with the policy runs rsl-rl's actor (inference) on the
+observations, the VecEnv's action integration, damage statistics, rewards and resets.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+from mujoco import batch as mjbatch
+
+from ballbot_lab.envs.fall_task import FallTask
+from ballbot_lab.spec import PolicySpec, PPOSpec, SimSpec
+
+
+@dataclass(frozen=True)
+class TrainBench:
+    num_envs: int
+    decimation: int
+    bare_env_steps_per_s: float
+    policy_env_steps_per_s: float
+    iterations: int
+    collection_s_per_iteration: float
+    learning_s_per_iteration: float
+
+    @property
+    def ratio(self) -> float:
+        return self.policy_env_steps_per_s / self.bare_env_steps_per_s
+
+
+def bench_spec(num_envs: int, horizon: int, control_hz: float) -> PolicySpec:
+    return PolicySpec(sim=SimSpec(sim_hz=200.0, control_hz=control_hz),
+                      ppo=PPOSpec(num_envs=num_envs, horizon=horizon, minibatch_size=num_envs * horizon // 4,
+                                  hidden=(256, 128, 64)))
+
+
+def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5, steps: int = 48,
+                iterations: int = 3, nthread: int = 0, repeats: int = 2) -> TrainBench:
+    from ballbot_lab.rl.train import make_runner, train
+    from ballbot_lab.rl.vecenv import FallVecEnv
+
+    spec = bench_spec(num_envs, horizon, control_hz)
+    env = FallVecEnv(FallTask(spec, num_envs, nthread=nthread, seed=0))
+    policy = make_runner(spec, env).get_inference_policy()
+    bare = mjbatch.Batch(env.task.fm.model, num_envs, nthread=nthread)
+    dec = spec.sim.decimation
+    best_policy = best_bare = 0.0
+    for _ in range(repeats):
+        obs = env.get_observations()
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(steps):
+                obs, _, _, _ = env.step(policy(obs))
+        best_policy = max(best_policy, num_envs * steps / (time.perf_counter() - t0))
+
+        bare.reset()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            bare.step(nstep=dec)
+        best_bare = max(best_bare, num_envs * steps / (time.perf_counter() - t0))
+
+    run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train(run, Path(tmp), nthread=nthread)
+    return TrainBench(num_envs, dec, best_bare, best_policy, result.iterations,
+                      result.sim_s / result.iterations, result.learn_s / result.iterations)
