@@ -54,17 +54,21 @@ class Sweep:
 def load_sweep(path: str | Path) -> Sweep:
     """Read, expand and validate a sweep file; every error names the file, the key and its line."""
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"sweep file {path} does not exist")
-    text = path.read_text()
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    text, data = _read_toml(path, "sweep file")
     try:
         return _expand(data, path, text)
     except UserError as exc:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None
+
+
+def _read_toml(path: Path, what: str) -> tuple[str, dict[str, Any]]:
+    if not path.is_file():
+        raise UserError(f"{what} {path} does not exist")
+    text = path.read_text()
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML: {exc}") from None
 
 
 def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
@@ -178,13 +182,7 @@ def _line_hint(text: str, message: str) -> str:
 def load_spec_file(path: str | Path, kind: str) -> Any:
     """One run's spec from a TOML file of its fields (nested tables for sim, ppo, ...)."""
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"spec file {path} does not exist")
-    text = path.read_text()
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    text, data = _read_toml(path, "spec file")
     try:
         stated = data.pop("kind", kind)
         if stated != kind:
