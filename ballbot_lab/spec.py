@@ -334,7 +334,47 @@ class PolicySpec:
                 "dense": "Dense"}[self.reward.variant]
 
 
-SPEC_KINDS: dict[str, type] = {FreeFallSpec.kind: FreeFallSpec, PolicySpec.kind: PolicySpec}
+@dataclass(frozen=True)
+class PoseDatasetSpec:
+    """The chapter 4 pose dataset (thesis section 4.3.3): free falls from every grid pose of the arms
+    (`cluster.poses`), no policy, summarised per pose into the features K-means clusters."""
+
+    kind: ClassVar[str] = "pose_dataset"
+
+    episodes_per_pose: int = 20
+    """Free falls per pose (thesis: 20)."""
+    seed: int = 0
+    """Seed of the fall initiation; episode e of pose p uses the stream (seed, p, e)."""
+    count_ball: bool = False
+    """Count the ball's floor contact (see FreeFallSpec)."""
+    poses: tuple[int, ...] = ()
+    """Grid pose ids to simulate; empty: all 625. A subset is for tests and quick looks."""
+    sim: SimSpec = field(default_factory=lambda: SimSpec(sim_hz=200.0, control_hz=200.0))
+    """The chapter 4 simulator runs at 200 Hz."""
+    init: FallInit = field(default_factory=FallInit)
+    ground: GroundRule = field(default_factory=GroundRule)
+
+    def validate(self, where: str = "spec") -> None:
+        if self.episodes_per_pose < 1:
+            raise UserError(f"{where}.episodes_per_pose must be at least 1, got {self.episodes_per_pose}")
+        if self.seed < 0:
+            raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
+        bad = [p for p in self.poses if not 0 <= p < 625]  # 5^4 grid poses, cluster.poses.N_POSES
+        if bad:
+            raise UserError(f"{where}.poses: {bad[0]} is not a grid pose id; ids are 0..624")
+        if len(set(self.poses)) != len(self.poses):
+            raise UserError(f"{where}.poses lists a pose twice")
+        self.sim.validate(f"{where}.sim")
+        self.init.validate(f"{where}.init")
+        self.ground.validate(f"{where}.ground")
+
+    def normalized(self) -> PoseDatasetSpec:
+        """Poses in id order, so that the same set gives the same run id."""
+        return dataclasses.replace(self, poses=tuple(sorted(self.poses)))
+
+
+SPEC_KINDS: dict[str, type] = {FreeFallSpec.kind: FreeFallSpec, PolicySpec.kind: PolicySpec,
+                              PoseDatasetSpec.kind: PoseDatasetSpec}
 
 
 def spec_to_dict(spec: Any) -> dict[str, Any]:

@@ -31,6 +31,8 @@ from ballbot_lab.errors import UserError, closest
 from ballbot_lab.spec import SPEC_KINDS, field_names, run_id, spec_from_dict
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")
+SWEEP_KINDS = ("freefall", "policy")
+"""Kinds a sweep runs through an executor (the pose dataset is built by `ballbot-lab cluster`)."""
 
 
 @dataclass(frozen=True)
@@ -76,8 +78,9 @@ def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
         if key not in TOP_LEVEL_KEYS:
             raise UserError(f"unknown key {key!r}{closest(key, TOP_LEVEL_KEYS)}; valid keys: {', '.join(TOP_LEVEL_KEYS)}")
     kind = data.get("kind", "freefall")
-    if not isinstance(kind, str) or kind not in SPEC_KINDS:
-        raise UserError(f"kind = {kind!r} is not a run kind; choose one of {', '.join(SPEC_KINDS)}")
+    if not isinstance(kind, str) or kind not in SWEEP_KINDS:
+        raise UserError(f"kind = {kind!r} is not a kind a sweep runs; choose one of {', '.join(SWEEP_KINDS)}"
+                        f"{closest(str(kind), SWEEP_KINDS)}")
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
         raise UserError(f"name must be a non-empty string, got {name!r}")

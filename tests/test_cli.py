@@ -154,13 +154,13 @@ def test_newer_schema_is_refused_and_nothing_is_written(runner, tmp_path):
 
 
 def test_every_command_has_help_with_an_example(runner):
-    for command in (["sweep"], ["freefall"], ["train"], ["evaluate"], ["render"], ["runs"], ["show"], ["status"],
+    for command in (["sweep"], ["freefall"], ["train"], ["evaluate"], ["render"], ["cluster"], ["runs"], ["show"], ["status"],
                     ["report"], ["db", "info"], ["db", "upgrade"], ["bench", "freefall"], ["bench", "train"]):
         result = invoke(runner, *command, "--help")
         assert result.exit_code == 0, command
         assert "Example: ballbot-lab" in result.output, command
     readme = (REPO / "README.md").read_text()
-    for name in ("sweep", "freefall", "train", "evaluate", "render", "runs", "show", "status", "report", "db info",
+    for name in ("sweep", "freefall", "train", "evaluate", "render", "cluster", "runs", "show", "status", "report", "db info",
                  "db upgrade", "bench freefall", "bench train"):
         assert f"ballbot-lab {name}" in readme, name
 

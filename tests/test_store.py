@@ -121,7 +121,7 @@ def test_new_database_is_at_head(tmp_path: Path) -> None:
             mc = MigrationContext.configure(conn, opts={"compare_type": True})
             # The hand-written migration creates exactly what models.py declares.
             assert compare_metadata(mc, Base.metadata) == []
-        assert info(st).alembic_revision == "0001"
+        assert info(st).alembic_revision == "0002"
 
 
 def test_missing_file_without_create(tmp_path: Path) -> None:
@@ -469,6 +469,8 @@ def test_info_counts(store: Store) -> None:
     assert facts.counts == {
         "sweeps": 1, "runs": 2, "sweep_runs": 2, "metrics": 5, "artifacts": 1,
         "freefall_episodes": 1, "episode_body_forces": 2,
+        # chapter 4 tables: every table of the schema is counted
+        "pose_datasets": 0, "pose_features": 0, "clusterings": 0, "cluster_labels": 0, "silhouette_scans": 0,
     }
     assert facts.runs_by_status == {
         "queued": 1, "running": 0, "done": 1, "failed": 0, "interrupted": 0}

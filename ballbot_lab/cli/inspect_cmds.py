@@ -16,6 +16,7 @@ from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.errors import closest
 from ballbot_lab.report.ch3_data import ch3_traces
+from ballbot_lab.report.ch4_figures import ch4_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
 from ballbot_lab.store import info as db_info_of
@@ -117,7 +118,7 @@ def status(
 @user_errors
 def report(
     table: Annotated[str | None, typer.Option("--table", help=f"Table: {', '.join(TABLES)}.")] = None,
-    figure: Annotated[str | None, typer.Option("--figure", help=f"Figure: {', '.join(FIGURE_IDS)}.")] = None,
+    figure: Annotated[str | None, typer.Option("--figure", help=f"Figure: {', '.join(FIGURE_IDS)}, silhouette, clusters-kK.")] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
     out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
@@ -133,13 +134,21 @@ def report(
         raise UserError("give one of --table or --figure")
     if table is not None and table not in TABLES:
         build_table(None, table)  # raises the UserError naming the valid tables
-    if figure is not None and figure not in FIGURE_IDS:
-        raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(FIGURE_IDS)}{closest(figure, FIGURE_IDS)}")
+    chapter4 = figure is not None and (figure == "silhouette" or figure.startswith("clusters-k"))
+    if figure is not None and figure not in FIGURE_IDS and not chapter4:
+        choices = (*FIGURE_IDS, "silhouette", "clusters-kK")
+        raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(choices)}{closest(figure, choices)}")
     store = open_db(db, create=False)
     if table is not None:
         with store.session() as s:
             result = build_table(s, table, sweep=sweep, paper=paper)
         typer.echo(render(result.frame, fmt, result.title, result.notes))
+        return
+    if chapter4:
+        with store.session() as s:
+            fig = ch4_figure(s, figure)
+        paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
+        typer.echo("wrote " + ", ".join(str(p) for p in paths))
         return
     train, test = figure_train_test(figure)
     with store.session() as s:

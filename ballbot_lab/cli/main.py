@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ballbot_lab.cli import inspect_cmds, render_cmd, run_cmds
+from ballbot_lab.cli import cluster_cmd, inspect_cmds, render_cmd, run_cmds
 from ballbot_lab.cli.bench_cmds import bench_app
 
 app = typer.Typer(
@@ -23,6 +23,7 @@ app.command()(inspect_cmds.show)
 app.command()(inspect_cmds.status)
 app.command()(inspect_cmds.report)
 app.command()(render_cmd.render)
+app.command()(cluster_cmd.cluster)
 app.add_typer(inspect_cmds.db_app, name="db")
 app.add_typer(bench_app, name="bench")
 

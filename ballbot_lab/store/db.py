@@ -29,15 +29,10 @@ from sqlalchemy.pool import NullPool, StaticPool
 from ballbot_lab.errors import UserError
 from ballbot_lab.store.models import (
     RUN_STATUSES,
+    Base,
     SCHEMA_VERSION,
-    Artifact,
-    EpisodeBodyForce,
-    FreefallEpisode,
-    Metric,
     Run,
     SchemaInfo,
-    Sweep,
-    SweepRun,
 )
 
 if TYPE_CHECKING:
@@ -417,7 +412,8 @@ def info(store: Store) -> DbInfo:
     """Schema version, Alembic revision and row counts of an open store."""
     from alembic.runtime.migration import MigrationContext
 
-    tables = (Sweep, Run, SweepRun, Metric, Artifact, FreefallEpisode, EpisodeBodyForce)
+    tables = sorted((m.class_ for m in Base.registry.mappers if m.class_ is not SchemaInfo),
+                    key=lambda model: model.__tablename__)
     with store.session() as session:
         connection = session.connection()
         revision = MigrationContext.configure(connection).get_current_revision()

@@ -31,7 +31,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
 # Bump together with a new Alembic revision that writes the new number into schema_info.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 RUN_STATUSES: tuple[str, ...] = ("queued", "running", "done", "failed", "interrupted")
 
@@ -238,3 +238,96 @@ class EpisodeBodyForce(Base):
     episode: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
     body: Mapped[str] = mapped_column(String, primary_key=True)
     max_fz: Mapped[float] = mapped_column(NanDouble, nullable=True)
+
+
+class PoseDataset(Base):
+    """The chapter 4 free-fall dataset of one `PoseDatasetSpec`, keyed by the spec's run id.
+
+    ``complete`` turns true once every pose of the spec has its features; until then a build
+    resumes from the poses missing in ``pose_features``.
+    """
+
+    __tablename__ = "pose_datasets"
+
+    id: Mapped[str] = mapped_column(String(16), primary_key=True)
+    spec_json: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime]
+    complete: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+class PoseFeature(Base):
+    """Free-fall statistics of one grid pose over its episodes (thesis section 4.3.3).
+
+    Times are seconds to the maximum contact force, bodies are MuJoCo body ids, forces newtons.
+    NaN-able (NULL means NaN): a pose whose episodes were all flagged has no statistics.
+    """
+
+    __tablename__ = "pose_features"
+
+    dataset_id: Mapped[str] = mapped_column(
+        String(16), ForeignKey("pose_datasets.id", ondelete="CASCADE"), primary_key=True
+    )
+    pose_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    shoulder_sagittal: Mapped[float] = mapped_column(Double)
+    shoulder_frontal: Mapped[float] = mapped_column(Double)
+    shoulder_transversal: Mapped[float] = mapped_column(Double)
+    elbow: Mapped[float] = mapped_column(Double)
+    episodes: Mapped[int] = mapped_column(Integer)
+    flagged: Mapped[int] = mapped_column(Integer)
+    time_mean: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    time_median: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    body_mean: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    body_median: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    force_mean: Mapped[float] = mapped_column(NanDouble, nullable=True)
+    force_p95: Mapped[float] = mapped_column(NanDouble, nullable=True)
+
+
+class Clustering(Base):
+    """A K-means clustering of a pose dataset, by name (``k12``); its labels are in cluster_labels.
+
+    The JSON columns hold lists: the feature names, the standardising scaler (mean and std per
+    feature) and the centroids in standardised units, one list per cluster.
+    """
+
+    __tablename__ = "clusterings"
+    __table_args__ = (Index(None, "dataset_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String, unique=True)
+    dataset_id: Mapped[str] = mapped_column(
+        String(16), ForeignKey("pose_datasets.id", ondelete="CASCADE")
+    )
+    k: Mapped[int] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(Integer)
+    silhouette: Mapped[float] = mapped_column(Double)
+    created_at: Mapped[datetime]
+    features_json: Mapped[str] = mapped_column(Text)
+    scaler_mean_json: Mapped[str] = mapped_column(Text)
+    scaler_std_json: Mapped[str] = mapped_column(Text)
+    centroids_json: Mapped[str] = mapped_column(Text)
+
+
+class ClusterLabel(Base):
+    """The cluster (0..k-1) of one pose in one clustering."""
+
+    __tablename__ = "cluster_labels"
+
+    clustering_id: Mapped[int] = mapped_column(
+        ForeignKey("clusterings.id", ondelete="CASCADE"), primary_key=True
+    )
+    pose_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    label: Mapped[int] = mapped_column(Integer)
+
+
+class SilhouetteScan(Base):
+    """Silhouette score of the K-means clustering of a dataset into k clusters (one scan row)."""
+
+    __tablename__ = "silhouette_scans"
+
+    dataset_id: Mapped[str] = mapped_column(
+        String(16), ForeignKey("pose_datasets.id", ondelete="CASCADE"), primary_key=True
+    )
+    k: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    seed: Mapped[int] = mapped_column(Integer)
+    silhouette: Mapped[float] = mapped_column(Double)
+    created_at: Mapped[datetime]
