@@ -31,7 +31,7 @@ from ballbot_lab.errors import UserError, closest
 from ballbot_lab.spec import SPEC_KINDS, field_names, run_id, spec_from_dict
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")
-SWEEP_KINDS = ("freefall", "policy")
+SWEEP_KINDS = ("freefall", "policy", "ch4_policy")
 """Kinds a sweep runs through an executor (the pose dataset is built by `ballbot-lab cluster`)."""
 
 

@@ -9,11 +9,14 @@ observations, the VecEnv's action integration, damage statistics, rewards and re
 
 from __future__ import annotations
 
+import contextlib
+import io
 import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from mujoco import batch as mjbatch
 
@@ -49,11 +52,20 @@ def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5
 
     spec = bench_spec(num_envs, horizon, control_hz)
     env = FallVecEnv(FallTask(spec, num_envs, nthread=nthread, seed=0))
-    policy = make_runner(spec, env).get_inference_policy()
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints its model summary
+        policy = make_runner(spec, env).get_inference_policy()
     bare = mjbatch.Batch(env.task.fm.model, num_envs, nthread=nthread)
     dec = spec.sim.decimation
+    # the bare engine steps the same kind of falls (same initial states, arms held), so that both
+    # loops pay for the same contacts
+    rng = np.random.default_rng(0)
+    states = [env.task.draw_state(rng, spec.arms) for _ in range(num_envs)]
+    qpos = np.array([q for q, _, _ in states])
+    ctrl = np.zeros((num_envs, env.task.fm.model.nu))
+    ctrl[:, env.task.fm.arm_actuator_ids] = qpos[:, env.task.fm.arm_qpos_adr]
     best_policy = best_bare = 0.0
     for _ in range(repeats):
+        env.task.reset(states=states)
         obs = env.get_observations()
         t0 = time.perf_counter()
         with torch.inference_mode():
@@ -62,6 +74,8 @@ def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5
         best_policy = max(best_policy, num_envs * steps / (time.perf_counter() - t0))
 
         bare.reset()
+        bare.bind("qpos")[:], bare.bind("qvel")[:], bare.bind("ctrl")[:] = qpos, [v for _, v, _ in states], ctrl
+        bare.forward()
         t0 = time.perf_counter()
         for _ in range(steps):
             bare.step(nstep=dec)

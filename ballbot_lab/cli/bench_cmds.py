@@ -17,9 +17,9 @@ bench_app = typer.Typer(help="Measure throughput against a baseline in the same 
 def freefall(
     nsim: Annotated[int, typer.Option(min=1, help="Robots stepped together.")] = 64,
     sim_hz: Annotated[float, typer.Option("--sim-hz", min=1.0, help="Simulator rate, Hz.")] = 200.0,
-    seconds: Annotated[float, typer.Option(min=0.1, help="Simulated seconds per robot.")] = 2.0,
+    seconds: Annotated[float, typer.Option(min=0.1, help="Simulated seconds per robot.")] = 5.0,
     threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
-    repeats: Annotated[int, typer.Option(min=1, help="Alternating repetitions; the best of each counts.")] = 3,
+    repeats: Annotated[int, typer.Option(min=1, help="Alternating repetitions; the best of each counts.")] = 5,
 ) -> None:
     """Sim steps/s of the free-fall engine and of a bare mujoco.batch.Batch loop, and their ratio.
 

@@ -48,7 +48,7 @@ class Pose:
 
     def qpos14(self) -> np.ndarray:
         """The 14 arm angles in `constants.ARM_JOINTS` order: both arms alike, wrists at 0."""
-        return _arms(np.asarray(self.values, float))
+        return both_arms(np.asarray(self.values, float))
 
 
 @lru_cache(maxsize=1)
@@ -116,7 +116,7 @@ def sample_poses(rng: np.random.Generator, pose_ids: np.ndarray) -> np.ndarray:
     # uniform() may round up to `high`, which belongs to the next interval (pose_of is half-open)
     top = np.where(idx == GRID_VALUES - 1, hi, np.nextafter(hi, lo))
     values = np.minimum(rng.uniform(lo, hi), top)
-    return _arms(values)
+    return both_arms(values)
 
 
 def sample_pose(rng: np.random.Generator, pose: Pose | int) -> np.ndarray:
@@ -140,7 +140,7 @@ def pose_of(angles14: np.ndarray) -> int | np.ndarray:
     return pose_id(idx)
 
 
-def _arms(values: np.ndarray) -> np.ndarray:
+def both_arms(values: np.ndarray) -> np.ndarray:
     """(..., 4) grid-joint values -> (..., 14) both arms, the same values in each arm's slots."""
     values = np.asarray(values, float)
     out = np.zeros(values.shape[:-1] + (len(C.ARM_JOINTS),))

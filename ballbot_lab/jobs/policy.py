@@ -51,7 +51,7 @@ def run_policy(spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool
                     ("train/sim_s", 0, result.sim_s), ("train/learn_s", 0, result.learn_s)]
         for name, path in (("checkpoint", result.checkpoint), ("policy_torchscript", result.torchscript),
                            ("policy_onnx", result.onnx)):
-            artifacts.append(_artifact(name, path))
+            artifacts.append(artifact_of(name, path))
     if evaluate:
         rows, files = evaluate_controller(spec, run_dir, nthread=nthread)
         metrics += rows
@@ -97,7 +97,7 @@ def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
         path = run_dir / f"eval_{test}.npz"
         np.savez_compressed(path, policy_fz=policy.worst_trace, free_fz=free.worst_trace,
                             bodies=np.array(task.fm.body_names), dt=task.fm.model.opt.timestep)
-        files.append(_artifact(f"eval_traces/{test}", path))
+        files.append(artifact_of(f"eval_traces/{test}", path))
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
     return rows, files
 
@@ -124,6 +124,6 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
                     a.trace[worst, :task.sim_steps[worst]].copy())
 
 
-def _artifact(name: str, path: Path) -> Artifact:
+def artifact_of(name: str, path: Path) -> Artifact:
     data = path.read_bytes()
     return Artifact(name, path, hashlib.sha256(data).hexdigest(), len(data))

@@ -14,6 +14,8 @@ from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report import thesis
 from ballbot_lab.report.ch3 import TABLE_IDS, ch3_table, table_train_test
 from ballbot_lab.report.ch3_data import ch3_results
+from ballbot_lab.report.ch4 import TABLE_IDS as CH4_TABLE_IDS
+from ballbot_lab.report.ch4 import ch4_results, ch4_table
 from ballbot_lab.report.format import newtons
 from ballbot_lab.report.metrics import HEADERS, METRICS, five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS
@@ -21,7 +23,8 @@ from ballbot_lab.store import repo
 
 FREEFALL_SWEEP = "sweeps/freefall.toml"
 CH3_SWEEP = "sweeps/ch3-quick.toml"
-TABLES = ("freefall", *TABLE_IDS)
+CH4_SWEEP = "sweeps/ch4-quick.toml"
+TABLES = ("freefall", *TABLE_IDS, *CH4_TABLE_IDS)
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,9 @@ def build_table(s: Session, name: str, *, sweep: str | None = None, paper: bool 
         raise UserError(f"unknown table {name!r}; choose one of {', '.join(TABLES)}{closest(name, TABLES)}")
     if name == "freefall":
         return freefall_table(s, sweep=sweep, paper=paper)
+    if name in CH4_TABLE_IDS:
+        title, frame, notes = ch4_table(name, ch4_results(s, name, sweep), paper=paper, sweep_hint=CH4_SWEEP)
+        return Report(title, frame, notes)
     train, test = table_train_test(name)
     title, frame, notes = ch3_table(name, ch3_results(s, train, test, sweep), paper=paper, sweep_hint=CH3_SWEEP)
     return Report(title, frame, notes)

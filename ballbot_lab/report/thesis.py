@@ -204,3 +204,37 @@ APPENDIX_A_PANELS = {
     "Policy 12.5 Hz": "Controller Frequency Configuration: 12.5 Hz",
 }
 """Sub-captions (a)-(f) of every Appendix A figure, keyed by the table row label of the method."""
+
+# Tables 4.3 and 4.4 (sections 4.3.3, 4.4), transcribed by hand as printed. Per row: T-Delta-M, TS,
+# the success mean and std, the failure mean and std (None where nothing is printed). The thesis
+# mixes units: Table 4.3 prints T-Delta-M and the two means in percent but TS and the stds as
+# fractions (under "(%)" headers); Table 4.4 prints T-Delta-M and TS in percent, the means and stds
+# as fractions. `units` says which, per column, so that a reader can bring them to fractions.
+CH4_COLUMNS = ("t_delta_m", "ts", "s_delta_m", "s_delta_std", "f_delta_m", "f_delta_std")
+CH4_TABLES: dict[str, dict] = {
+    "4.3": {
+        "units": ("percent", "fraction", "percent", "fraction", "percent", "fraction"),
+        "rows": {
+            "Large": (-2.69, 0.54, 26.02, 0.1675, -35.87, 0.2778),
+            "Medium": (33.7, 0.92, 38.82, 0.1569, -26.0, 0.2245),
+            "Small": (32.6, 0.94, 35.58, 0.1523, -15.02, None),
+        },
+    },
+    "4.4": {
+        "units": ("percent", "percent", "fraction", "fraction", "fraction", "fraction"),
+        "rows": {
+            "Multi-policy with clustering": (13.79, 72.00, 0.34, 0.1804, -0.37, 0.4124),
+            "Single-policy with cluster information": (11.26, 65.44, 0.39, 0.2193, -0.41, 0.3609),
+            "Single-policy w/o clustering information": (5.11, 61.12, 0.38, 0.2133, -0.47, 0.4972),
+            "Curriculum learning": (-23.63, 39.36, 0.25, 0.1713, -0.55, 0.5375),
+        },
+    },
+}
+
+CH4_CAPTIONS = {
+    "4.3": "Metrics used to evaluate the policies for each cluster group. Each metric is computed over 20 "
+           "test episodes for every initial pose within the corresponding cluster.",
+    "4.4": "Metrics used to evaluate the different RL approaches. Each metric is computed across 20 test "
+           "episodes for each of the 625 initial poses used for clustering.",
+}
+"""Captions of Tables 4.3 and 4.4, verbatim."""

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ballbot_lab.envs.fall_task import ACT_DIM, OBS_DIM, FallTask
+from ballbot_lab.envs.fall_task import ACT_DIM, FallTask
 from ballbot_lab.errors import UserError
 from ballbot_lab.rl.config import rsl_rl_config
 from ballbot_lab.rl.vecenv import FallVecEnv
@@ -78,7 +78,7 @@ class _Found:
 
 def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
           on_iteration: Callable[[int, dict[str, float]], None] | None = None,
-          progress: bool = False) -> TrainResult:
+          progress: bool = False, task_factory: Callable[..., FallTask] | None = None) -> TrainResult:
     """Train `spec`'s PPO policy in `run_dir` for `spec.ppo.iterations` iterations.
 
     If `run_dir` holds checkpoints of the same training (the same spec up to `ppo.total_steps`,
@@ -87,6 +87,8 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
     refused (UserError). nthread: MuJoCo threads (0: all CPUs). on_iteration(it, values) is called
     after each iteration (0-based) with that iteration's curve values. progress: print rsl-rl's
     per-iteration report (and its model summary) to stdout; off, rsl-rl prints nothing.
+    task_factory(spec, num_envs, nthread=, seed=): the task to train on (default `FallTask`; chapter
+    4 passes its `Ch4FallTask`).
     """
     start = time.perf_counter()
     run_dir = Path(run_dir)
@@ -107,7 +109,8 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
         seed = _stream_seed(spec.seed, done)
         torch.manual_seed(seed)
         np.random.seed(seed % 2**32)
-        env = FallVecEnv(FallTask(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
+        make_task = FallTask if task_factory is None else task_factory
+        env = FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
         with _quiet(progress):
             runner = _new_runner(_train_runner_class(), spec, env, run_dir / TENSORBOARD)
         if found:
@@ -159,8 +162,9 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
 
 
 def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
-    """The trained deterministic policy of `run_dir` (its TorchScript export): obs (n, 52) -> actions
-    (n, 14) float64, the Gaussian's mean (not clipped; the task clips to [-1, 1])."""
+    """The trained deterministic policy of `run_dir` (its TorchScript export): obs (n, 52) (52 + k
+    with a chapter 4 cluster id) -> actions (n, 14) float64, the Gaussian's mean (not clipped; the
+    task clips to [-1, 1])."""
     path = Path(run_dir) / CHECKPOINTS / TORCHSCRIPT
     if not path.is_file():
         raise FileNotFoundError(f"no exported policy at {path}: train the run first")
@@ -169,7 +173,7 @@ def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     module.eval()
 
     def policy(obs: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, OBS_DIM))
+        x = torch.as_tensor(np.atleast_2d(np.asarray(obs, dtype=np.float32)))
         with torch.inference_mode():
             return module(x).numpy().astype(np.float64).reshape(-1, ACT_DIM)
 
@@ -265,7 +269,8 @@ def _latest_checkpoint(ckpt_dir: Path, key: dict, total: int) -> _Found | None:
 def _resume_key(spec: PolicySpec) -> dict:
     """What a checkpoint must share with the spec that resumes it (as JSON data)."""
     data = spec_to_dict(spec)
-    del data["ppo"]["total_steps"], data["ppo"]["save_interval"], data["eval"]
+    del data["ppo"]["total_steps"], data["ppo"]["save_interval"]
+    data.pop("eval", None)  # a chapter 4 spec has no eval section
     return json.loads(json.dumps(data))
 
 

@@ -1,0 +1,180 @@
+"""The chapter 4 fall task: `FallTask` whose falls start from arm poses drawn per method (thesis 4.3.4).
+
+Initial arm poses (both arms alike, wrists at 0; grid and intervals in `cluster.poses`):
+
+| method      | pose at each episode start                                                        |
+|-------------|-----------------------------------------------------------------------------------|
+| multi       | a grid pose of the member's cluster, uniformly, plus noise inside its intervals    |
+| single      | uniform over the shoulder / elbow joint ranges (over the poses in scope)           |
+| cluster_obs | as single; the observation gains the one-hot cluster of the pose (52 + k)          |
+| curriculum  | stage s of 4: joints 1..s uniform in their ranges, the others at 0 (`along`)       |
+
+"In scope": the grid poses of `spec.clusters` (all the clustering's poses if empty). Uniform over a
+scope smaller than the whole grid is uniform over the union of its poses' interval boxes (a pose
+drawn with probability proportional to its box's volume, then uniform inside it).
+
+The curriculum advances (`Curriculum`) when the mean end reward r_eb of the last `ppo.num_envs`
+finished episodes reaches `spec.curriculum_threshold`, or when the stage has run
+`spec.curriculum_max_episodes` episodes per robot. The rsl-rl VecEnv restarts finished robots with
+`task.reset(done)` right after `task.step`, so `step` feeds the curriculum and `reset` draws from
+the stage it is in then.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ballbot_lab.cluster.poses import (
+    GRID_SUFFIXES,
+    N_POSES,
+    both_arms,
+    interval_bounds,
+    joint_ranges,
+    pose_of,
+    sample_poses,
+)
+from ballbot_lab.envs.fall_task import OBS_DIM, FallTask, StepResult
+from ballbot_lab.errors import UserError
+from ballbot_lab.sim.engine import tilt_state
+from ballbot_lab.spec import Ch4PolicySpec
+
+CURRICULUM_STAGES = len(GRID_SUFFIXES)
+"""Stage s randomises the first s grid joints: shoulder sagittal, frontal, transversal, elbow."""
+
+
+@dataclass
+class Curriculum:
+    """Stage bookkeeping of the curriculum method, fed with the r_eb of finished episodes."""
+
+    threshold: float
+    """Advance when the mean r_eb of a window reaches this (>=; r_eb is <= 0)."""
+    max_episodes: int
+    """Total finished episodes after which a stage ends regardless (episodes per robot x robots)."""
+    window: int
+    """Finished episodes averaged for the threshold test."""
+    stage: int = 1
+    stage_episodes: int = 0
+    advances: list[tuple[int, int, str]] = field(default_factory=list)
+    """(stage left, episodes it ran, "threshold" or "cap") for every advance."""
+    _sum: float = 0.0
+    _count: int = 0
+
+    def update(self, r_eb: np.ndarray) -> bool:
+        """Count finished episodes' end rewards; True if the stage advanced."""
+        if self.stage >= CURRICULUM_STAGES or len(r_eb) == 0:
+            return False
+        self.stage_episodes += len(r_eb)
+        self._sum += float(np.sum(r_eb))
+        self._count += len(r_eb)
+        reason = None
+        if self._count >= self.window:
+            if self._sum / self._count >= self.threshold:
+                reason = "threshold"
+            self._sum, self._count = 0.0, 0
+        if reason is None and self.stage_episodes >= self.max_episodes:
+            reason = "cap"
+        if reason is None:
+            return False
+        self.advances.append((self.stage, self.stage_episodes, reason))
+        self.stage += 1
+        self.stage_episodes = 0
+        self._sum, self._count = 0.0, 0
+        return True
+
+
+def scope_poses(labels: dict[int, int], clusters: tuple[int, ...]) -> list[int]:
+    """Grid poses of `clusters` (all labelled poses if empty), in id order; UserError if none."""
+    known = sorted(set(labels.values()))
+    missing = [c for c in clusters if c not in known]
+    if missing:
+        raise UserError(f"clusters {missing} are not in the clustering (its labels: {known})")
+    poses = sorted(p for p, lab in labels.items() if not clusters or lab in clusters)
+    return poses
+
+
+def uniform_arms(rng: np.random.Generator, poses: list[int], n: int = 1) -> np.ndarray:
+    """(n, 14) symmetric arm poses uniform over the union of the interval boxes of `poses`."""
+    low, high = interval_bounds()
+    if len(poses) == N_POSES:
+        r = joint_ranges()
+        return both_arms(rng.uniform(r[:, 0], r[:, 1], size=(n, len(GRID_SUFFIXES))))
+    idx = np.stack(np.unravel_index(np.asarray(poses), (5,) * len(GRID_SUFFIXES)), axis=1)
+    joints = np.arange(len(GRID_SUFFIXES))
+    volume = np.prod(high[joints, idx] - low[joints, idx], axis=1)
+    chosen = rng.choice(np.asarray(poses), size=n, p=volume / volume.sum())
+    return sample_poses(rng, chosen)
+
+
+def curriculum_arms(rng: np.random.Generator, stage: int) -> np.ndarray:
+    """(14,) the first `stage` grid joints uniform in their ranges, the others (and wrists) at 0."""
+    r = joint_ranges()
+    values = np.zeros(len(GRID_SUFFIXES))
+    values[:stage] = rng.uniform(r[:stage, 0], r[:stage, 1])
+    return both_arms(values)
+
+
+class Ch4FallTask(FallTask):
+    """`FallTask` for a `Ch4PolicySpec`: poses drawn per method; observation 52 (+ k for cluster_obs).
+
+    labels: the clustering's {grid pose id: cluster}; k its number of clusters (the one-hot width).
+    """
+
+    def __init__(self, spec: Ch4PolicySpec, num_envs: int, *, labels: dict[int, int], k: int, nthread: int = 0,
+                 seed: int | None = None, trace_steps: int | None = None):
+        self.labels, self.k = dict(labels), k
+        self.poses = scope_poses(self.labels, spec.clusters)
+        if not self.poses:
+            raise UserError("no grid pose in scope: the clustering has no labels")
+        self._table = np.full(N_POSES, -1, int)
+        for p, lab in self.labels.items():
+            self._table[p] = lab
+        self.with_cluster = spec.method == "cluster_obs"
+        self.curriculum = (Curriculum(spec.curriculum_threshold, spec.curriculum_max_episodes * num_envs,
+                                      num_envs) if spec.method == "curriculum" else None)
+        self.cluster_id = np.zeros(num_envs, int)
+        super().__init__(spec, num_envs, nthread=nthread, seed=seed, trace_steps=trace_steps)
+
+    @property
+    def obs_dim(self) -> int:
+        return OBS_DIM + (self.k if self.with_cluster else 0)
+
+    def draw_arms(self, rng: np.random.Generator) -> np.ndarray:
+        """(14,) the arm pose of a new training fall, per method."""
+        method = self.spec.method
+        if method == "multi":
+            return sample_poses(rng, np.array([self.poses[int(rng.integers(len(self.poses)))]]))[0]
+        if method == "curriculum":
+            assert self.curriculum is not None
+            return curriculum_arms(rng, self.curriculum.stage)
+        return uniform_arms(rng, self.poses)[0]
+
+    def draw_state(self, rng: np.random.Generator, arms: str = "along") -> tuple[np.ndarray, np.ndarray, str]:
+        qpos, qvel = tilt_state(self.fm, rng, self.spec.init)
+        qpos[self.fm.arm_qpos_adr] = self.draw_arms(rng)
+        return qpos, qvel, "ch4"
+
+    def reset(self, ids: np.ndarray | None = None, states: list | None = None) -> None:
+        super().reset(ids, states)
+        ids = np.arange(self.n) if ids is None else np.asarray(ids)
+        if len(ids):
+            grid = np.atleast_1d(pose_of(self._qpos[ids][:, self.fm.arm_qpos_adr]))
+            # a curriculum pose may fall on a grid pose a subset clustering lacks: cluster 0 (unused there)
+            self.cluster_id[ids] = np.maximum(self._table[grid], 0)
+
+    def observe(self, ids: np.ndarray | None = None) -> np.ndarray:
+        base = super().observe(ids)
+        if not self.with_cluster:
+            return base
+        ids = np.arange(self.n) if ids is None else ids
+        onehot = np.zeros((len(base), self.k))
+        onehot[np.arange(len(base)), self.cluster_id[ids]] = 1.0
+        return np.concatenate([base, onehot], axis=1)
+
+    def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> StepResult:
+        result = super().step(actions, ids)
+        if self.curriculum is not None:
+            finished = result.done & ~result.flagged
+            self.curriculum.update(result.terms["r_eb"][finished])
+        return result

@@ -1,0 +1,222 @@
+"""The chapter 4 job: train a method on many initial arm poses, then test it pose by pose (Tables 4.3, 4.4).
+
+Training (`envs/ch4_task.py` draws the poses): `multi` trains one policy per cluster in scope, each in
+`run_dir/cluster_<c>/` with the full PPO budget; every other method trains one policy in
+`run_dir/train/`. The cluster-size study is `multi` restricted to the highest-force `clusters`.
+
+Evaluation (thesis section 4.3.3): for every grid pose in scope (the poses of `spec.clusters`, or all
+the clustering's poses), `eval_episodes` falls from the exact grid pose (no noise), episode e with the
+tilt drawn from (eval_seed, e), run with the policy (for multi: the one of the pose's cluster) and as
+a free fall from the same states. Mcf is an episode's largest floor F_z over time and counted bodies
+(eq. 4.6); per pose its mean over the unflagged episodes. Delta-M = (free - policy) / free is a
+fraction, as in eq. 4.7 (the tables print T-Delta-M and TS in percent); success: policy < free.
+Standard deviations are population ones (ddof = 0; the thesis does not say).
+
+Metric rows: `pose/<id>/mcf`, `pose/<id>/free_mcf`, `pose/<id>/delta`, `pose/<id>/success` (0/1),
+`pose/<id>/cluster`, `pose/<id>/flagged`; `summary/t_delta_m`, `summary/ts`, `summary/s_delta_m`,
+`summary/s_delta_std`, `summary/f_delta_m`, `summary/f_delta_std` (absent when there are no successes
+/ failures), `summary/poses`, `summary/successes`; `policy/cluster_<c>` = c for each member (which
+policy serves which cluster; artifacts `cluster_<c>/policy_torchscript` ...), training curves
+`train/<key>` (multi: `train/cluster_<c>/<key>`); for the curriculum `curriculum/advance` (step =
+stage left, value = finished episodes it ran, all robots), `curriculum/by_threshold` (1: the
+threshold, 0: the cap ended it) and `curriculum/final_stage`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ballbot_lab.cluster.poses import get_pose
+from ballbot_lab.envs.ch4_task import Ch4FallTask, scope_poses
+from ballbot_lab.envs.fall_task import ACT_DIM
+from ballbot_lab.errors import UserError
+from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
+from ballbot_lab.jobs.policy import artifact_of
+from ballbot_lab.sim.engine import tilt_state
+from ballbot_lab.spec import Ch4PolicySpec
+from ballbot_lab.store.repo import ClusteringRecord
+
+DB_ENV = "BALLBOT_LAB_DB"
+"""Database a worker reads the clustering from when none is passed (default: ./results.sqlite)."""
+EVAL_BATCH = 256
+"""Test falls stepped together."""
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def load_clustering(name: str, url: str | None = None) -> ClusteringRecord:
+    """The stored clustering `name`; UserError naming the command that stores it if it is absent."""
+    from ballbot_lab.store import DEFAULT_URL, open_store, repo
+
+    url = url or os.environ.get(DB_ENV) or DEFAULT_URL
+    with open_store(url, create=False) as store, store.session() as session:
+        record = repo.get_clustering(session, name)
+    if record is None:
+        k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"
+        raise UserError(f"no clustering {name!r} in {url}: run `ballbot-lab cluster --k {k}` first")
+    return record
+
+
+def training_spec(spec: Ch4PolicySpec) -> Ch4PolicySpec:
+    """The spec a training is keyed by: evaluation settings reset, so changing them resumes it."""
+    defaults = Ch4PolicySpec()
+    return dataclasses.replace(spec, eval_episodes=defaults.eval_episodes, eval_seed=defaults.eval_seed)
+
+
+def chosen_clusters(spec: Ch4PolicySpec, clustering: ClusteringRecord) -> tuple[int, ...]:
+    """`spec.clusters`, or the `top_clusters` of highest force (centroid force_p95), label order."""
+    if not spec.top_clusters:
+        return spec.clusters
+    if spec.top_clusters > clustering.k:
+        raise UserError(f"top_clusters = {spec.top_clusters} exceeds the {clustering.k} clusters of {clustering.name}")
+    if "force_p95" not in clustering.features:
+        raise UserError(f"clustering {clustering.name} has no force_p95 feature to rank its clusters by")
+    force = np.array(clustering.centroids)[:, clustering.features.index("force_p95")]
+    return tuple(sorted(int(c) for c in np.argsort(-force, kind="stable")[:spec.top_clusters]))
+
+
+def members(spec: Ch4PolicySpec, clustering: ClusteringRecord) -> list[int]:
+    """Clusters a multi-policy trains one member for: `spec.clusters`, or all of the clustering's."""
+    return list(spec.clusters) if spec.clusters else sorted(set(clustering.labels.values()))
+
+
+def run_ch4(spec: Ch4PolicySpec, run_dir: Path, nthread: int = 0, *, clustering: ClusteringRecord | None = None,
+            train: bool = True) -> JobResult:
+    """Train `spec`'s method (unless `train` is false: use the policies in run_dir) and evaluate it
+    on every pose in scope; returns the rows and files to store. `clustering`: the record itself
+    (tests, callers holding a session), else read by name from the database (`load_clustering`)."""
+    from ballbot_lab.rl.train import load_policy
+    from ballbot_lab.rl.train import train as train_ppo
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    clustering = clustering or load_clustering(spec.clustering)
+    labels, k = clustering.labels, clustering.k
+    spec = dataclasses.replace(spec, clusters=chosen_clusters(spec, clustering))
+    scope = scope_poses(labels, spec.clusters)
+    base = training_spec(spec)
+    metrics: list[tuple[str, int, float]] = []
+    artifacts: list[Artifact] = []
+
+    jobs = ([(f"cluster_{c}", dataclasses.replace(base, clusters=(c,)), c) for c in members(spec, clustering)]
+            if spec.method == "multi" else [("train", base, None)])
+    policies: dict[int | None, Policy] = {}
+    for folder, member, cluster in jobs:
+        prefix = "train" if cluster is None else f"train/{folder}"
+        if train:
+            tasks: list[Ch4FallTask] = []
+            result = train_ppo(member, run_dir / folder, nthread=nthread, task_factory=_factory(labels, k, tasks))
+            metrics += [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
+            metrics += [(f"{prefix}/iterations", 0, float(result.iterations)),
+                        (f"{prefix}/wall_s", 0, result.wall_s)]
+            art = "" if cluster is None else f"{folder}/"
+            for name, path in (("checkpoint", result.checkpoint), ("policy_torchscript", result.torchscript),
+                               ("policy_onnx", result.onnx)):
+                artifacts.append(artifact_of(f"{art}{name}", path))
+            curriculum = tasks[-1].curriculum if tasks else None
+            if curriculum is not None:
+                for stage, episodes, reason in curriculum.advances:
+                    metrics += [("curriculum/advance", stage, float(episodes)),
+                                ("curriculum/by_threshold", stage, float(reason == "threshold"))]
+                metrics.append(("curriculum/final_stage", 0, float(curriculum.stage)))
+        if cluster is not None:
+            metrics.append((f"policy/cluster_{cluster}", 0, float(cluster)))
+        policies[cluster] = load_policy(run_dir / folder)
+
+    start = time.perf_counter()
+    metrics += evaluate(spec, scope, labels, k, policies, nthread=nthread)
+    metrics.append(("eval/wall_s", 0, time.perf_counter() - start))
+    return JobResult(metrics=metrics, artifacts=artifacts)
+
+
+def evaluate(spec: Ch4PolicySpec, scope: list[int], labels: dict[int, int], k: int,
+             policies: dict[int | None, Policy], nthread: int = 0) -> list[tuple[str, int, float]]:
+    """Per-pose and summary rows of policy against free fall on the poses `scope`. `policies` maps
+    a cluster to its policy (multi) or holds one policy under None."""
+    base = training_spec(spec)
+    groups: dict[int | None, list[int]] = {}
+    for p in scope:
+        groups.setdefault(labels[p] if None not in policies else None, []).append(p)
+    e = spec.eval_episodes
+    mcf, free, flagged = {}, {}, {}
+    tasks: dict[int, Ch4FallTask] = {}
+    for cluster, poses in groups.items():
+        if cluster not in policies:
+            raise UserError(f"no policy for cluster {cluster}")
+        pairs = [(p, ep) for p in poses for ep in range(e)]
+        for lo in range(0, len(pairs), EVAL_BATCH):
+            chunk = pairs[lo:lo + EVAL_BATCH]
+            n = len(chunk)
+            if n not in tasks:
+                tasks[n] = Ch4FallTask(base, n, labels=labels, k=k, nthread=nthread)
+            task = tasks[n]
+            states = [_test_state(task, spec, p, ep) for p, ep in chunk]
+            ours, ours_bad = _falls(task, states, policies[cluster])
+            theirs, theirs_bad = _falls(task, states, lambda obs: np.zeros((len(obs), ACT_DIM)))
+            for i, (p, _) in enumerate(chunk):
+                bad = ours_bad[i] or theirs_bad[i]
+                flagged[p] = flagged.get(p, 0) + int(bad)
+                if not bad:
+                    mcf.setdefault(p, []).append(ours[i])
+                    free.setdefault(p, []).append(theirs[i])
+    rows: list[tuple[str, int, float]] = []
+    deltas, success = [], []
+    for p in scope:
+        rows += [(f"pose/{p}/cluster", 0, float(labels[p])), (f"pose/{p}/flagged", 0, float(flagged.get(p, 0)))]
+        if p not in mcf:
+            continue
+        m, f = float(np.mean(mcf[p])), float(np.mean(free[p]))
+        d = (f - m) / f
+        deltas.append(d)
+        success.append(m < f)
+        rows += [(f"pose/{p}/mcf", 0, m), (f"pose/{p}/free_mcf", 0, f), (f"pose/{p}/delta", 0, d),
+                 (f"pose/{p}/success", 0, float(m < f))]
+    rows += summary_rows(np.array(deltas), np.array(success, bool))
+    return rows
+
+
+def summary_rows(deltas: np.ndarray, success: np.ndarray) -> list[tuple[str, int, float]]:
+    """T-Delta-M, TS and the success / failure means and standard deviations (fractions)."""
+    rows = [("summary/poses", 0, float(len(deltas))), ("summary/successes", 0, float(success.sum()))]
+    if not len(deltas):
+        return rows
+    rows += [("summary/t_delta_m", 0, float(deltas.mean())), ("summary/ts", 0, float(success.mean()))]
+    for name, part in (("s", deltas[success]), ("f", deltas[~success])):
+        if len(part):
+            rows += [(f"summary/{name}_delta_m", 0, float(part.mean())),
+                     (f"summary/{name}_delta_std", 0, float(part.std()))]
+    return rows
+
+
+def _factory(labels: dict[int, int], k: int, made: list[Ch4FallTask]) -> Callable[..., Ch4FallTask]:
+    """`train`'s task factory: a `Ch4FallTask` on the clustering, kept in `made` (its curriculum is read)."""
+
+    def factory(spec: Ch4PolicySpec, n: int, *, nthread: int = 0, seed: int | None = None) -> Ch4FallTask:
+        made.append(Ch4FallTask(spec, n, labels=labels, k=k, nthread=nthread, seed=seed))
+        return made[-1]
+
+    return factory
+
+
+def _falls(task: Ch4FallTask, states: list, policy: Policy) -> tuple[np.ndarray, np.ndarray]:
+    """(Mcf, flagged) per robot of `task` run from `states` until its episode ends (no traces kept)."""
+    task.reset(states=states)
+    active = np.arange(task.n)
+    flagged = np.zeros(task.n, bool)
+    while len(active):
+        result = task.step(policy(task.observe(active)), active)
+        flagged[active[result.flagged]] = True
+        active = active[~result.done]
+    return task.acc.max_fz.copy(), flagged
+
+
+def _test_state(task: Ch4FallTask, spec: Ch4PolicySpec, pose: int, episode: int) -> tuple[np.ndarray, np.ndarray, str]:
+    qpos, qvel = tilt_state(task.fm, np.random.default_rng(episode_seed(spec.eval_seed, episode)), spec.init)
+    qpos[task.fm.arm_qpos_adr] = get_pose(pose).qpos14()
+    return qpos, qvel, "ch4"

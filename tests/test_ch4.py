@@ -1,0 +1,304 @@
+"""Chapter 4 methods: the spec, training-pose sampling per method, the curriculum, the cluster-id
+observation, the job end to end through the dispatcher on a tiny clustering (real MuJoCo, rsl-rl,
+SQLite), and Tables 4.3 / 4.4 in every format."""
+
+from __future__ import annotations
+
+import datetime
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ballbot_lab.cluster import kmeans
+from ballbot_lab.cluster.dataset import build_dataset, dataset_id
+from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
+from ballbot_lab.dispatch.jobs import JOBS
+from ballbot_lab.dispatch.local import Task, run_tasks
+from ballbot_lab.envs.ch4_task import (
+    Ch4FallTask,
+    Curriculum,
+    curriculum_arms,
+    uniform_arms,
+)
+from ballbot_lab.envs.fall_task import OBS_DIM
+from ballbot_lab.errors import UserError
+from ballbot_lab.jobs.ch4 import DB_ENV, chosen_clusters, load_clustering, run_ch4, summary_rows
+from ballbot_lab.report import thesis
+from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table
+from ballbot_lab.report.format import FORMATS, render
+from ballbot_lab.spec import (
+    PoseDatasetSpec,
+    canonical_json,
+    run_id,
+    spec_from_dict,
+    spec_from_json,
+)
+from ballbot_lab.store import open_store, repo
+from ballbot_lab.store.repo import ClusteringRecord
+from ballbot_lab.sweep import SWEEP_KINDS, load_sweep
+
+SPREAD = (0, 131, 262, 393, 524, 624)
+TINY_PPO = {"num_envs": 16, "horizon": 8, "minibatch_size": 64, "hidden": [32, 32], "total_steps": 128}
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def record(labels: dict[int, int], k: int, force: list[float] | None = None) -> ClusteringRecord:
+    force = force or [0.0] * k
+    return ClusteringRecord(id=1, name="test", dataset_id="d", k=k, seed=0, silhouette=0.3,
+                            created_at=datetime.datetime.now(datetime.UTC),
+                            features=kmeans.FEATURES, scaler_mean=(0, 0, 0), scaler_std=(1, 1, 1),
+                            centroids=tuple((0.0, 0.0, f) for f in force), labels=labels)
+
+
+ALL = {p: p % 3 for p in range(625)}
+
+
+# --------------------------------------------------------------------------- spec
+
+
+def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
+    spec = spec_from_dict("ch4_policy", {"method": "single", "ppo": {"total_steps": 29491200}, "sim": {"episode_s": 4}})
+    p = spec.ppo
+    assert (p.num_envs, p.horizon, p.minibatch_size, p.kl_target, p.hidden, p.activation) == (
+        4096, 24, 16384, 8e-3, (512, 256, 128), "elu")
+    assert p.iterations == 300
+    assert (spec.sim.sim_hz, spec.sim.control_hz, spec.sim.episode_s) == (200.0, 12.5, 4.0)
+    assert spec_from_dict("ch4_policy", {}).ppo.iterations == 5200
+    assert (spec.eval_episodes, spec.curriculum_max_episodes, spec.clustering) == (20, 1200, "k12")
+    assert spec_from_json(canonical_json(spec)) == spec
+    assert run_id(spec_from_dict("ch4_policy", {"clusters": [3, 1]})) == run_id(
+        spec_from_dict("ch4_policy", {"clusters": [1, 3]}))
+    assert "ch4_policy" in SWEEP_KINDS and "ch4_policy" in JOBS
+
+
+@pytest.mark.parametrize("data, needle", [
+    ({"method": "mult"}, "did you mean 'multi'"),
+    ({"clusters": [1, 1]}, "twice"),
+    ({"clusters": [1], "top_clusters": 1}, "not both"),
+    ({"eval_episodes": 0}, "eval_episodes"),
+    ({"curriculum_max_episodes": 0}, "curriculum_max_episodes"),
+    ({"ppo": {"minibatch_size": 1000}}, "multiple"),
+])
+def test_spec_rejects_bad_values_naming_the_key(data, needle):
+    with pytest.raises(UserError, match=needle):
+        spec_from_dict("ch4_policy", data)
+
+
+def test_sweeps_expand():
+    assert [s.spec.method for s in load_sweep(SWEEPS / "ch4-quick.toml").runs] == [
+        "multi", "cluster_obs", "single", "curriculum"]
+    full = load_sweep(SWEEPS / "ch4.toml").runs
+    assert [r.spec.clustering for r in full[:3]] == ["k4", "k12", "k52"]
+    assert all(r.spec.ppo.num_envs == 4096 for r in full)
+
+
+# --------------------------------------------------------------------------- poses per method
+
+
+def test_multi_samples_stay_in_their_clusters_intervals_and_map_back():
+    spec = spec_from_dict("ch4_policy", {"method": "multi", "clusters": [1]})
+    task = Ch4FallTask(spec, 2, labels=ALL, k=3, nthread=1, seed=0)
+    rng = np.random.default_rng(0)
+    arms = np.array([task.draw_arms(rng) for _ in range(300)])
+    ids = pose_of(arms)
+    assert {ALL[int(p)] for p in ids} == {1}
+    assert len(set(ids.tolist())) > 50  # many poses of the cluster, not one
+    np.testing.assert_array_equal(arms[:, :7], arms[:, 7:])  # symmetric
+    assert np.all(arms[:, [4, 5, 6]] == 0)  # wrists
+    low, high = interval_bounds()
+    idx = np.stack(np.unravel_index(ids, (5, 5, 5, 5)), axis=1)
+    values = arms[:, :4]
+    assert np.all((values >= low[np.arange(4), idx]) & (values <= high[np.arange(4), idx]))
+
+
+def test_uniform_draws_cover_the_ranges_or_the_poses_in_scope():
+    r = joint_ranges()
+    arms = uniform_arms(np.random.default_rng(1), list(range(625)), 2000)
+    assert np.all((arms[:, :4] >= r[:, 0]) & (arms[:, :4] <= r[:, 1]))
+    assert np.allclose(arms[:, :4].mean(axis=0), r.mean(axis=1), atol=0.1 * (r[:, 1] - r[:, 0]).max())
+    some = [0, 312, 624]
+    assert set(pose_of(uniform_arms(np.random.default_rng(2), some, 300)).tolist()) == set(some)
+
+
+def test_curriculum_stages_randomise_the_first_joints_only():
+    rng = np.random.default_rng(3)
+    for stage in range(1, 5):
+        arms = np.array([curriculum_arms(rng, stage) for _ in range(50)])
+        assert np.all(arms[:, stage:7] == 0) and np.all(arms[:, :stage].std(axis=0) > 0)
+        np.testing.assert_array_equal(arms[:, :7], arms[:, 7:])
+
+
+def test_curriculum_advances_on_the_threshold_and_on_the_cap():
+    c = Curriculum(threshold=-0.022, max_episodes=100, window=10)
+    assert not c.update(np.full(9, -0.01))  # window not full yet
+    assert c.update(np.full(1, -0.01)) and c.stage == 2 and c.advances[-1] == (1, 10, "threshold")
+    for _ in range(9):
+        assert not c.update(np.full(10, -0.5))  # above the damage threshold: stays
+    assert c.update(np.full(10, -0.5)) and c.stage == 3 and c.advances[-1] == (2, 100, "cap")
+    c.update(np.full(10, 0.0))
+    assert c.stage == 4 and not c.update(np.full(10, 0.0)) and c.stage == 4  # last stage stays
+
+
+def test_curriculum_task_feeds_finished_episodes_and_draws_from_the_current_stage():
+    spec = spec_from_dict("ch4_policy", {"method": "curriculum", "curriculum_max_episodes": 1,
+                                         "curriculum_threshold": -1e9})
+    task = Ch4FallTask(spec, 4, labels=ALL, k=3, nthread=1, seed=0)
+    task.reset()
+    assert np.all(task.observe()[:, 1:7] == 0)  # stage 1: only shoulder sagittal of the left arm set
+    while task.curriculum.stage == 1:
+        done = task.step(np.zeros((4, 14))).done
+        task.reset(np.flatnonzero(done))
+    assert task.curriculum.advances[0][2] == "threshold"
+
+
+def test_cluster_obs_appends_the_one_hot_cluster():
+    spec = spec_from_dict("ch4_policy", {"method": "cluster_obs"})
+    task = Ch4FallTask(spec, 8, labels=ALL, k=3, nthread=1, seed=0)
+    task.reset()
+    obs = task.observe()
+    assert obs.shape == (8, OBS_DIM + 3) == (8, task.obs_dim)
+    clusters = [ALL[int(p)] for p in pose_of(obs[:, :14])]
+    np.testing.assert_array_equal(obs[:, OBS_DIM:].argmax(axis=1), clusters)
+    assert np.all(obs[:, OBS_DIM:].sum(axis=1) == 1)
+    assert task.step(np.zeros((8, 14))).obs.shape == (8, OBS_DIM + 3)
+    single = Ch4FallTask(spec_from_dict("ch4_policy", {"method": "single"}), 2, labels=ALL, k=3, nthread=1)
+    single.reset()
+    assert single.observe().shape == (2, OBS_DIM)
+
+
+def test_top_clusters_are_the_highest_force_centroids():
+    rec = record(ALL, 3, force=[0.5, 2.0, -1.0])
+    assert chosen_clusters(spec_from_dict("ch4_policy", {"top_clusters": 2}), rec) == (0, 1)
+    with pytest.raises(UserError, match="exceeds"):
+        chosen_clusters(spec_from_dict("ch4_policy", {"top_clusters": 4}), rec)
+
+
+def test_summary_metrics():
+    rows = {k: v for k, _, v in summary_rows(np.array([0.5, 0.1, -0.2, -0.4]), np.array([1, 1, 0, 0], bool))}
+    assert rows["summary/t_delta_m"] == pytest.approx(0.0)
+    assert rows["summary/ts"] == 0.5
+    assert rows["summary/s_delta_m"] == pytest.approx(0.3) and rows["summary/s_delta_std"] == pytest.approx(0.2)
+    assert rows["summary/f_delta_m"] == pytest.approx(-0.3) and rows["summary/f_delta_std"] == pytest.approx(0.1)
+
+
+# --------------------------------------------------------------------------- the job, end to end
+
+
+def test_missing_clustering_names_the_command(tmp_path: Path):
+    url = str(tmp_path / "results.sqlite")
+    open_store(url).close()
+    with pytest.raises(UserError, match=r"ballbot-lab cluster --k 12"):
+        load_clustering("k12", url)
+
+
+def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, monkeypatch):
+    url = str(tmp_path / "results.sqlite")
+    store = open_store(url)
+    dataset = PoseDatasetSpec(episodes_per_pose=1, poses=SPREAD)
+    build_dataset(store, dataset, nthread=1)
+    with store.session() as s:
+        kmeans.cluster(s, dataset_id(dataset), k=2, name="k12")  # a tiny stand-in for k12
+    monkeypatch.setenv(DB_ENV, url)  # the worker reads the clustering from here
+    specs = [spec_from_dict("ch4_policy", {"method": m, "eval_episodes": 1, "ppo": TINY_PPO})
+             for m in ("multi", "cluster_obs")]
+    with store.session() as s:
+        for spec in specs:
+            repo.register_run(s, run_id(spec), spec.kind, canonical_json(spec))
+    outcome = run_tasks(store, [Task(run_id(sp), sp) for sp in specs], tmp_path / "runs", jobs=1, nthread=1,
+                        progress=False)
+    with store.session() as s:
+        for spec in specs:
+            assert repo.get_run(s, run_id(spec)).status == "done", outcome
+        multi = {k: v for k, _, v in repo.get_metrics(s, run_id(specs[0]))}
+        results = ch4_results(s, "4.4")
+        names = {a.name for a in repo.list_artifacts(s, run_id(specs[0]))}
+    store.close()
+    for p in SPREAD:
+        free, ours = multi[f"pose/{p}/free_mcf"], multi[f"pose/{p}/mcf"]
+        assert free > 0 and ours > 0
+        assert multi[f"pose/{p}/delta"] == pytest.approx((free - ours) / free)
+        assert multi[f"pose/{p}/success"] == float(ours < free)
+    deltas = [multi[f"pose/{p}/delta"] for p in SPREAD]
+    assert multi["summary/t_delta_m"] == pytest.approx(np.mean(deltas))
+    assert multi["summary/ts"] == pytest.approx(np.mean([d > 0 for d in deltas]))
+    assert multi["summary/poses"] == len(SPREAD)
+    assert {multi["policy/cluster_0"], multi["policy/cluster_1"]} == {0.0, 1.0}
+    assert {"cluster_0/policy_torchscript", "cluster_1/policy_torchscript"} <= names
+    assert sorted(results["method"]) == ["cluster_obs", "multi"]
+    _, frame, notes = ch4_table("4.4", results, paper=False, sweep_hint="sweeps/ch4-quick.toml")
+    assert frame.iloc[0, 1] != "-" and frame.iloc[3, 1] == "-"
+    assert any("sweeps/ch4-quick.toml" in n for n in notes)
+
+
+# --------------------------------------------------------------------------- tables
+
+
+@pytest.mark.parametrize("table_id", TABLE_IDS)
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_tables_render_in_every_format(table_id, fmt):
+    row = "Medium" if table_id == "4.3" else "Curriculum learning"
+    results = pd.DataFrame([{"row": row, "run_id": "r", "method": "multi", "clustering": "k12", "eval_episodes": 20,
+                             "t_delta_m": 0.1379, "ts": 0.72, "s_delta_m": 0.34, "s_delta_std": 0.18,
+                             "f_delta_m": -0.37, "f_delta_std": None, "poses": 625}], columns=list(RESULT_COLUMNS))
+    for paper in (False, True):
+        title, frame, notes = ch4_table(table_id, results, paper=paper, sweep_hint="sweeps/ch4.toml")
+        text = render(frame, fmt, title, notes)
+        assert "+13.79" in text and "72.00" in text
+        assert ("(thesis)" in text) == paper
+        assert len(frame) == (3 if table_id == "4.3" else 4) * (2 if paper else 1)
+    empty = ch4_table(table_id, pd.DataFrame(columns=list(RESULT_COLUMNS)), paper=False, sweep_hint="sweeps/ch4.toml")
+    assert set(empty[1].iloc[:, 1]) == {"-"} and any("sweeps/ch4.toml" in n for n in empty[2])
+
+
+# --------------------------------------------------------------------------- transcribed thesis values
+
+THESIS = Path(__file__).resolve().parents[2] / "shared" / "seeds" / "000_db02c05c04cbd4fd.txt"
+NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
+
+
+def _printed_rows(table_id: str) -> dict[str, tuple[float | None, ...]]:
+    """{row label: six numbers} of the thesis' Table 4.3 / 4.4 (tab-separated lines after the caption)."""
+    if not THESIS.is_file():
+        pytest.skip(f"thesis text not found at {THESIS} (expected a copy of shared/ beside the repository)")
+    lines = THESIS.read_text(encoding="utf-8").splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"Table {table_id}:"))
+    rows: dict[str, tuple[float | None, ...]] = {}
+    for line in lines[start + 3:]:
+        if "\t" not in line:
+            if rows:
+                break
+            continue
+        label, *cells = line.split("\t")
+        values: list[float | None] = []
+        for column, cell in enumerate(cells):
+            found: list[float | None] = [float(n) for n in NUMBER.findall(cell)]
+            if column >= 2:  # "mean +- std"; a lone "-" where no std is printed
+                found += [None] * (2 - len(found))
+            values += found
+        rows[label.strip()] = tuple(values)
+    return rows
+
+
+@pytest.mark.parametrize("table_id", ["4.3", "4.4"])
+def test_transcribed_ch4_tables_match_the_thesis_text(table_id):
+    printed = _printed_rows(table_id)
+    ours = thesis.CH4_TABLES[table_id]["rows"]
+    assert list(printed) == list(ours)
+    for label, values in ours.items():
+        assert len(values) == len(thesis.CH4_COLUMNS)
+        assert printed[label] == values, label
+    text = THESIS.read_text(encoding="utf-8")
+    assert f"Table {table_id}: {thesis.CH4_CAPTIONS[table_id]}" in text
+
+
+def test_curriculum_job_records_its_stages(tmp_path: Path):
+    spec = spec_from_dict("ch4_policy", {"method": "curriculum", "eval_episodes": 1, "curriculum_max_episodes": 1,
+                                         "ppo": {**TINY_PPO, "total_steps": 16 * 8 * 7}})
+    rows = run_ch4(spec, tmp_path / "run", nthread=1, clustering=record({p: 0 for p in SPREAD[:2]}, 1)).metrics
+    values = {(k, step): v for k, step, v in rows}
+    assert values[("curriculum/final_stage", 0)] >= 2
+    assert values[("curriculum/advance", 1)] >= 16  # the cap: one episode per robot
+    assert values[("summary/poses", 0)] == 2
