@@ -12,6 +12,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ballbot_lab.report.appendix_b import appendix_b_figure
+from ballbot_lab.report.figures import save_figure
+
 from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import build_dataset, dataset_id
 from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
@@ -231,6 +234,16 @@ def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, mon
     _, frame, notes = ch4_table("4.4", results, paper=False, sweep_hint="sweeps/ch4-quick.toml")
     assert frame.iloc[0, 1] != "-" and frame.iloc[3, 1] == "-"
     assert any("sweeps/ch4-quick.toml" in n for n in notes)
+
+    # Appendix B film strips from the stored policies (and the free fall); a method not run is named
+    with open_store(url) as again, again.session() as s:
+        for figure_id in ("B.1", "B.2", "B.3"):
+            fig = appendix_b_figure(s, figure_id)
+            paths = save_figure(fig, tmp_path / "fig" / figure_id)
+            assert all(p.stat().st_size > 5_000 for p in paths)
+            assert fig.axes[0].images and fig.axes[0].images[0].get_array().std() > 0
+        with pytest.raises(UserError, match="no finished curriculum run"):
+            appendix_b_figure(s, "B.5")
 
 
 # --------------------------------------------------------------------------- tables

@@ -67,6 +67,11 @@ def children(pid: int) -> list[int]:
     return [int(p) for p in out.split()]
 
 
+def workers(pid: int) -> list[int]:
+    """The coordinator's worker processes: children of its forkserver (a child of the coordinator)."""
+    return [w for c in children(pid) for w in children(c)]
+
+
 @pytest.fixture()
 def workdir(tmp_path: Path) -> Path:
     (tmp_path / "slow.toml").write_text(SLOW_SWEEP)
@@ -111,15 +116,15 @@ def test_sigterm_marks_running_runs_interrupted(workdir):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 130
     assert "running" not in {s[0] for s in statuses(db).values()}
-    wait_for(lambda: not children(proc.pid), timeout=10)
+    wait_for(lambda: not workers(proc.pid) and not children(proc.pid), timeout=10)
 
 
 def test_sigkilled_worker_fails_its_run_and_the_sweep_goes_on(workdir):
     db = workdir / "results.sqlite"
     proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
     wait_for(lambda: {"running", "queued"} <= {s[0] for s in statuses(db).values()})
-    wait_for(lambda: bool(children(proc.pid)))
-    victim = children(proc.pid)[0]
+    wait_for(lambda: bool(workers(proc.pid)))
+    victim = workers(proc.pid)[0]
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(300) == 1  # the sweep finished, with one failure
     final = statuses(db)

@@ -16,6 +16,8 @@ from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.errors import closest
 from ballbot_lab.report.ch3_data import ch3_traces
+from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
+from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4_figures import ch4_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
@@ -118,7 +120,7 @@ def status(
 @user_errors
 def report(
     table: Annotated[str | None, typer.Option("--table", help=f"Table: {', '.join(TABLES)}.")] = None,
-    figure: Annotated[str | None, typer.Option("--figure", help=f"Figure: {', '.join(FIGURE_IDS)}, silhouette, clusters-kK.")] = None,
+    figure: Annotated[str | None, typer.Option("--figure", help=f"Figure: {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5.")] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
     out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
@@ -134,9 +136,10 @@ def report(
         raise UserError("give one of --table or --figure")
     if table is not None and table not in TABLES:
         build_table(None, table)  # raises the UserError naming the valid tables
-    chapter4 = figure is not None and (figure == "silhouette" or figure.startswith("clusters-k"))
+    chapter4 = figure is not None and (figure == "silhouette" or figure.startswith("clusters-k")
+                                       or figure in APPENDIX_B)
     if figure is not None and figure not in FIGURE_IDS and not chapter4:
-        choices = (*FIGURE_IDS, "silhouette", "clusters-kK")
+        choices = (*FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B)
         raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(choices)}{closest(figure, choices)}")
     store = open_db(db, create=False)
     if table is not None:
@@ -146,7 +149,7 @@ def report(
         return
     if chapter4:
         with store.session() as s:
-            fig = ch4_figure(s, figure)
+            fig = appendix_b_figure(s, figure, sweep) if figure in APPENDIX_B else ch4_figure(s, figure)
         paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
         typer.echo("wrote " + ", ".join(str(p) for p in paths))
         return

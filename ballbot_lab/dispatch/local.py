@@ -79,7 +79,7 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
     Raises KeyboardInterrupt after recording the interruption when Ctrl-C or SIGTERM arrives.
     """
     nthread = nthread or default_threads(jobs)
-    ctx = mp.get_context("fork")
+    ctx = _worker_context()
     outcome = Outcome()
     pending = list(tasks)
     workers: dict[str, _Worker] = {}
@@ -142,6 +142,15 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
     return outcome
 
 
+def _worker_context() -> Any:
+    """Workers fork from a fresh forkserver, never from this process: a process that has run torch
+    (or any thread pool) can deadlock a forked child on a lock some thread held. The server imports
+    the job modules once, so starting a worker stays as cheap as a fork."""
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["ballbot_lab.dispatch.jobs"])
+    return ctx
+
+
 def _start(ctx: Any, task: Task, run_root: Path, nthread: int) -> _Worker:
     reader, writer = ctx.Pipe(duplex=False)
     process = ctx.Process(target=_child, args=(writer, task.spec, run_root / task.run_id, nthread),
@@ -166,7 +175,8 @@ def _child(conn: Connection, spec: Any, run_dir: Path, nthread: int) -> None:
 
 
 def _die_with_parent() -> None:
-    """A worker whose coordinator was killed has nobody to report to: let the kernel end it too."""
+    """A worker whose coordinator was killed has nobody to report to: let the kernel end it with its
+    parent (the forkserver, which exits when the coordinator does)."""
     try:
         import ctypes
 

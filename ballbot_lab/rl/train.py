@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import functools
+import inspect
 import io
 import json
 import logging
@@ -222,7 +223,9 @@ def _new_runner(cls: type, spec: PolicySpec, env: FallVecEnv, log_dir: Path | No
 def _export_onnx(policy: Any, path: Path) -> None:
     """rsl-rl's ONNX export (`export_policy_to_onnx`) made self-contained: one file (no
     `.onnx.data` beside it) and a dynamic batch dimension; the exporter's chatter silenced."""
-    model = policy.as_onnx(verbose=False).to("cpu").eval()
+    # rsl-rl-lib 5.5.1 takes a `verbose` flag here, 5.5.2 none
+    kwargs = {"verbose": False} if "verbose" in inspect.signature(policy.as_onnx).parameters else {}
+    model = policy.as_onnx(**kwargs).to("cpu").eval()
     tmp = path.with_name(path.name + ".tmp")
     registration = logging.getLogger("torch.onnx._internal.exporter._registration")
     level = registration.level
