@@ -1,3 +1,4 @@
 from ballbot_lab.cli.main import main
 
-main()
+if __name__ == "__main__":  # a worker process may import this module again; it must not rerun the CLI
+    main()

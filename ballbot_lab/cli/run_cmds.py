@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -12,7 +11,6 @@ import typer
 
 from ballbot_lab.cli.common import DEFAULT_DB, Db, Jobs, Progress, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
 from ballbot_lab.dispatch.local import Task, run_tasks
-from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.dispatch.plan import preview, tasks_to_run
 from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
@@ -52,8 +50,6 @@ def sweep(
         return
     store = open_db(db, create=True)
     root = run_root_for(db, run_root)
-    # workers never write the database, but a chapter 4 job reads its clustering from it
-    os.environ[DB_ENV] = store.url
     tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force, run_root=root)
     already = len(plan.runs) - len(tasks)
     typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run", err=True)

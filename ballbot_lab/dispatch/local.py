@@ -25,6 +25,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ballbot_lab.dispatch.jobs import execute, versions
+from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.jobs.freefall import JobResult
 from ballbot_lab.store import Store, repo
 
@@ -105,7 +106,7 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
                 if not claimed:
                     outcome.skipped += 1
                     continue
-                workers[task.run_id] = _start(ctx, task, run_root, nthread)
+                workers[task.run_id] = _start(ctx, task, run_root, nthread, store.url)
             if not workers:
                 if stop:
                     continue
@@ -147,22 +148,25 @@ def _worker_context() -> Any:
     (or any thread pool) can deadlock a forked child on a lock some thread held. The server imports
     the job modules once, so starting a worker stays as cheap as a fork."""
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["ballbot_lab.dispatch.jobs"])
+    ctx.set_forkserver_preload(["ballbot_lab.dispatch.jobs", "ballbot_lab.cli.main"])
     return ctx
 
 
-def _start(ctx: Any, task: Task, run_root: Path, nthread: int) -> _Worker:
+def _start(ctx: Any, task: Task, run_root: Path, nthread: int, db_url: str) -> _Worker:
     reader, writer = ctx.Pipe(duplex=False)
-    process = ctx.Process(target=_child, args=(writer, task.spec, run_root / task.run_id, nthread),
+    process = ctx.Process(target=_child, args=(writer, task.spec, run_root / task.run_id, nthread, db_url),
                           name=f"ballbot-run-{task.run_id}", daemon=True)
     process.start()
     writer.close()
     return _Worker(task, process, reader)
 
 
-def _child(conn: Connection, spec: Any, run_dir: Path, nthread: int) -> None:
+def _child(conn: Connection, spec: Any, run_dir: Path, nthread: int, db_url: str) -> None:
     # The coordinator decides what Ctrl-C means; a worker only stops when it is told to (SIGTERM).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A worker never writes the database, but a chapter 4 job reads its clustering from it. Passed
+    # per task: the forkserver's environment is the one of its start, not the coordinator's now.
+    os.environ[DB_ENV] = db_url
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _die_with_parent()
     try:
