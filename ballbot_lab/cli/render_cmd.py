@@ -73,7 +73,7 @@ def _freefall_qpos(spec, episode: int) -> tuple[mujoco.MjModel, np.ndarray]:
 
 def _policy_qpos(spec, run_dir: Path, episode: int, test_arms: str | None, free: bool
                  ) -> tuple[mujoco.MjModel, np.ndarray]:
-    from ballbot_lab.envs.fall_task import ACT_DIM, FallTask
+    from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, run_episodes
     from ballbot_lab.jobs.policy import controller_for, test_falls
 
     test = test_arms or spec.test_arms[0]
@@ -84,11 +84,8 @@ def _policy_qpos(spec, run_dir: Path, episode: int, test_arms: str | None, free:
     task = FallTask(spec, 1, nthread=1)
     state = test_falls(task, spec, test)[episode]
     policy = (lambda obs: np.zeros((len(obs), ACT_DIM))) if free else controller_for(spec, run_dir)(task)
-    task.reset(states=[state])
     task.qpos_log = []
-    first = task.batch.bind("qpos")[0].copy()
-    active = np.arange(1)
-    while len(active):
-        active = active[~task.step(policy(task.observe(active)), active).done]
+    run_episodes(task, [state], policy)
+    first = state[0]
     steps = np.concatenate([chunk[0] for chunk in task.qpos_log], axis=0)
     return task.fm.model, np.concatenate([first[None], steps], axis=0)

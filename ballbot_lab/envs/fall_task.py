@@ -16,6 +16,7 @@ or when MuJoCo warns or the state turns non-finite (flagged; its rewards are zer
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -179,6 +180,19 @@ class FallTask:
             terms[name] = np.where(flagged, 0.0, terms[name])
         obs = np.nan_to_num(self.observe(ids))
         return StepResult(ids, obs, total(terms), terms, done, time_out, flagged)
+
+
+def run_episodes(task: FallTask, states: list, policy: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Reset every robot of `task` to `states` and step each with `policy` until its episode ends
+    (no auto-reset); returns which episodes were flagged. The statistics are left in `task.acc`."""
+    task.reset(states=states)
+    active = np.arange(task.n)
+    flagged = np.zeros(task.n, bool)
+    while len(active):
+        result = task.step(policy(task.observe(active)), active)
+        flagged[active[result.flagged]] = True
+        active = active[~result.done]
+    return flagged
 
 
 def scripted_reflex(task: FallTask, obs: np.ndarray, shoulder: float) -> np.ndarray:

@@ -34,7 +34,7 @@ import numpy as np
 
 from ballbot_lab.cluster.poses import get_pose
 from ballbot_lab.envs.ch4_task import Ch4FallTask, scope_poses
-from ballbot_lab.envs.fall_task import ACT_DIM
+from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.jobs.policy import artifact_of
@@ -206,13 +206,7 @@ def _factory(labels: dict[int, int], k: int, made: list[Ch4FallTask]) -> Callabl
 
 def _falls(task: Ch4FallTask, states: list, policy: Policy) -> tuple[np.ndarray, np.ndarray]:
     """(Mcf, flagged) per robot of `task` run from `states` until its episode ends (no traces kept)."""
-    task.reset(states=states)
-    active = np.arange(task.n)
-    flagged = np.zeros(task.n, bool)
-    while len(active):
-        result = task.step(policy(task.observe(active)), active)
-        flagged[active[result.flagged]] = True
-        active = active[~result.done]
+    flagged = run_episodes(task, states, policy)
     return task.acc.max_fz.copy(), flagged
 
 

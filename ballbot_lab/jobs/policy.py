@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, scripted_reflex
+from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, run_episodes, scripted_reflex
 from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.report.metrics import METRICS, five_metrics, reduction
 from ballbot_lab.spec import PolicySpec
@@ -110,13 +110,7 @@ def test_falls(task: FallTask, spec: PolicySpec, test: str) -> list[tuple[np.nda
 
 def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
     """Run every robot of `task` from `states` until its episode ends (no auto-reset)."""
-    task.reset(states=states)
-    active = np.arange(task.n)
-    flagged = np.zeros(task.n, bool)
-    while len(active):
-        result = task.step(policy(task.observe(active)), active)
-        flagged[active[result.flagged]] = True
-        active = active[~result.done]
+    flagged = run_episodes(task, states, policy)
     a = task.acc
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0

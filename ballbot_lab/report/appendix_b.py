@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.cluster.poses import pose_of
 from ballbot_lab.envs.ch4_task import Ch4FallTask
-from ballbot_lab.envs.fall_task import ACT_DIM
+from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import training_spec
 from ballbot_lab.jobs.freefall import episode_seed
@@ -69,12 +69,9 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     else:
         folder = f"cluster_{cluster}" if method == "multi" else "train"
         policy = load_policy(Path(record.run_dir) / folder)
-    task.reset(states=[(qpos, qvel, "ch4")])
-    first = task.batch.bind("qpos")[0].copy()
     task.qpos_log = []
-    active = np.arange(1)
-    while len(active):
-        active = active[~task.step(policy(task.observe(active)), active).done]
+    run_episodes(task, [(qpos, qvel, "ch4")], policy)
+    first = qpos
     trajectory = np.concatenate([first[None]] + [chunk[0] for chunk in task.qpos_log], axis=0)
     # only the frames the strip shows are drawn (a 5 s fall at 200 Hz has 1000 states)
     shown = np.unique(np.linspace(0, len(trajectory) - 1, FRAMES).round().astype(int))
