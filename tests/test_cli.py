@@ -191,3 +191,11 @@ def test_bench_train_prints_the_ratio_and_the_split(runner):
     assert result.exit_code == 0, result.output
     assert "ratio" in result.output and "simulation" in result.output and "learning" in result.output
     assert runner.invoke(app, ["bench", "train", "--control-hz", "30"]).exit_code == 2
+
+
+def test_a_chapter_4_sweep_without_its_clustering_stops_before_any_run(runner, tmp_path):
+    (tmp_path / "ch4.toml").write_text('kind = "ch4_policy"\n[base]\nmethod = "single"\nclustering = "k7"\n')
+    result = runner.invoke(app, ["sweep", "ch4.toml"])
+    assert result.exit_code == 2
+    assert "k7" in result.output and "ballbot-lab cluster --k 7" in result.output
+    assert run_count(tmp_path / "results.sqlite") == 0

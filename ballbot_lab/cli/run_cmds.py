@@ -49,6 +49,7 @@ def sweep(
             typer.echo(f"  {r.id}  {status:<11}  {(method or '') + '  ' if method else ''}{_summary(r.spec)}{budget}")
         return
     store = open_db(db, create=True)
+    _check_inputs(store, plan)
     root = run_root_for(db, run_root)
     tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force, run_root=root)
     already = len(plan.runs) - len(tasks)
@@ -195,6 +196,17 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
         elif len(parts) == 3 and parts[0] == "reduction" and parts[2] in ("mean_max_fz", "p95_max_fz"):
             lines.append(f"  P    {parts[1]:<10} {parts[2]:<11} {value:8.2f} %")
     return "\n".join(lines)
+
+
+def _check_inputs(store, plan) -> None:
+    """What a sweep's runs read from the database must be there before any of them starts."""
+    names = sorted({r.spec.clustering for r in plan.runs if getattr(r.spec, "clustering", None)})
+    with store.session() as s:
+        missing = [n for n in names if repo.get_clustering(s, n) is None]
+    if missing:
+        commands = "; ".join(f"ballbot-lab cluster --k {n.removeprefix('k')}" for n in missing)
+        raise UserError(f"sweep {plan.name} needs the clustering(s) {', '.join(missing)}, not stored in "
+                        f"{store.url}: run `{commands}` first")
 
 
 def _fail(record: repo.RunRecord) -> int:
