@@ -13,6 +13,18 @@ if [ -n "$missing" ] && command -v apt-get >/dev/null 2>&1; then
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq && apt-get install -y -qq --no-install-recommends $missing >/dev/null
 fi
+# A C compiler and Python's headers for the extension ballbot_lab.balance._aniso (setup.py), the
+# same way: only when missing and apt-get exists.
+if command -v apt-get >/dev/null 2>&1; then
+    build_pkgs=""
+    command -v cc >/dev/null 2>&1 || build_pkgs="build-essential"
+    python3.11 -c 'import os, sysconfig, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
+        || build_pkgs="$build_pkgs python3.11-dev"
+    if [ -n "$build_pkgs" ]; then
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -qq && apt-get install -y -qq --no-install-recommends $build_pkgs >/dev/null
+    fi
+fi
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/pip install -q --upgrade pip
 .venv/bin/pip install -q torch==2.13.0

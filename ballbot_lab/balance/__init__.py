@@ -1,0 +1,1 @@
+"""Chapter 5: balancing the simplified ballbot under four modelling paradigms."""
