@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib
 import json
 import math
+import sys
 import types
 import typing
 from dataclasses import dataclass, field
@@ -501,6 +503,17 @@ class Ch4PolicySpec:
 
 SPEC_KINDS: dict[str, type] = {FreeFallSpec.kind: FreeFallSpec, PolicySpec.kind: PolicySpec,
                               PoseDatasetSpec.kind: PoseDatasetSpec, Ch4PolicySpec.kind: Ch4PolicySpec}
+
+
+def _register_balance() -> None:
+    """The chapter 5 kind lives in `ballbot_lab.balance.spec` (it builds on SimSpec and PPOSpec
+    above) and adds itself to SPEC_KINDS when imported; import it unless it is the module being
+    imported right now (it then registers itself once it is complete)."""
+    if "ballbot_lab.balance.spec" not in sys.modules:
+        importlib.import_module("ballbot_lab.balance.spec")
+
+
+_register_balance()
 
 
 def spec_to_dict(spec: Any) -> dict[str, Any]:

@@ -31,7 +31,7 @@ from ballbot_lab.errors import UserError, closest
 from ballbot_lab.spec import SPEC_KINDS, field_names, run_id, spec_from_dict
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")
-SWEEP_KINDS = ("freefall", "policy", "ch4_policy")
+SWEEP_KINDS = ("freefall", "policy", "ch4_policy", "balance")
 """Kinds a sweep runs through an executor (the pose dataset is built by `ballbot-lab cluster`)."""
 
 
@@ -182,14 +182,16 @@ def _line_hint(text: str, message: str) -> str:
     return ""
 
 
-def load_spec_file(path: str | Path, kind: str) -> Any:
-    """One run's spec from a TOML file of its fields (nested tables for sim, ppo, ...)."""
+def load_spec_file(path: str | Path, kind: str | tuple[str, ...]) -> Any:
+    """One run's spec from a TOML file of its fields (nested tables for sim, ppo, ...). `kind`: the
+    kind a file without a `kind` key has, or the kinds this command runs (the first the default)."""
     path = Path(path)
     text, data = _read_toml(path, "spec file")
+    kinds = (kind,) if isinstance(kind, str) else kind
     try:
-        stated = data.pop("kind", kind)
-        if stated != kind:
-            raise UserError(f"kind = {stated!r}, but this command runs {kind!r} specs")
-        return spec_from_dict(kind, data, where="spec")
+        stated = data.pop("kind", kinds[0])
+        if stated not in kinds:
+            raise UserError(f"kind = {stated!r}, but this command runs {' or '.join(map(repr, kinds))} specs")
+        return spec_from_dict(stated, data, where="spec")
     except UserError as exc:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None

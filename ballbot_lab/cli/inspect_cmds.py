@@ -19,6 +19,8 @@ from ballbot_lab.report.ch3_data import ch3_traces
 from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4_figures import ch4_figure
+from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
+from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
 from ballbot_lab.store import info as db_info_of
@@ -120,7 +122,9 @@ def status(
 @user_errors
 def report(
     table: Annotated[str | None, typer.Option("--table", help=f"Table: {', '.join(TABLES)}.")] = None,
-    figure: Annotated[str | None, typer.Option("--figure", help=f"Figure: {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5.")] = None,
+    figure: Annotated[str | None, typer.Option("--figure", help=(
+        f"Figure: {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, 5.5 ... 5.19, "
+        "balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."))] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
     out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
@@ -138,8 +142,9 @@ def report(
         build_table(None, table)  # raises the UserError naming the valid tables
     chapter4 = figure is not None and (figure == "silhouette" or figure.startswith("clusters-k")
                                        or figure in APPENDIX_B)
-    if figure is not None and figure not in FIGURE_IDS and not chapter4:
-        choices = (*FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B)
+    chapter5 = figure is not None and is_ch5_figure(figure)
+    if figure is not None and figure not in FIGURE_IDS and not chapter4 and not chapter5:
+        choices = (*FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
         raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(choices)}{closest(figure, choices)}")
     store = open_db(db, create=False)
     if table is not None:
@@ -147,9 +152,14 @@ def report(
             result = build_table(s, table, sweep=sweep, paper=paper)
         typer.echo(render(result.frame, fmt, result.title, result.notes))
         return
-    if chapter4:
+    if chapter4 or chapter5:
         with store.session() as s:
-            fig = appendix_b_figure(s, figure, sweep) if figure in APPENDIX_B else ch4_figure(s, figure)
+            if chapter5:
+                fig = ch5_figure(s, figure, sweep)
+            elif figure in APPENDIX_B:
+                fig = appendix_b_figure(s, figure, sweep)
+            else:
+                fig = ch4_figure(s, figure)
         paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
         typer.echo("wrote " + ", ".join(str(p) for p in paths))
         return

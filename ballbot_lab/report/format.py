@@ -6,6 +6,7 @@ import io
 
 import pandas as pd
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 FORMATS = ("table", "markdown", "latex", "csv")
@@ -22,16 +23,17 @@ def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:
         return f"**{title}**\n\n{head}{body}" + "".join(f"\n{n}\n" for n in notes)
     if fmt == "latex":
         return _latex(df, title, notes)
-    table = Table(title=title, show_lines=False)
+    # escaped: rich would read "[s]" or "[N]" in a cell as markup and drop it
+    table = Table(title=escape(title), show_lines=False)
     for col in df.columns:
-        table.add_column(str(col), justify="left" if col == df.columns[0] else "right")
+        table.add_column(escape(str(col)), justify="left" if col == df.columns[0] else "right")
     for row in df.itertuples(index=False):
-        table.add_row(*(str(v) for v in row))
+        table.add_row(*(escape(str(v)) for v in row))
     buf = io.StringIO()
     console = Console(file=buf, width=200, force_terminal=False, color_system=None)
     console.print(table)
     for n in notes:
-        console.print(n)
+        console.print(escape(n))
     return buf.getvalue()
 
 

@@ -12,6 +12,8 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report import thesis
+from ballbot_lab.report.balance import BALANCE_SWEEP, balance_results, balance_table
+from ballbot_lab.report.balance import TABLE_ID as BALANCE_TABLE
 from ballbot_lab.report.ch3 import TABLE_IDS, ch3_table, table_train_test
 from ballbot_lab.report.ch3_data import ch3_results
 from ballbot_lab.report.ch4 import TABLE_IDS as CH4_TABLE_IDS
@@ -24,7 +26,7 @@ from ballbot_lab.store import repo
 FREEFALL_SWEEP = "sweeps/freefall.toml"
 CH3_SWEEP = "sweeps/ch3-quick.toml"
 CH4_SWEEP = "sweeps/ch4-quick.toml"
-TABLES = ("freefall", *TABLE_IDS, *CH4_TABLE_IDS)
+TABLES = ("freefall", *TABLE_IDS, *CH4_TABLE_IDS, BALANCE_TABLE)
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,8 @@ def build_table(s: Session, name: str, *, sweep: str | None = None, paper: bool 
         raise UserError(f"unknown table {name!r}; choose one of {', '.join(TABLES)}{closest(name, TABLES)}")
     if name == "freefall":
         return freefall_table(s, sweep=sweep, paper=paper)
+    if name == BALANCE_TABLE:
+        return Report(*balance_table(balance_results(s, sweep), paper=paper, sweep_hint=BALANCE_SWEEP))
     if name in CH4_TABLE_IDS:
         title, frame, notes = ch4_table(name, ch4_results(s, name, sweep), paper=paper, sweep_hint=CH4_SWEEP)
         return Report(title, frame, notes)

@@ -1,0 +1,165 @@
+"""The chapter 5 run spec: balance the simplified ballbot under one modelling paradigm.
+
+Defaults are the thesis' section 5.2.2 where it gives a number (200 Hz simulator, 50 Hz velocity
+policy, MLP [512, 256, 128], termination at 20 deg, on an action at its limit, or at 40 s); the
+reward weights, the initial perturbation and the PPO details it leaves open are ours
+(docs/balance.md says why).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from ballbot_lab.errors import UserError, closest
+from ballbot_lab.spec import SPEC_KINDS, PPOSpec, SimSpec
+
+PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")
+BALANCE_CONTROLLERS = ("ppo", "lqr")
+LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni")
+"""The LQR is designed on the linearised planar model; it drives the wheel models through the
+omniwheel kinematics (the roller model's bouncing contacts are left out: the thesis shows no
+controller for it)."""
+
+
+@dataclass(frozen=True)
+class BalanceSimSpec(SimSpec):
+    """200 Hz simulator, 50 Hz controller, 40 s episodes (thesis section 5.2.2)."""
+
+    sim_hz: float = 200.0
+    control_hz: float = 50.0
+    episode_s: float = 40.0
+
+
+@dataclass(frozen=True)
+class BalanceInit:
+    """The perturbation an episode starts from: the trunk tilted (with the ball under it), uniformly
+    drawn in [0, tilt_max_deg] towards a uniform heading, and a tilt rate in [0, rate_max_deg_s]."""
+
+    tilt_max_deg: float = 3.0
+    rate_max_deg_s: float = 5.0
+
+    def validate(self, where: str) -> None:
+        if not 0 <= self.tilt_max_deg < 20:
+            raise UserError(f"{where}.tilt_max_deg must be in [0, 20), got {self.tilt_max_deg}")
+        if self.rate_max_deg_s < 0:
+            raise UserError(f"{where}.rate_max_deg_s must be >= 0, got {self.rate_max_deg_s}")
+
+
+@dataclass(frozen=True)
+class BalanceRewardSpec:
+    """The five terms of thesis eqs. 5.1-5.5, per control step:
+    r_o = -w_o (g_x^2 + g_y^2) + c, r_a = w_a sum a^2, r_l = w_l sum (a(t-1) - a(t))^2,
+    r_vl = exp(-sum (c_l - v_l)^2 / sigma_l), r_va = exp(-(c_a - v_a)^2 / sigma_a)
+    (the thesis prints the exponents without their minus sign; tracking rewards peak at zero error).
+    a is the policy action in [-1, 1]; v_l the trunk's horizontal velocity (m/s), v_a its yaw rate
+    (rad/s), both in the world frame; the commands c are zero (balancing in place)."""
+
+    w_o: float = 5.0
+    c: float = 1.0
+    """With w_o = 5, r_o stays positive up to the 20 deg termination (5 sin^2 20 deg = 0.58)."""
+    w_a: float = -0.01
+    w_l: float = -0.1
+    sigma_l: float = 0.25
+    sigma_a: float = 0.25
+
+    def validate(self, where: str) -> None:
+        if not self.w_o > 0:
+            raise UserError(f"{where}.w_o must be > 0 (eq. 5.1), got {self.w_o}")
+        if self.w_a > 0 or self.w_l > 0:
+            raise UserError(f"{where}: w_a and w_l are penalties (<= 0, eqs. 5.2-5.3), got {self.w_a}, {self.w_l}")
+        if not (self.sigma_l > 0 and self.sigma_a > 0):
+            raise UserError(f"{where}: sigma_l and sigma_a must be > 0, got {self.sigma_l}, {self.sigma_a}")
+
+
+@dataclass(frozen=True)
+class BalancePPOSpec(PPOSpec):
+    """PPO for balancing: MLP [512, 256, 128] ELU, symmetric actor-critic (thesis section 5.2.2);
+    2048 robots x 24 steps x 1000 iterations (the planar model's 2048 environments and 1000
+    "episodes", read as iterations). Mini-batches of a quarter of the batch; an initial action
+    std of 0.3 (a std of 1 would hit the action-limit termination at almost every step)."""
+
+    num_envs: int = 2048
+    horizon: int = 24
+    minibatch_size: int = 12288
+    kl_target: float = 0.01
+    hidden: tuple[int, ...] = (512, 256, 128)
+    activation: str = "elu"
+    total_steps: int = 1000 * 2048 * 24
+    entropy_coef: float = 0.002
+    init_noise_std: float = 0.3
+    save_interval: int = 50
+
+
+@dataclass(frozen=True)
+class BalanceEvalSpec:
+    """The test episodes of a trained (or LQR) controller: seeded, `duration_s` long unless it falls."""
+
+    episodes: int = 1
+    """Test episodes (thesis: one 40 s episode per model)."""
+    seed: int = 1_000_000
+    duration_s: float = 40.0
+    settle_s: float = 5.0
+    """Max and RMS tilt are taken after this transient."""
+
+    def validate(self, where: str) -> None:
+        if self.episodes < 1:
+            raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
+        if not self.duration_s > 0 or not 0 <= self.settle_s < self.duration_s:
+            raise UserError(f"{where}: need duration_s > 0 and 0 <= settle_s < duration_s, got "
+                            f"{self.duration_s}, {self.settle_s}")
+
+
+@dataclass(frozen=True)
+class BalanceSpec:
+    """A chapter 5 run: train a balancing policy (or design an LQR) on one paradigm, then test it."""
+
+    kind: ClassVar[str] = "balance"
+
+    paradigm: str = "aniso_capsules"
+    """planar, sphere_rollers, aniso_capsules (thesis) or ideal_omni (ours)."""
+    controller: str = "ppo"
+    """ppo (trained) or lqr (designed on the linearised planar model, no training)."""
+    seed: int = 0
+    sim: BalanceSimSpec = field(default_factory=BalanceSimSpec)
+    init: BalanceInit = field(default_factory=BalanceInit)
+    reward: BalanceRewardSpec = field(default_factory=BalanceRewardSpec)
+    saturation: float = 1.0
+    """An episode ends when |action| reaches this on any actuator (a in [-1, 1] after clipping;
+    thesis: "an action at the maximum allowed magnitude")."""
+    max_tilt_deg: float = 20.0
+    ppo: BalancePPOSpec = field(default_factory=BalancePPOSpec)
+    eval: BalanceEvalSpec = field(default_factory=BalanceEvalSpec)
+
+    def validate(self, where: str = "spec") -> None:
+        if self.paradigm not in PARADIGMS:
+            raise UserError(f"{where}.paradigm = {self.paradigm!r}: choose one of {', '.join(PARADIGMS)}"
+                            f"{closest(self.paradigm, PARADIGMS)}")
+        if self.controller not in BALANCE_CONTROLLERS:
+            raise UserError(f"{where}.controller = {self.controller!r}: choose one of "
+                            f"{', '.join(BALANCE_CONTROLLERS)}{closest(self.controller, BALANCE_CONTROLLERS)}")
+        if self.controller == "lqr" and self.paradigm not in LQR_PARADIGMS:
+            raise UserError(f"{where}: the LQR baseline runs on {', '.join(LQR_PARADIGMS)}, not {self.paradigm}")
+        if self.seed < 0:
+            raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
+        if not 0 < self.saturation <= 1:
+            raise UserError(f"{where}.saturation must be in (0, 1], got {self.saturation}")
+        if not 0 < self.max_tilt_deg < 90:
+            raise UserError(f"{where}.max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
+        self.sim.validate(f"{where}.sim")
+        self.init.validate(f"{where}.init")
+        self.reward.validate(f"{where}.reward")
+        self.ppo.validate(f"{where}.ppo")
+        self.eval.validate(f"{where}.eval")
+
+    def normalized(self) -> BalanceSpec:
+        """An LQR run has no training: its ppo and reward sections are reset to the defaults so that
+        they do not change its id."""
+        if self.controller != "lqr":
+            return self
+        import dataclasses
+
+        return dataclasses.replace(self, ppo=BalancePPOSpec(), reward=BalanceRewardSpec())
+
+
+SPEC_KINDS[BalanceSpec.kind] = BalanceSpec

@@ -1,0 +1,333 @@
+"""Chapter 5 results out of the database: the `balance` table and what Figures 5.5-5.19 plot.
+
+`balance_results` reads one row per finished `balance` run (its spec, its `eval/` scalars and its
+training time); `balance_table` lays them out, one row per (paradigm, controller). `latest_run`,
+`load_trace` and `reward_curve` give the figures (`ch5_figures.py`) the stored test trace and
+training curve of one run. Nothing here uses a sweep's memory: every number is read back from the
+store and the files its artifacts name.
+
+The thesis prints no balancing table. With `paper`, the outcomes it states per model in section 5.3
+follow our rows (`THESIS_OUTCOMES`, transcribed by hand and checked against the thesis text by the
+tests).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from sqlalchemy.orm import Session
+
+from ballbot_lab.balance.spec import (
+    LQR_PARADIGMS,
+    PARADIGMS,
+    BalanceEvalSpec,
+    BalanceSpec,
+)
+from ballbot_lab.errors import UserError, closest
+from ballbot_lab.store import repo
+
+BALANCE_SWEEP = "sweeps/ch5-quick.toml"
+TABLE_ID = "balance"
+TRACE_ARTIFACT = "eval_trace"
+CONTROLLER_LABELS = {"ppo": "PPO", "lqr": "LQR (planar design)"}
+ROWS = (*((p, "ppo") for p in PARADIGMS), *((p, "lqr") for p in LQR_PARADIGMS))
+"""(paradigm, controller) of every table row, in order: the PPO rows, then the LQR baselines."""
+
+SCALARS = ("balanced_s", "survived", "fell", "saturated", "flagged", "max_tilt_deg", "rms_tilt_deg", "drift_m",
+           "smoothness", "first_10deg_s", "episodes")
+"""The per-run `eval/<name>` metrics (step 0) the table reads."""
+RESULT_COLUMNS = ("run_id", "paradigm", "controller", "seed", "duration_s", "settle_s", *SCALARS,
+                  "train_wall_s", "finished")
+"""The columns of `balance_results`; `first_10deg_s` is NaN where the tilt never reached 10 deg."""
+
+# Column keys of the table, and their headers (the max-tilt header names the runs' settle_s). Units in
+# parentheses: the terminal renderer (rich) would read "[s]" as markup and drop it.
+COLUMNS = ("paradigm", "controller", "runs", "balanced", "ended", "first_10", "max_tilt", "rms_tilt", "drift",
+           "smoothness", "training")
+HEADERS = {"paradigm": "Paradigm", "controller": "Controller", "runs": "Runs (seeds)", "balanced": "Balanced (s)",
+           "ended": "Ended by (time-out / fell / saturated)", "first_10": "First 10 deg (s)",
+           "max_tilt": "Max tilt after {settle} s (deg)", "rms_tilt": "RMS tilt (deg)", "drift": "Drift (m)",
+           "smoothness": "Smoothness", "training": "Training (min)"}
+
+
+@dataclass(frozen=True)
+class ThesisOutcome:
+    """What the thesis states about one model's balancing (it prints no table)."""
+
+    section: str
+    summary: str
+    """Our one-line digest; every number in it is in the section's text."""
+    quotes: tuple[str, ...]
+    """Verbatim phrases of the section (its LaTeX degrees written as deg), the digest's evidence."""
+    cells: dict[str, str] = field(default_factory=dict)
+    """Table column key (`COLUMNS`) -> what the thesis says there; the other cells show "-"."""
+
+
+THESIS_OUTCOMES: dict[str, ThesisOutcome | None] = {
+    "planar": ThesisOutcome(
+        "5.3.1", "balances about a minute, oscillating (yaw especially); training about 20 min",
+        ("the system can maintain balance for about a minute, it does not reach a stable equilibrium",
+         "an even more marked oscillation in the yaw velocity",
+         "The total training time was approximately 20 minutes"),
+        {"balanced": "about a minute", "ended": "fell", "training": "about 20"}),
+    "sphere_rollers": ThesisOutcome(
+        "5.3.2", "reaches 10 deg after 0.6 s; saturates a motor; about 3 h of training",
+        ("the agent is unable to maintain balance for more than half a second",
+         "the robot reaches the limit angle of 10 deg after only 0.6 s",
+         "the network outputs the maximum allowed velocity on one motor",
+         "requiring a total training time of approximately 3 hours"),
+        {"balanced": "< half a second", "ended": "saturated (a motor)", "first_10": "0.6",
+         "training": "about 3 h"}),
+    "aniso_capsules": ThesisOutcome(
+        "5.3.3", "asymptotically stable, tilt never reaches 10 deg, smooth actions; 94 min of training",
+        ("the balance is asymptotically stable",
+         "the tilt angle never reaches the threshold of 10 deg",
+         "in this framework, the control actions are smoother",
+         "time was 94 minutes"),
+        {"first_10": "never", "max_tilt": "under 10", "smoothness": "smooth",
+         "training": "94"}),
+    "ideal_omni": None,
+}
+"""Per paradigm, the outcome the thesis reports (None: ours, not in the thesis)."""
+
+
+# --------------------------------------------------------------------------- data access
+
+
+def balance_runs(s: Session, sweep: str | None = None, *, paradigm: str | None = None,
+                 controller: str | None = None) -> list[repo.RunRecord]:
+    """Finished `balance` runs (of `sweep`, if given), optionally of one paradigm and controller."""
+    runs = repo.list_runs(s, sweep=sweep, status="done", kind=BalanceSpec.kind)
+    return [r for r in runs if (paradigm is None or r.spec["spec"]["paradigm"] == paradigm)
+            and (controller is None or r.spec["spec"]["controller"] == controller)]
+
+
+def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
+    """One row per finished `balance` run (columns `RESULT_COLUMNS`), from its spec and metrics."""
+    runs = balance_runs(s, sweep)
+    ids = [r.id for r in runs]
+    evals = repo.metrics_of_runs(s, ids, prefix="eval/")
+    walls = repo.metrics_of_runs(s, ids, prefix="train/wall_s")
+    rows = []
+    for r in runs:
+        spec = r.spec["spec"]
+        scalars = {key.removeprefix("eval/"): value for key, step, value in evals[r.id]
+                   if step == 0 and not key.startswith("eval/episode_")}
+        wall = next((value for key, _, value in walls[r.id] if key == "train/wall_s"), None)
+        ev = spec.get("eval", {})
+        row = {"run_id": r.id, "paradigm": spec["paradigm"], "controller": spec["controller"], "seed": spec["seed"],
+               "duration_s": ev.get("duration_s", BalanceEvalSpec.duration_s),
+               "settle_s": ev.get("settle_s", BalanceEvalSpec.settle_s),
+               **{k: scalars.get(k, np.nan) for k in SCALARS},
+               "train_wall_s": np.nan if wall is None else wall, "finished": r.ended_at or r.created_at}
+        if np.isnan(row["episodes"]):
+            row["episodes"] = ev.get("episodes", BalanceEvalSpec.episodes)
+        rows.append(row)
+    return pd.DataFrame(rows, columns=list(RESULT_COLUMNS))
+
+
+def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = None) -> repo.RunRecord:
+    """The most recently finished `balance` run of `paradigm` and `controller`; a UserError naming the
+    sweep to run when there is none."""
+    if paradigm not in PARADIGMS:
+        raise UserError(f"unknown paradigm {paradigm!r}; choose one of {', '.join(PARADIGMS)}"
+                        f"{closest(paradigm, PARADIGMS)}")
+    runs = balance_runs(s, sweep, paradigm=paradigm, controller=controller)
+    if not runs:
+        where = f" in sweep {sweep!r}" if sweep else ""
+        raise UserError(f"no finished balance run of {paradigm} with {CONTROLLER_LABELS.get(controller, controller)}"
+                        f"{where}; run `ballbot-lab sweep {BALANCE_SWEEP}`")
+    return max(runs, key=lambda r: (r.ended_at or r.created_at, r.id))
+
+
+@dataclass(frozen=True)
+class BalanceTrace:
+    """The stored test episodes of one run (artifact `eval_trace`): E episodes, T control steps.
+
+    Entries of an episode past its `length` are NaN (it ended there)."""
+
+    t: np.ndarray
+    """(T,) seconds at each control step."""
+    tilt_deg: np.ndarray
+    """(E, T) trunk tilt from upright, degrees."""
+    speed_xy: np.ndarray
+    """(E, T) trunk horizontal speed, m/s."""
+    yaw_rate: np.ndarray
+    """(E, T) trunk angular velocity about the vertical, rad/s."""
+    actions: np.ndarray
+    """(E, T, 3) policy actions in [-1, 1]."""
+    commanded: np.ndarray
+    """(E, T, 3) commanded actuator velocities, rad/s."""
+    measured: np.ndarray
+    """(E, T, 3) measured actuator velocities, rad/s."""
+    ball_xy: np.ndarray
+    """(E, T, 2) ball position, m."""
+    length: np.ndarray
+    """(E,) valid control steps per episode."""
+    action_names: tuple[str, ...]
+    paradigm: str
+    control_dt: float
+
+    @property
+    def episodes(self) -> int:
+        return int(self.tilt_deg.shape[0])
+
+    @classmethod
+    def from_npz(cls, path: str | Path) -> BalanceTrace:
+        """Read a trace file; a missing array or a shape that does not fit is a UserError naming the file."""
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in ("t", "tilt_deg", "speed_xy", "yaw_rate", "actions", "commanded", "measured",
+                                   "ball_xy", "length", "action_names", "paradigm", "control_dt") if k not in data]
+            if missing:
+                raise UserError(f"trace file {path} lacks {', '.join(missing)}")
+            trace = cls(t=np.asarray(data["t"], float), tilt_deg=np.atleast_2d(np.asarray(data["tilt_deg"], float)),
+                        speed_xy=np.atleast_2d(np.asarray(data["speed_xy"], float)),
+                        yaw_rate=np.atleast_2d(np.asarray(data["yaw_rate"], float)),
+                        actions=np.asarray(data["actions"], float), commanded=np.asarray(data["commanded"], float),
+                        measured=np.asarray(data["measured"], float), ball_xy=np.asarray(data["ball_xy"], float),
+                        length=np.atleast_1d(np.asarray(data["length"], int)),
+                        action_names=tuple(str(n) for n in data["action_names"]),
+                        paradigm=str(data["paradigm"]), control_dt=float(data["control_dt"]))
+        e, t = trace.tilt_deg.shape
+        shapes = {"t": (trace.t.shape, (t,)), "speed_xy": (trace.speed_xy.shape, (e, t)),
+                  "yaw_rate": (trace.yaw_rate.shape, (e, t)), "actions": (trace.actions.shape, (e, t, 3)),
+                  "commanded": (trace.commanded.shape, (e, t, 3)), "measured": (trace.measured.shape, (e, t, 3)),
+                  "length": (trace.length.shape, (e,)), "action_names": ((len(trace.action_names),), (3,))}
+        wrong = [f"{k} {got} (expected {want})" for k, (got, want) in shapes.items() if got != want]
+        if wrong:
+            raise UserError(f"trace file {path}: {', '.join(wrong)}")
+        return trace
+
+
+def load_trace(s: Session, record: repo.RunRecord) -> BalanceTrace:
+    """The `eval_trace` artifact of a run, read from the file the database lists; a missing file, or one
+    whose checksum differs from the stored one, is a UserError naming the run."""
+    art = next((a for a in repo.list_artifacts(s, record.id) if a.name == TRACE_ARTIFACT), None)
+    if art is None or not record.run_dir:
+        raise UserError(f"run {record.id} stored no {TRACE_ARTIFACT!r} artifact; run it again "
+                        f"(`ballbot-lab sweep <its sweep> --force`)")
+    path = Path(record.run_dir).parent / art.path  # artifact paths are relative to the run root
+    if not path.is_file():
+        raise UserError(f"trace file {path} of run {record.id} is missing")
+    if hashlib.sha256(path.read_bytes()).hexdigest() != art.sha256:
+        raise UserError(f"trace file {path} of run {record.id} does not match its stored checksum")
+    return BalanceTrace.from_npz(path)
+
+
+REWARD_KEYS = {"train/episode/return": "mean episode return", "train/reward/mean": "mean reward per step"}
+"""Training curves the reward figure plots, the first one stored (label on its axis)."""
+
+
+def reward_curve(s: Session, record: repo.RunRecord) -> tuple[np.ndarray, np.ndarray, str]:
+    """(iterations, values, what) of a run's training curve: the mean return of the episodes that ended
+    in each iteration, else the mean reward per step; a UserError when the run stored neither."""
+    if record.spec["spec"]["controller"] != "ppo":
+        raise UserError(f"run {record.id} is an LQR baseline: it has no training curve")
+    for key, what in REWARD_KEYS.items():
+        rows = repo.get_metrics(s, record.id, key=key)
+        if rows:
+            return np.array([r[1] for r in rows], float), np.array([r[2] for r in rows], float), what
+    raise UserError(f"run {record.id} stored no training curve ({', '.join(REWARD_KEYS)})")
+
+
+# --------------------------------------------------------------------------- the table
+
+
+def balance_table(results: pd.DataFrame, *, paper: bool,
+                  sweep_hint: str = BALANCE_SWEEP) -> tuple[str, pd.DataFrame, list[str]]:
+    """The balancing table from `results` (`balance_results`' columns): one row per `ROWS` entry, means
+    over its runs (+- the population std where there are several). Rows without runs say so and a
+    note names `sweep_hint`; with `paper` each thesis paradigm's PPO row is followed by the thesis'
+    stated outcome."""
+    absent = [c for c in RESULT_COLUMNS if c not in results.columns]
+    if absent:
+        raise ValueError(f"results lack the columns {', '.join(absent)}")
+    settles = sorted({float(v) for v in results["settle_s"]}) or [BalanceEvalSpec.settle_s]
+    headers = dict(HEADERS, max_tilt=HEADERS["max_tilt"].format(
+        settle=f"{settles[0]:g}" if len(settles) == 1 else "settle_s"))
+    records, missing = [], []
+    for paradigm, controller in ROWS:
+        group = results[(results["paradigm"] == paradigm) & (results["controller"] == controller)]
+        if group.empty:
+            missing.append(f"{paradigm} {CONTROLLER_LABELS[controller]}")
+            records.append(_empty_record(paradigm, controller))
+        else:
+            records.append(_record(paradigm, controller, group))
+        if paper and controller == "ppo":
+            records.append(_thesis_record(paradigm, THESIS_OUTCOMES[paradigm]))
+    title = "Balancing the simplified ballbot per modelling paradigm (thesis section 5.3)"
+    notes = [(
+        "Means over the runs (+- population std over seeds where there are several). Balanced: time until "
+        "the test episode ended, capped at its duration (\"of\"). Ended by: test episodes summed over the runs "
+        "that reached the time-out / tilted past 20 deg / had an action at its limit. First 10 deg: when the "
+        "tilt first reached 10 deg (\"(k of n runs)\" where it did in only some; \"never\" in none). Max and RMS "
+        "tilt: after the first settle_s seconds (over the whole episode when it ended earlier). Drift: the "
+        "ball's horizontal distance from its start at the episode end. Smoothness: mean squared action change "
+        "per control step (actions in [-1, 1]). Training: PPO wall-clock minutes (the LQR is designed, not "
+        "trained).")]
+    flagged = int(np.nansum(np.round(results["flagged"].astype(float) * results["episodes"].astype(float))))
+    if flagged:
+        notes.append(f"{flagged} test episode{'' if flagged == 1 else 's'} ended flagged (NaN or MuJoCo warnings): in no Ended-by count.")
+    if len(settles) > 1:
+        notes.append(f"The runs use different settle_s ({', '.join(f'{v:g}' for v in settles)} s).")
+    if missing:
+        notes.append(f"No runs stored for {', '.join(missing)}: run `ballbot-lab sweep {sweep_hint}`.")
+    if paper:
+        notes.append('Rows marked "(thesis ...)": the outcomes the thesis states in section 5.3 (it prints no '
+                     "balancing table; it shows one test episode per model):")
+        notes += [f"- {p} (section {o.section}): {o.summary}." if o else f"- {p}: ours, not in the thesis."
+                  for p, o in THESIS_OUTCOMES.items()]
+    frame = pd.DataFrame.from_records(records, columns=list(COLUMNS)).rename(columns=headers)
+    return title, frame, notes
+
+
+def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, str]:
+    seeds = ", ".join(str(int(v)) for v in group["seed"])
+    durations = "/".join(f"{v:g}" for v in sorted({float(v) for v in group["duration_s"]}))
+    episodes = group["episodes"].astype(float)
+    counts = [int(np.nansum(np.round(group[k].astype(float) * episodes))) for k in ("survived", "fell", "saturated")]
+    reached = group["first_10deg_s"].dropna()
+    if reached.empty:
+        first = "never"
+    else:
+        first = _pm(reached, ".2f") + ("" if len(reached) == len(group) else f" ({len(reached)} of {len(group)} runs)")
+    if controller == "lqr":
+        training = "none (designed)"
+    else:
+        training = _pm(group["train_wall_s"].dropna() / 60.0, ".1f")
+    return {"paradigm": paradigm, "controller": CONTROLLER_LABELS[controller],
+            "runs": f"{len(group)} ({seeds})", "balanced": f"{_pm(group['balanced_s'], '.1f')} of {durations}",
+            "ended": " / ".join(map(str, counts)), "first_10": first,
+            "max_tilt": _pm(group["max_tilt_deg"], ".2f"), "rms_tilt": _pm(group["rms_tilt_deg"], ".2f"),
+            "drift": _pm(group["drift_m"], ".3f"), "smoothness": _pm(group["smoothness"], ".3g"),
+            "training": training}
+
+
+def _empty_record(paradigm: str, controller: str) -> dict[str, str]:
+    record = dict.fromkeys(COLUMNS, "-")
+    record.update(paradigm=paradigm, controller=CONTROLLER_LABELS[controller], runs="no run stored")
+    return record
+
+
+def _thesis_record(paradigm: str, outcome: ThesisOutcome | None) -> dict[str, str]:
+    record = dict.fromkeys(COLUMNS, "-")
+    if outcome is None:
+        record.update(paradigm=f"{paradigm} (thesis)", controller="PPO", runs="(ours: not in the thesis)")
+        return record
+    record.update(outcome.cells)
+    record.update(paradigm=f"{paradigm} (thesis {outcome.section})", controller="PPO", runs="-")
+    return record
+
+
+def _pm(values: pd.Series, fmt: str) -> str:
+    """"m" for one value, "m +- std" (population) for several, "-" for none (NaN dropped)."""
+    v = np.asarray(pd.to_numeric(values, errors="coerce"), float)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        return "-"
+    mean = format(float(v.mean()), fmt)
+    return mean if v.size == 1 else f"{mean} +- {format(float(v.std()), fmt)}"
