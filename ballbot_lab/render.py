@@ -152,15 +152,16 @@ def _render_model(model: mujoco.MjModel, width: int, height: int) -> mujoco.MjMo
     return model
 
 
-def _trunk_positions(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
-    """(T, 3) world position of the upper trunk body for each row of `qpos` (kinematics only)."""
+def _trunk_positions(model: mujoco.MjModel, qpos: np.ndarray, body: str | int = C.TRUNK_BODY) -> np.ndarray:
+    """(T, 3) world position of the centre of mass of the trunk body (name or id; default the humanoid's upper trunk) for
+    each row of `qpos` (kinematics only)."""
     data = mujoco.MjData(model)
-    trunk = model.body(C.TRUNK_BODY).id
+    trunk = model.body(body).id
     out = np.empty((len(qpos), 3))
     for t, q in enumerate(qpos):
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
-        out[t] = data.xpos[trunk]
+        out[t] = data.xipos[trunk]  # its centre of mass: a tall trunk stays in frame
     return out
 
 
@@ -186,18 +187,18 @@ def free_camera(lookat: np.ndarray, azimuth: float) -> mujoco.MjvCamera:
 
 
 def render_frames(model: mujoco.MjModel, qpos: np.ndarray, *, width: int = 640, height: int = 480,
-                  camera: str | None = None) -> np.ndarray:
+                  camera: str | None = None, trunk_body: str | int = C.TRUNK_BODY) -> np.ndarray:
     """(T, height, width, 3) uint8 images of the states `qpos` (T, nq).
 
     `camera` names a camera of the model; None uses the tracking side camera of the module
-    docstring. Each state is set with `mj_forward`, so sites, contacts and tendons are current.
+    docstring, following `trunk_body`. Each state is set with `mj_forward`, so sites, contacts and tendons are current.
     Rendering uses a copy of `model` (`_render_model`), so any image size works.
     """
     qpos = np.atleast_2d(np.asarray(qpos, dtype=float))
     if qpos.shape[1] != model.nq:
         raise ValueError(f"qpos has {qpos.shape[1]} columns, the model has nq = {model.nq}")
     if camera is None:
-        trunk = _trunk_positions(model, qpos)
+        trunk = _trunk_positions(model, qpos, trunk_body)
         azimuth = side_azimuth(trunk)
     model = _render_model(model, width, height)
     frames = np.empty((len(qpos), height, width, 3), dtype=np.uint8)
@@ -271,10 +272,11 @@ def write_mp4(frames: np.ndarray, path: Path | str, fps: float) -> Path:
     return path
 
 
-def render_rollout(model: mujoco.MjModel, qpos: np.ndarray, out: Path | str, fps: float) -> tuple[Path, Path]:
+def render_rollout(model: mujoco.MjModel, qpos: np.ndarray, out: Path | str, fps: float,
+                   trunk_body: str | int = C.TRUNK_BODY) -> tuple[Path, Path]:
     """Render `qpos` and write the video `out` (.mp4) and its film strip `out.with_suffix('.png')`."""
     out = Path(out)
-    frames = render_frames(model, qpos)
+    frames = render_frames(model, qpos, trunk_body=trunk_body)
     video = write_mp4(frames, out, fps)
     strip = write_png(film_strip(frames), out.with_suffix(".png"))
     return video, strip

@@ -1,4 +1,4 @@
-"""`render`: a stored run's fall drawn offscreen, as an MP4 and a PNG film strip."""
+"""`render`: a stored run's fall (or balancing test) drawn offscreen, as an MP4 and a PNG film strip."""
 
 from __future__ import annotations
 
@@ -20,15 +20,16 @@ FPS = 30.0
 
 @user_errors
 def render(
-    run: Annotated[str, typer.Argument(help="Id (or unique prefix) of a freefall or policy run.")],
+    run: Annotated[str, typer.Argument(help="Id (or unique prefix) of a freefall, policy or balance run.")],
     out: Annotated[Path, typer.Option("--out", help="MP4 to write; the film strip goes beside it as .png.")] = Path("fall.mp4"),
-    episode: Annotated[int, typer.Option(min=0, help="Which episode (test fall) of the run.")] = 0,
+    episode: Annotated[int, typer.Option(min=0, help="Which episode (test fall, or balancing test episode) of the run.")] = 0,
     test_arms: Annotated[str | None, typer.Option("--test-arms", help="Policy runs: the test configuration (default: the first).")] = None,
     free: Annotated[bool, typer.Option("--free", help="Policy runs: draw the free fall from the same state instead.")] = False,
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
 ) -> None:
-    """Draw one fall of a stored run offscreen (MuJoCo's renderer on EGL): MP4 and PNG film strip.
+    """Draw one fall (or balancing test episode) of a stored run offscreen (MuJoCo's renderer on
+    EGL): MP4 and PNG film strip.
 
     Example: ballbot-lab render 3f2a --out fall.mp4
     """
@@ -38,7 +39,18 @@ def render(
     with store.session() as s:
         record = repo.resolve_run(s, run)
     spec = spec_from_json(json.dumps(record.spec))
-    if record.kind == "freefall":
+    trunk_body = None
+    if record.kind == "balance":
+        if record.status != "done":
+            raise UserError(f"run {record.id} is {record.status}: no stored test episode to draw")
+        from ballbot_lab.jobs.balance import TRACE
+
+        with store.session() as s:
+            stored = {a.name: a.path for a in repo.list_artifacts(s, record.id)}
+        if TRACE not in stored:
+            raise UserError(f"run {record.id} has no stored test trace; `ballbot-lab evaluate {record.id}` writes one")
+        model, qpos, trunk_body = _balance_qpos(spec, run_root_for(db, run_root) / stored[TRACE], episode)
+    elif record.kind == "freefall":
         model, qpos = _freefall_qpos(spec, episode)
     elif record.kind == "policy":
         if record.status != "done" and not free:
@@ -46,12 +58,28 @@ def render(
         run_dir = Path(record.run_dir) if record.run_dir else run_root_for(db, run_root) / record.id
         model, qpos = _policy_qpos(spec, run_dir, episode, test_arms, free)
     else:
-        raise UserError(f"run {record.id} is a {record.kind} run; render takes freefall and policy runs")
+        raise UserError(f"run {record.id} is a {record.kind} run; render takes freefall, policy and balance runs")
     from ballbot_lab.render import render_rollout
 
-    stride = max(1, round(1.0 / (FPS * model.opt.timestep)))
-    mp4, png = render_rollout(model, qpos[::stride], out, fps=1.0 / (stride * model.opt.timestep))
+    frame_dt = model.opt.timestep if trunk_body is None else 1.0 / spec.sim.control_hz
+    stride = max(1, round(1.0 / (FPS * frame_dt)))
+    extra = {} if trunk_body is None else {"trunk_body": trunk_body}
+    mp4, png = render_rollout(model, qpos[::stride], out, fps=1.0 / (stride * frame_dt), **extra)
     typer.echo(f"wrote {mp4} and {png} ({len(qpos[::stride])} frames)")
+
+
+def _balance_qpos(spec, trace: Path, episode: int) -> tuple[mujoco.MjModel, np.ndarray, int]:
+    """A stored balancing test episode's states at the control rate (its `eval_trace` file)."""
+    from ballbot_lab.balance.model import load_balance_model
+
+    if not trace.is_file():
+        raise UserError(f"the run's test trace {trace} is missing; `ballbot-lab evaluate` writes it again")
+    with np.load(trace) as data:
+        qpos, length = data["qpos"], data["length"]
+    if episode >= len(qpos):
+        raise UserError(f"--episode {episode}: the run has test episodes 0..{len(qpos) - 1}")
+    bm = load_balance_model(spec.paradigm)
+    return bm.model, qpos[episode, :int(length[episode]) + 1], bm.trunk_body
 
 
 def _freefall_qpos(spec, episode: int) -> tuple[mujoco.MjModel, np.ndarray]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -115,15 +115,16 @@ def freefall(
 
 @user_errors
 def train(
-    path: Annotated[Path, typer.Argument(help="A policy run's spec (TOML): arms, controller, [sim], [reward], [ppo], [eval].")],
+    path: Annotated[Path, typer.Argument(help="A run's spec (TOML): a policy run (arms, controller, [sim], [reward], [ppo], [eval]) or, with kind = \"balance\", a balancing run (paradigm, controller, ...).")],
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
 ) -> None:
-    """Train one chapter 3 policy (PPO, or the scripted reflex) and evaluate it; stored as one run.
+    """Train one chapter 3 policy (PPO, or the scripted reflex) or one chapter 5 balancing
+    controller (PPO, or the LQR) and evaluate it; stored as one run.
 
     Example: ballbot-lab train my_policy.toml   (then: ballbot-lab evaluate RUN_ID)
     """
-    spec = load_spec_file(path, "policy")
+    spec = load_spec_file(path, ("policy", "balance"))
     store = open_db(db, create=True)
     rid = run_id(spec)
     with store.session() as s:
@@ -132,8 +133,7 @@ def train(
         if stored.status == "failed":
             repo.requeue(s, [rid])
     if stored.status != "done":
-        doing = (f"training {spec.method} on {spec.arms}, {spec.ppo.iterations} PPO iterations, then evaluating"
-                 if spec.controller == "ppo" else f"evaluating the {spec.method.lower()} on {spec.arms}")
+        doing = _doing(spec)
         typer.echo(f"run {rid}: {doing}", err=True)
         try:
             run_tasks(store, [Task(rid, spec)], run_root_for(db, run_root), jobs=1, progress=False)
@@ -157,38 +157,66 @@ def evaluate(
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
 ) -> None:
-    """Evaluate a stored policy run again: its policy and the free fall on the same seeded test falls;
-    the run's evaluation rows are replaced, its training curves kept.
+    """Evaluate a stored policy or balancing run again: a policy run's policy and the free fall on the
+    same seeded test falls, a balancing run's controller on its seeded test episodes; the run's
+    evaluation rows are replaced, its training curves kept.
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
+    from ballbot_lab.jobs.balance import TRACE, evaluate_balance
     from ballbot_lab.jobs.policy import evaluate_controller
     from ballbot_lab.spec import spec_from_json
 
     store = open_db(db, create=False)
     with store.session() as s:
         record = repo.resolve_run(s, run)
-    if record.kind != "policy":
-        raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy runs")
+    if record.kind not in ("policy", "balance"):
+        raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy and balance runs")
     if record.status != "done":
         raise UserError(f"run {record.id} is {record.status}; finish it first (ballbot-lab sweep or train)")
+    if record.kind == "balance" and test_arms:
+        raise UserError("--test-arms is for policy runs; a balance run has no arm configurations")
     spec = spec_from_json(json.dumps(record.spec))
     overrides = {k: v for k, v in {"episodes": episodes, "test_arms": tuple(test_arms or ())}.items() if v}
     if overrides:
         spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
         spec.validate("evaluate")
     root = run_root_for(db, run_root)
-    rows, files = evaluate_controller(spec, Path(record.run_dir or root / record.id))
+    run_dir = Path(record.run_dir or root / record.id)
+    if record.kind == "balance":
+        rows, files = evaluate_balance(spec, run_dir)
+        prefixes = ["eval/", TRACE]
+    else:
+        rows, files = evaluate_controller(spec, run_dir)
+        prefixes = ["eval/", "free/", "reduction/", "eval_traces/"]
     with store.session() as s:
-        repo.delete_results_with_prefix(s, record.id, ["eval/", "free/", "reduction/", "eval_traces/"])
+        repo.delete_results_with_prefix(s, record.id, prefixes)
         repo.add_metrics(s, record.id, rows)
         for a in files:
             repo.add_artifact(s, record.id, a.name, str(a.path.relative_to(root)), a.sha256, a.size)
         typer.echo(_evaluation_summary(record.id, repo.get_metrics(s, record.id)))
 
 
+def _doing(spec: Any) -> str:
+    if spec.kind == "balance":
+        if spec.controller == "lqr":
+            return f"testing the LQR on the {spec.paradigm} model"
+        return f"training a balancing policy on the {spec.paradigm} model, {spec.ppo.iterations} PPO iterations, then testing"
+    if spec.controller == "ppo":
+        return f"training {spec.method} on {spec.arms}, {spec.ppo.iterations} PPO iterations, then evaluating"
+    return f"evaluating the {spec.method.lower()} on {spec.arms}"
+
+
 def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
     lines = [f"run {rid}:"]
+    balance = {key: value for key, step, value in metrics if key.startswith("eval/") and key.count("/") == 1}
+    if "eval/balanced_s" in balance:
+        for name, unit in (("balanced_s", "s"), ("survived", ""), ("fell", ""), ("saturated", ""),
+                           ("first_10deg_s", "s"), ("max_tilt_deg", "deg"), ("rms_tilt_deg", "deg"),
+                           ("drift_m", "m"), ("smoothness", "")):
+            if f"eval/{name}" in balance:
+                lines.append(f"  {name:<14} {balance[f'eval/{name}']:9.3f} {unit}")
+        return "\n".join(lines)
     for key, _, value in metrics:
         parts = key.split("/")
         if len(parts) == 3 and parts[0] in ("eval", "free") and parts[2] in ("mean_max_fz", "p95_max_fz"):

@@ -8,11 +8,12 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+from ballbot_lab.jobs.balance import run_balance
 from ballbot_lab.jobs.ch4 import run_ch4
 from ballbot_lab.jobs.freefall import JobResult, run_freefall
 from ballbot_lab.jobs.policy import run_policy
 
-JOBS = {"freefall": run_freefall, "policy": run_policy, "ch4_policy": run_ch4}
+JOBS = {"freefall": run_freefall, "policy": run_policy, "ch4_policy": run_ch4, "balance": run_balance}
 
 
 def execute(spec: Any, run_dir: Path, nthread: int) -> JobResult:

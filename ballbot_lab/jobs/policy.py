@@ -15,6 +15,7 @@ import hashlib
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, run_episodes, scripted
 from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.report.metrics import METRICS, five_metrics, reduction
 from ballbot_lab.spec import PolicySpec
+
+if TYPE_CHECKING:
+    from ballbot_lab.rl.train import TrainResult
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -45,18 +49,25 @@ def run_policy(spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool
     if spec.controller == "ppo" and train:
         from ballbot_lab.rl.train import train as train_ppo
 
-        result = train_ppo(spec, run_dir / "train", nthread=nthread)
-        metrics += [(f"train/{key}", step, value) for key, step, value in result.curves]
-        metrics += [("train/iterations", 0, float(result.iterations)), ("train/wall_s", 0, result.wall_s),
-                    ("train/sim_s", 0, result.sim_s), ("train/learn_s", 0, result.learn_s)]
-        for name, path in (("checkpoint", result.checkpoint), ("policy_torchscript", result.torchscript),
-                           ("policy_onnx", result.onnx)):
-            artifacts.append(artifact_of(name, path))
+        rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread))
+        metrics += rows
+        artifacts += files
     if evaluate:
         rows, files = evaluate_controller(spec, run_dir, nthread=nthread)
         metrics += rows
         artifacts += files
     return JobResult(metrics=metrics, artifacts=artifacts)
+
+
+def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
+    """A finished training's curves (`train/<key>`, step = iteration), totals and exported files."""
+    rows = [(f"train/{key}", step, value) for key, step, value in result.curves]
+    rows += [("train/iterations", 0, float(result.iterations)), ("train/wall_s", 0, result.wall_s),
+             ("train/sim_s", 0, result.sim_s), ("train/learn_s", 0, result.learn_s)]
+    files = [artifact_of(name, path) for name, path in (("checkpoint", result.checkpoint),
+                                                        ("policy_torchscript", result.torchscript),
+                                                        ("policy_onnx", result.onnx))]
+    return rows, files
 
 
 def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Policy]:

@@ -5,7 +5,7 @@ Layout of a training directory `run_dir`:
     tb/                     TensorBoard event files (rsl-rl's logger)
     checkpoints/model_<n>.pt    runner state after n completed iterations (every save_interval, and the last)
     checkpoints/model_<n>.json  the spec it belongs to and the curve rows of iterations 0 .. n-1
-    checkpoints/policy.pt       deterministic policy, TorchScript (obs (n, 52) float32 -> actions (n, 14))
+    checkpoints/policy.pt       deterministic policy, TorchScript (obs (n, 52) float32 -> actions (n, 14); 18 -> 3 balancing)
     checkpoints/policy.onnx     the same in ONNX (opset 18, one file, dynamic batch; input "obs", output "actions")
 
 A checkpoint counts once its `.json` is written (after the `.pt`), so an interruption while saving
@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ballbot_lab.envs.fall_task import ACT_DIM, FallTask
+from ballbot_lab.envs.fall_task import FallTask
 from ballbot_lab.errors import UserError
 from ballbot_lab.rl.config import rsl_rl_config
 from ballbot_lab.rl.vecenv import FallVecEnv
@@ -79,7 +79,8 @@ class _Found:
 
 def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
           on_iteration: Callable[[int, dict[str, float]], None] | None = None,
-          progress: bool = False, task_factory: Callable[..., FallTask] | None = None) -> TrainResult:
+          progress: bool = False, task_factory: Callable[..., FallTask] | None = None,
+          env_factory: Callable[..., Any] | None = None) -> TrainResult:
     """Train `spec`'s PPO policy in `run_dir` for `spec.ppo.iterations` iterations.
 
     If `run_dir` holds checkpoints of the same training (the same spec up to `ppo.total_steps`,
@@ -89,7 +90,8 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
     after each iteration (0-based) with that iteration's curve values. progress: print rsl-rl's
     per-iteration report (and its model summary) to stdout; off, rsl-rl prints nothing.
     task_factory(spec, num_envs, nthread=, seed=): the task to train on (default `FallTask`; chapter
-    4 passes its `Ch4FallTask`).
+    4 passes its `Ch4FallTask`). env_factory(spec, num_envs, nthread=, seed=): instead, the whole
+    rsl-rl VecEnv (with a `pop_stats()`), for tasks that are not falls (chapter 5's balancing).
     """
     start = time.perf_counter()
     run_dir = Path(run_dir)
@@ -110,8 +112,11 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
         seed = _stream_seed(spec.seed, done)
         torch.manual_seed(seed)
         np.random.seed(seed % 2**32)
-        make_task = FallTask if task_factory is None else task_factory
-        env = FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
+        if env_factory is None:
+            make_task = FallTask if task_factory is None else task_factory
+            env = FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
+        else:
+            env = env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
         with _quiet(progress):
             runner = _new_runner(_train_runner_class(), spec, env, run_dir / TENSORBOARD)
         if found:
@@ -164,8 +169,8 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
 
 def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     """The trained deterministic policy of `run_dir` (its TorchScript export): obs (n, 52) (52 + k
-    with a chapter 4 cluster id) -> actions (n, 14) float64, the Gaussian's mean (not clipped; the
-    task clips to [-1, 1])."""
+    with a chapter 4 cluster id; 18 for balancing) -> actions (n, 14) (3 for balancing) float64, the
+    Gaussian's mean (not clipped; the task clips to [-1, 1])."""
     path = Path(run_dir) / CHECKPOINTS / TORCHSCRIPT
     if not path.is_file():
         raise FileNotFoundError(f"no exported policy at {path}: train the run first")
@@ -176,7 +181,7 @@ def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     def policy(obs: np.ndarray) -> np.ndarray:
         x = torch.as_tensor(np.atleast_2d(np.asarray(obs, dtype=np.float32)))
         with torch.inference_mode():
-            return module(x).numpy().astype(np.float64).reshape(-1, ACT_DIM)
+            return module(x).numpy().astype(np.float64).reshape(len(x), -1)
 
     return policy
 

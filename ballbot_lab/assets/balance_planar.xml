@@ -1,0 +1,51 @@
+<!--
+  balance_planar.xml - chapter 5 "linear model": the thesis' three decoupled planes, each with
+  one virtual actuator between the trunk and the ball (docs/balance_model.md, section planar).
+
+  The ball hangs from the trunk on a ball joint at the trunk origin (= ball centre): the
+  ball-body distance is fixed and there is no ball-body contact, so no slip and no friction
+  there. Three velocity actuators on a site transmission (site on the ball, refsite on the
+  trunk) drive the ball's angular velocity relative to the trunk, expressed in the trunk frame:
+  ball_roll about trunk x, ball_pitch about trunk y, ball_yaw about trunk z. Trunk-fixed axes
+  keep the three planes decoupled at any ball rotation (a chain of three hinges would not: the
+  ball spins without bound and the later hinges' axes would turn with it).
+  The drive masses (3 x 0.4 kg, no joint, no contact) sit where the wheel paradigms have their
+  omniwheels, so all four models have the same mass distribution.
+-->
+<mujoco model="balance_planar">
+  <include file="balance_common.xml"/>
+
+  <worldbody>
+    <body name="trunk" pos="0 0 0.115">
+      <freejoint name="trunk_root"/>
+      <geom name="trunk_geom" class="trunk"/>
+      <site name="trunk_ball_ref" pos="0 0 0" size="0.01"/>
+
+      <body name="drive_0" pos="0.113137 0 0.113137" xyaxes="-0.707107 0 -0.707107 0 -1 0">
+        <geom name="drive_0_geom" class="wheel" type="cylinder" size="0.045 0.012" mass="0.4"/>
+      </body>
+      <body name="drive_1" pos="-0.056569 0.097980 0.113137" xyaxes="0.353553 -0.612372 -0.707107 0.866025 0.5 0">
+        <geom name="drive_1_geom" class="wheel" type="cylinder" size="0.045 0.012" mass="0.4"/>
+      </body>
+      <body name="drive_2" pos="-0.056569 -0.097980 0.113137" xyaxes="0.353553 0.612372 -0.707107 -0.866025 0.5 0">
+        <geom name="drive_2_geom" class="wheel" type="cylinder" size="0.045 0.012" mass="0.4"/>
+      </body>
+
+      <body name="ball" pos="0 0 0">
+        <joint name="ball_joint" type="ball"/>
+        <geom name="ball_geom" class="ball"/>
+        <site name="ball_site" pos="0 0 0" size="0.01"/>
+      </body>
+    </body>
+  </worldbody>
+
+  <!-- ctrl = desired ball angular velocity relative to the trunk (rad/s) about trunk x, y, z.
+       13 rad/s x 0.115 m = 1.5 m/s of ball speed on the floor at the action limit.
+       kv 40 N m s/rad: a commanded rate is reached within 10 % from the third step. No force
+       limit: the thesis' virtual actuators are ideal, and no contact can be overdriven here. -->
+  <actuator>
+    <velocity name="ball_roll" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 1 0 0" kv="40" ctrlrange="-13 13"/>
+    <velocity name="ball_pitch" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 0 1 0" kv="40" ctrlrange="-13 13"/>
+    <velocity name="ball_yaw" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 0 0 1" kv="40" ctrlrange="-13 13"/>
+  </actuator>
+</mujoco>

@@ -1,0 +1,134 @@
+"""`BallbotBalance-v0`: one simplified ballbot balancing, as a gymnasium environment.
+
+`import ballbot_lab.balance.gym_env` registers the id (importing again is harmless), so
+
+    import gymnasium
+    import ballbot_lab.balance.gym_env  # noqa: F401
+    env = gymnasium.make("BallbotBalance-v0", paradigm="planar")
+
+or, without the import, `gymnasium.make("ballbot_lab.balance.gym_env:BallbotBalance-v0")`.
+The env is a one-robot view of `BalanceTask`, the task the rsl-rl training runs in batch.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from ballbot_lab.balance.spec import BalanceInit, BalanceSimSpec, BalanceSpec
+from ballbot_lab.balance.task import ACT_DIM, OBS_DIM, TERMS, BalanceTask
+
+ENV_ID = "BallbotBalance-v0"
+
+
+class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+    r"""
+    ## Description
+    A 30 kg ballbot simplified to a cylinder trunk (1 m, r 0.17 m) on a 0.115 m ball (thesis
+    chapter 5, Fig. 5.1) starts a few degrees from its unstable upright equilibrium; the agent
+    commands velocities to keep it upright on the spot. Four modelling paradigms of the drive
+    (`paradigm`, `balance/model.py`): `planar` (three virtual actuators spinning the ball relative to
+    the trunk), `sphere_rollers` (omniwheel hubs with ten fixed spherical rollers, ball arresters),
+    `aniso_capsules` (omniwheels as capsules with anisotropic friction) and `ideal_omni` (exact
+    omniwheel kinematics). Simulated with MuJoCo at 200 Hz, controlled at 50 Hz.
+
+    ## Action Space
+    `Box(-1, 1, (3,), float32)`: velocity commands in units of the actuators' limit
+    (`BalanceModel.action_limit`: 13 rad/s for planar, 25 rad/s for the wheels), held for one
+    control step. Planar: desired ball roll, pitch and yaw rates relative to the trunk (trunk
+    frame); wheel paradigms: the three wheel speeds. Values outside [-1, 1] are clipped.
+
+    ## Observation Space
+    `Box(-inf, inf, (18,), float64)`:
+
+    | Num   | Observation                                                     | Unit    |
+    |-------|-----------------------------------------------------------------|---------|
+    | 0-2   | projected gravity (-z_world in the trunk frame; (0, 0, -1) upright) |     |
+    | 3-5   | actuator velocities / action limit                              |         |
+    | 6-8   | trunk centre-of-mass velocity, world frame                      | m/s     |
+    | 9-11  | trunk angular velocity, trunk frame                             | rad/s   |
+    | 12-14 | commands vx, vy, yaw rate (zero: balancing)                     | m/s, rad/s |
+    | 15-17 | previous action (clipped; zeros after a reset)                  |         |
+
+    ## Rewards
+    The sum of five terms per step, each in `info` under its name (thesis eqs. 5.1-5.5, with
+    the tracking exponents negative; weights in `BalanceRewardSpec`):
+    `r_o` = -5 (g_x^2 + g_y^2) + 1 (upright), `r_a` = -0.01 sum a^2 (effort),
+    `r_l` = -0.1 sum (a(t-1) - a(t))^2 (smoothness), `r_vl` = exp(-|v_xy|^2 / 0.25) (standing still),
+    `r_va` = exp(-yaw_rate^2 / 0.25) (not turning). `info` also holds `tilt_deg`, `fell`,
+    `saturated` and `flagged`.
+
+    ## Starting State
+    The settled upright rest pose, rotated as a whole about the ball centre by a tilt uniform in
+    [0, `tilt_max_deg`] towards a uniform heading, rotating further at a rate uniform in
+    [0, `rate_max_deg_s`] (rolling without slip), drawn from the env's `np_random`.
+
+    ## Episode End
+    ### Termination
+    The tilt reaches 20 deg (`fell`); any |action| reaches 1 (`saturated`: the thesis ends an
+    episode on an action at its maximum magnitude; that action is still applied for its step);
+    the simulation turns non-finite or MuJoCo warns (`flagged`; the step's reward terms are zero).
+    ### Truncation
+    At `episode_s` (default 40 s, thesis section 5.2.2), 2000 steps at 50 Hz.
+
+    ## Arguments
+    | Parameter        | Type      | Default            | Description |
+    |------------------|-----------|--------------------|-------------|
+    | `paradigm`       | **str**   | `"aniso_capsules"` | `planar`, `sphere_rollers`, `aniso_capsules` or `ideal_omni` |
+    | `episode_s`      | **float** | `40.0`             | time limit of an episode, seconds |
+    | `tilt_max_deg`   | **float** | `3.0`              | largest initial tilt, degrees |
+    | `rate_max_deg_s` | **float** | `5.0`              | largest initial tilt rate, deg/s |
+
+    Invalid values raise `ballbot_lab.errors.UserError`. Everything else keeps the defaults of
+    `BalanceSpec` (ballbot_lab/balance/spec.py).
+
+    ## Version History
+    * v0: Initial version (ballbot-lab): the chapter 5 balancing task.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, paradigm: str = "aniso_capsules", episode_s: float = 40.0, tilt_max_deg: float = 3.0,
+                 rate_max_deg_s: float = 5.0, render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError(f"{ENV_ID} does not render (render_mode={render_mode!r})")
+        self.balance_spec = BalanceSpec(paradigm=paradigm, sim=BalanceSimSpec(episode_s=float(episode_s)),
+                                        init=BalanceInit(float(tilt_max_deg), float(rate_max_deg_s)))
+        self.balance_spec.validate("BallbotBalanceEnv")
+        self.task = BalanceTask(self.balance_spec, 1, nthread=1)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
+        self.render_mode = None
+        self._running = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        task = self.task
+        task.reset_to(np.array([0]), [task.draw_state(self.np_random)])
+        self._running = True
+        return np.nan_to_num(task.observe())[0], {"tilt_deg": float(task.tilt_deg()[0])}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if not self._running:
+            raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
+        task = self.task
+        result = task.step(np.asarray(action, dtype=np.float64).reshape(1, ACT_DIM))
+        done, time_out = bool(result.done[0]), bool(result.time_out[0])
+        self._running = not done
+        info: dict[str, Any] = {name: float(result.terms[name][0]) for name in TERMS}
+        info.update(tilt_deg=float(task.tilt_deg()[0]), fell=bool(result.fell[0]),
+                    saturated=bool(result.saturated[0]), flagged=bool(result.flagged[0]))
+        return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
+
+
+def register_envs() -> None:
+    """Register `BallbotBalance-v0` with gymnasium, once."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="ballbot_lab.balance.gym_env:BallbotBalanceEnv")
+
+
+register_envs()

@@ -1,0 +1,109 @@
+"""The chapter 5 job: train a balancing policy (PPO) or take the LQR, then test it.
+
+Test (thesis section 5.3): `eval.episodes` seeded episodes of `eval.duration_s` seconds each with
+the deterministic controller; episode e starts from the perturbation drawn from
+(eval.seed, e). Stored: the metric rows of `balance/metrics.py` (`eval/...`), the training curves
+(`train/...`), and one `eval_trace` .npz holding every control step of every test episode (the
+figures' and `render`'s source):
+
+    t (T,) s, tilt_deg / speed_xy (m/s) / yaw_rate (rad/s) (E, T), actions (E, T, 3) in [-1, 1],
+    commanded / measured (E, T, 3) actuator velocities in rad/s, ball_xy (E, T, 2), gravity (E, T, 3),
+    qpos (E, T, nq), reward (E, T), length (E,) control steps taken, ended (E,) str,
+    action_names (3,), paradigm, control_dt
+
+Entries past an episode's end are NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ballbot_lab.balance.metrics import episode_metrics, summary_rows
+from ballbot_lab.balance.spec import BalanceSpec
+from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
+from ballbot_lab.jobs.policy import artifact_of, training_rows
+
+TRACE = "eval_trace"
+
+
+def run_balance(spec: BalanceSpec, run_dir: Path, nthread: int = 0, *, train: bool = True,
+                evaluate: bool = True) -> JobResult:
+    """Train (controller "ppo") and test; returns the rows and files to store."""
+    metrics: list[tuple[str, int, float]] = []
+    artifacts: list[Artifact] = []
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if spec.controller == "ppo" and train:
+        from ballbot_lab.rl.train import train as train_ppo
+
+        rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=balance_env))
+        metrics += rows
+        artifacts += files
+    if evaluate:
+        rows, files = evaluate_balance(spec, run_dir, nthread=nthread)
+        metrics += rows
+        artifacts += files
+    return JobResult(metrics=metrics, artifacts=artifacts)
+
+
+def balance_env(spec: BalanceSpec, num_envs: int, *, nthread: int = 0, seed: int = 0):
+    """The rsl-rl environment a balancing policy trains on."""
+    from ballbot_lab.balance.task import BalanceTask
+    from ballbot_lab.balance.vecenv import BalanceVecEnv
+
+    return BalanceVecEnv(BalanceTask(spec, num_envs, nthread=nthread, seed=seed))
+
+
+def test_task(spec: BalanceSpec, nthread: int = 0):
+    """The task of a run's test episodes: one robot per episode, `eval.duration_s` long."""
+    from ballbot_lab.balance.task import BalanceTask
+
+    sim = dataclasses.replace(spec.sim, episode_s=spec.eval.duration_s)
+    return BalanceTask(dataclasses.replace(spec, sim=sim), spec.eval.episodes, nthread=nthread, seed=spec.eval.seed)
+
+
+def test_states(task, spec: BalanceSpec) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The seeded starts of the test episodes: episode e draws from (eval.seed, e)."""
+    return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, e)))
+            for e in range(spec.eval.episodes)]
+
+
+def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[object], Callable[[np.ndarray], np.ndarray]]:
+    """The deterministic controller of a run, bound to a task (the LQR reads the task's state)."""
+    if spec.controller == "lqr":
+        from ballbot_lab.balance.lqr import lqr_controller
+
+        return lqr_controller
+    from ballbot_lab.rl.train import load_policy
+
+    policy = load_policy(run_dir / "train")
+    return lambda task: policy
+
+
+def evaluate_balance(spec: BalanceSpec, run_dir: Path, nthread: int = 0
+                     ) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
+    from ballbot_lab.balance.task import run_balance_episodes
+
+    start = time.perf_counter()
+    task = test_task(spec, nthread)
+    steps = math.ceil(spec.eval.duration_s * spec.sim.control_hz - 1e-9)
+    traces = run_balance_episodes(task, test_states(task, spec), controller_for(spec, run_dir)(task), steps)
+    control_dt = 1.0 / spec.sim.control_hz
+    per_episode = [episode_metrics(traces.t, traces.tilt_deg[e], traces.ball_xy[e], traces.actions[e],
+                                   int(traces.length[e]), control_dt, spec.eval.settle_s)
+                   for e in range(spec.eval.episodes)]
+    rows = summary_rows(per_episode, list(traces.ended), spec.eval.duration_s)
+    path = run_dir / f"{TRACE}.npz"
+    np.savez_compressed(path, t=traces.t, tilt_deg=traces.tilt_deg, speed_xy=traces.speed_xy,
+                        yaw_rate=traces.yaw_rate, actions=traces.actions, commanded=traces.commanded,
+                        measured=traces.measured, ball_xy=traces.ball_xy, gravity=traces.gravity,
+                        qpos=traces.qpos, reward=traces.reward, length=traces.length,
+                        ended=np.array(traces.ended), action_names=np.array(task.bm.action_names),
+                        paradigm=np.array(spec.paradigm), control_dt=control_dt)
+    rows.append(("eval/wall_s", 0, time.perf_counter() - start))
+    return rows, [artifact_of(TRACE, path)]

@@ -1,0 +1,137 @@
+"""The chapter 5 job end to end: sweep -> train / LQR -> test episodes -> database -> table, render."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ballbot_lab.balance.metrics import episode_metrics, summary_rows
+from ballbot_lab.balance.spec import BalanceSpec
+from ballbot_lab.cli.main import app
+from ballbot_lab.jobs.balance import TRACE, run_balance
+from ballbot_lab.spec import spec_from_dict
+from ballbot_lab.sweep import load_sweep
+
+REPO = Path(__file__).resolve().parents[1]
+SWEEP = """
+name = "tiny-balance"
+kind = "balance"
+seeds = [0]
+[base]
+eval = { duration_s = 3.0, settle_s = 1.0 }
+ppo = { num_envs = 32, horizon = 8, minibatch_size = 128, total_steps = 512, save_interval = 1 }
+[[cases]]
+paradigm = "planar"
+[[cases]]
+paradigm = "planar"
+controller = "lqr"
+"""
+
+
+def invoke(runner: CliRunner, *args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def test_episode_metrics_by_hand():
+    t = np.arange(6) * 0.02
+    tilt = np.array([1.0, 2.0, 4.0, 12.0, 3.0, np.nan])
+    ball = np.array([[0, 0], [0, 0], [0, 0], [0, 0], [3, 4], [np.nan, np.nan]], float)
+    actions = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [np.nan] * 3], float)
+    m = episode_metrics(t, tilt, ball, actions, length=4, control_dt=0.02, settle_s=0.04)
+    assert m["balanced_s"] == pytest.approx(0.08)
+    assert m["max_tilt_deg"] == 12.0  # steps at t >= 0.04: 4, 12, 3
+    assert m["rms_tilt_deg"] == pytest.approx(np.sqrt((16 + 144 + 9) / 3))
+    assert m["drift_m"] == pytest.approx(5.0)
+    assert m["smoothness"] == pytest.approx((1 + 1 + 1) / 3)
+    assert m["first_10deg_s"] == pytest.approx(0.06)
+    rows = dict(((k, s), v) for k, s, v in summary_rows([m], ["fell"], duration_s=1.0))
+    assert rows[("eval/fell", 0)] == 1.0 and rows[("eval/survived", 0)] == 0.0
+    assert rows[("eval/episode_max_tilt_deg", 0)] == 12.0
+
+
+def test_lqr_run_balances_the_planar_model_and_stores_its_trace(tmp_path):
+    spec = spec_from_dict("balance", {"paradigm": "planar", "controller": "lqr",
+                                      "eval": {"duration_s": 10.0, "episodes": 2}})
+    result = run_balance(spec, tmp_path)
+    rows = {k: v for k, s, v in result.metrics if s == 0}
+    assert rows["eval/survived"] == 1.0 and rows["eval/balanced_s"] == pytest.approx(10.0)
+    assert rows["eval/max_tilt_deg"] < 1.0 and rows["eval/saturated"] == 0.0
+    assert "eval/first_10deg_s" not in rows
+    assert not any(k.startswith("train/") for k in rows)
+    (artifact,) = result.artifacts
+    assert artifact.name == TRACE
+    with np.load(artifact.path) as data:
+        assert data["tilt_deg"].shape == (2, 501) and data["qpos"].shape[:2] == (2, 501)
+        assert list(data["length"]) == [500, 500]
+        assert str(data["paradigm"]) == "planar"
+        # the tilt the metrics summarise is the one stored
+        assert np.nanmax(data["tilt_deg"][:, 250:], axis=1).mean() == pytest.approx(rows["eval/max_tilt_deg"])
+
+
+def test_same_seed_same_test_episode(tmp_path):
+    spec = spec_from_dict("balance", {"paradigm": "ideal_omni", "controller": "lqr", "eval": {"duration_s": 1.0,
+                                                                                               "settle_s": 0.5}})
+    a = run_balance(spec, tmp_path / "a").metrics
+    b = run_balance(spec, tmp_path / "b").metrics
+    strip = [(k, s, v) for k, s, v in a if k != "eval/wall_s"]
+    assert strip == [(k, s, v) for k, s, v in b if k != "eval/wall_s"]
+
+
+def test_sweep_trains_tests_stores_and_resumes(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.toml").write_text(SWEEP)
+    runner = CliRunner()
+    first = invoke(runner, "sweep", "tiny.toml", "--jobs", "1")
+    assert first.exit_code == 0, first.output
+    runs = json.loads(invoke(runner, "runs", "--format", "json").output)
+    assert sorted(r["status"] for r in runs) == ["done", "done"]
+    again = invoke(runner, "sweep", "tiny.toml", "--jobs", "1")
+    assert again.exit_code == 0 and "2 already stored" in again.output
+    table = invoke(runner, "report", "--table", "balance", "--format", "csv")
+    assert table.exit_code == 0, table.output
+    lines = [ln for ln in table.output.splitlines() if ln.startswith("planar,")]
+    assert len(lines) == 2 and "LQR" in lines[1] and "3.0 of 3" in lines[1]
+    fig = invoke(runner, "report", "--figure", "5.9")  # the planar policy's training curve
+    assert fig.exit_code == 0, fig.output
+    assert (tmp_path / "figures" / "figure_5.9.png").is_file()
+
+
+def test_render_replays_a_stored_test_episode(tmp_path, monkeypatch):
+    pytest.importorskip("imageio_ffmpeg")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "lqr.toml").write_text('kind = "balance"\nparadigm = "planar"\ncontroller = "lqr"\n'
+                                       'eval = { duration_s = 1.0, settle_s = 0.5 }\n')
+    runner = CliRunner()
+    trained = invoke(runner, "train", "lqr.toml")
+    assert trained.exit_code == 0, trained.output
+    rid = json.loads(invoke(runner, "runs", "--format", "json").output)[0]["id"]
+    out = invoke(runner, "render", rid, "--out", "balance.mp4")
+    assert out.exit_code == 0, out.output
+    assert (tmp_path / "balance.mp4").stat().st_size > 0 and (tmp_path / "balance.png").is_file()
+
+
+@pytest.mark.parametrize("name", ["ch5.toml", "ch5-quick.toml"])
+def test_shipped_sweeps_expand(name):
+    sweep = load_sweep(REPO / "sweeps" / name)
+    specs = [r.spec for r in sweep.runs]
+    assert {(s.paradigm, s.controller) for s in specs} == {
+        ("planar", "ppo"), ("sphere_rollers", "ppo"), ("aniso_capsules", "ppo"), ("ideal_omni", "ppo"),
+        ("planar", "lqr"), ("aniso_capsules", "lqr"), ("ideal_omni", "lqr")}
+    assert all(isinstance(s, BalanceSpec) for s in specs)
+    if name == "ch5.toml":
+        budget = {s.paradigm: (s.ppo.num_envs, s.ppo.iterations) for s in specs if s.controller == "ppo"}
+        assert budget["planar"] == (2048, 1000) and budget["sphere_rollers"] == (1024, 2000)
+        assert next(s for s in specs if s.paradigm == "aniso_capsules").ppo.total_steps == 4_000_000
+    assert tomllib.loads((REPO / "sweeps" / name).read_text())["kind"] == "balance"
+
+
+def test_bad_balance_input_names_the_field(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.toml").write_text('kind = "balance"\nparadigm = "sphere_rollers"\ncontroller = "lqr"\n')
+    out = invoke(CliRunner(), "train", "bad.toml")
+    assert out.exit_code == 2 and "LQR" in out.output and not (tmp_path / "results.sqlite").exists()
