@@ -285,7 +285,7 @@ def test_planar_actuators_track_the_ball_rate_relative_to_the_trunk():
     command = np.array([2.0, -3.0, 1.0])
     d.ctrl[list(bm.actuators)] = command
     w_ball, w_trunk = np.zeros(6), np.zeros(6)
-    for _ in range(10):
+    for _ in range(40):
         mujoco.mj_step(m, d)
     measured = d.actuator_velocity[list(bm.actuators)]
     assert measured == pytest.approx(command, abs=0.1)

@@ -41,11 +41,15 @@
 
   <!-- ctrl = desired ball angular velocity relative to the trunk (rad/s) about trunk x, y, z.
        13 rad/s x 0.115 m = 1.5 m/s of ball speed on the floor at the action limit.
-       kv 40 N m s/rad: a commanded rate is reached within 10 % from the third step. No force
-       limit: the thesis' virtual actuators are ideal, and no contact can be overdriven here. -->
+       kv 40 N m s/rad. Roll and pitch torque limited to 10 N m (as the wheel models' motors):
+       unlimited, a commanded step spins the ball faster than the floor's friction can follow (0.3 m/s
+       of slip for a 1 rad/s step, 0.8 m/s at the limit), breaking the planar model's no-slip
+       assumption; at 10 N m the slip stays under 0.07 m/s. Yaw is left unlimited: it turns the trunk
+       against the floor's torsional friction, where a limit only slows the servo (0.13 instead of
+       1.0 rad/s after 0.5 s). -->
   <actuator>
-    <velocity name="ball_roll" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 1 0 0" kv="40" ctrlrange="-13 13"/>
-    <velocity name="ball_pitch" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 0 1 0" kv="40" ctrlrange="-13 13"/>
+    <velocity name="ball_roll" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 1 0 0" kv="40" ctrlrange="-13 13" forcelimited="true" forcerange="-10 10"/>
+    <velocity name="ball_pitch" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 0 1 0" kv="40" ctrlrange="-13 13" forcelimited="true" forcerange="-10 10"/>
     <velocity name="ball_yaw" site="ball_site" refsite="trunk_ball_ref" gear="0 0 0 0 0 1" kv="40" ctrlrange="-13 13"/>
   </actuator>
 </mujoco>
