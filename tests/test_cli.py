@@ -155,13 +155,14 @@ def test_newer_schema_is_refused_and_nothing_is_written(runner, tmp_path):
 
 def test_every_command_has_help_with_an_example(runner):
     for command in (["sweep"], ["freefall"], ["train"], ["evaluate"], ["render"], ["cluster"], ["runs"], ["show"], ["status"],
-                    ["report"], ["db", "info"], ["db", "upgrade"], ["bench", "freefall"], ["bench", "train"]):
+                    ["report"], ["db", "info"], ["db", "upgrade"], ["bench", "freefall"], ["bench", "train"],
+                    ["bench", "executors"]):
         result = invoke(runner, *command, "--help")
         assert result.exit_code == 0, command
         assert "Example: ballbot-lab" in result.output, command
     readme = (REPO / "README.md").read_text()
     for name in ("sweep", "freefall", "train", "evaluate", "render", "cluster", "runs", "show", "status", "report", "db info",
-                 "db upgrade", "bench freefall", "bench train"):
+                 "db upgrade", "bench freefall", "bench train", "bench executors"):
         assert f"ballbot-lab {name}" in readme, name
 
 

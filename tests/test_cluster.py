@@ -340,10 +340,9 @@ def test_a_version_1_database_is_upgraded_to_2(tmp_path: Path):
         open_store(str(path))
     result = invoke("db", "upgrade", "--db", str(path))
     assert result.exit_code == 0, result.output
-    assert SCHEMA_VERSION == 2
     with open_store(str(path), create=False) as st:
         facts = info(st)
-        assert (facts.schema_version, facts.alembic_revision) == (2, "0002")
+        assert (facts.schema_version, facts.alembic_revision) == (SCHEMA_VERSION, f"{SCHEMA_VERSION:04d}")
         with st.session() as s:
             assert repo.get_run(s, "r1").status == "done"  # old rows survive
             assert repo.silhouette_scan(s) == (None, [])

@@ -42,7 +42,9 @@ from ballbot_lab.store import (
     register_run,
     register_runs,
     requeue,
+    requeue_stale,
     resolve_run,
+    stale_runs,
     status_counts,
     upgrade,
     upsert_sweep,
@@ -57,8 +59,9 @@ def spec(**kw: object) -> str:
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Iterator[Store]:
-    st = open_store(str(tmp_path / "results.sqlite"))
+def store(db_url: str) -> Iterator[Store]:
+    """An open store on SQLite, then on PostgreSQL (tests/conftest.py)."""
+    st = open_store(db_url)
     yield st
     st.close()
 
@@ -121,7 +124,30 @@ def test_new_database_is_at_head(tmp_path: Path) -> None:
             mc = MigrationContext.configure(conn, opts={"compare_type": True})
             # The hand-written migration creates exactly what models.py declares.
             assert compare_metadata(mc, Base.metadata) == []
-        assert info(st).alembic_revision == "0002"
+        assert info(st).alembic_revision == "0003"
+
+
+def test_migrations_apply_to_postgresql(pg_url: str) -> None:
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    assert upgrade(pg_url) == (0, SCHEMA_VERSION)
+    assert upgrade(pg_url) == (SCHEMA_VERSION, SCHEMA_VERSION)
+    with open_store(pg_url, create=False) as st:
+        with st.engine.connect() as conn:
+            mc = MigrationContext.configure(conn, opts={"compare_type": True})
+            assert compare_metadata(mc, Base.metadata) == []
+        facts = info(st)
+        assert (facts.dialect, facts.alembic_revision, facts.schema_version) == ("postgresql", "0003", SCHEMA_VERSION)
+
+
+def test_postgresql_errors_name_the_problem(pg_url: str) -> None:
+    from sqlalchemy.engine import make_url
+
+    with pytest.raises(UserError, match=r"cannot open database .*nosuchdb_x"):
+        open_store(make_url(pg_url).set(database="nosuchdb_x").render_as_string(hide_password=False))
+    with pytest.raises(UserError, match="no ballbot-lab tables"):
+        open_store(pg_url, create=False)
 
 
 def test_missing_file_without_create(tmp_path: Path) -> None:
@@ -395,6 +421,39 @@ def test_claim_clears_partial_results_of_interrupted_attempt(store: Store) -> No
         assert get_metrics(s, "r1") == [("loss", 0, 0.5)]
 
 
+def test_stale_runs_are_requeued_and_their_late_worker_is_fenced_off(store: Store) -> None:
+    from datetime import timedelta
+
+    for run_id in ("r1", "r2"):
+        one_run(store, run_id)
+    with store.session() as s:
+        first = claim_run(s, "r1", host="node1", pid=1)
+        assert first == 1 and claim_run(s, "r2", host="node1", pid=1) == 1
+    later = datetime.now(UTC) + timedelta(seconds=1)
+    with store.session() as s:
+        assert stale_runs(s, datetime.now(UTC) - timedelta(hours=1)) == []  # both beat just now
+        assert [r.id for r in stale_runs(s, later)] == ["r1", "r2"]
+        add_metrics(s, "r1", [("partial", 0, 1.0)])
+        assert finish_run(s, "r2", versions={}, run_dir=None, attempt=1)
+        # Only running runs silent since the cutoff: r2 finished meanwhile and stays done.
+        assert requeue_stale(s, ["r1", "r2"], later) == 1
+    with store.session() as s:
+        r1 = get_run(s, "r1")
+        assert r1 is not None and r1.status == "queued" and get_metrics(s, "r1") == []
+        assert get_run(s, "r2").status == "done"  # type: ignore[union-attr]
+        second = claim_run(s, "r1", host="node2", pid=2)
+        assert second == 2
+    with store.session() as s:
+        # The silent first worker wakes up: none of its writes land on the new claim.
+        heartbeat(s, ["r1"], attempt=first)
+        assert not finish_run(s, "r1", versions={"late": True}, run_dir=None, attempt=first)
+        assert not fail_run(s, "r1", "late failure", attempt=first)
+        assert interrupt_runs(s, ["r1"], attempt=first) == 0
+        assert get_run(s, "r1").host == "node2"  # type: ignore[union-attr]
+        assert finish_run(s, "r1", versions={}, run_dir=None, attempt=second)
+        assert get_run(s, "r1").status == "done"  # type: ignore[union-attr]
+
+
 # --------------------------------------------------------------------------- results
 
 
@@ -412,10 +471,10 @@ def test_metrics_round_trip(store: Store) -> None:
         assert rows[3] == ("inf", 0, math.inf)
         assert rows[4][:2] == ("nan", 0) and math.isnan(rows[4][2])
         assert get_metrics(s, "r1", "b") == [("b", 0, -1.0), ("b", 1, 2.5)]
-    with pytest.raises(Exception, match="UNIQUE"):
+    with pytest.raises(Exception, match="(?i)unique"):
         with store.session() as s:
             add_metrics(s, "r1", [("a", 0, 9.0)])
-    with pytest.raises(Exception, match="FOREIGN KEY"):
+    with pytest.raises(Exception, match="(?i)foreign key"):
         with store.session() as s:
             add_metrics(s, "no-such-run", [("a", 0, 9.0)])
 
@@ -465,7 +524,7 @@ def test_info_counts(store: Store) -> None:
         add_freefall_episodes(s, "r1", [episode(0)])
         assert finish_run(s, "r1", versions={}, run_dir=None)
     facts = info(store)
-    assert facts.dialect == "sqlite" and facts.schema_version == SCHEMA_VERSION
+    assert facts.dialect == store.engine.dialect.name and facts.schema_version == SCHEMA_VERSION
     assert facts.counts == {
         "sweeps": 1, "runs": 2, "sweep_runs": 2, "metrics": 5, "artifacts": 1,
         "freefall_episodes": 1, "episode_body_forces": 2,
@@ -474,7 +533,7 @@ def test_info_counts(store: Store) -> None:
     }
     assert facts.runs_by_status == {
         "queued": 1, "running": 0, "done": 1, "failed": 0, "interrupted": 0}
-    assert facts.file_size is not None and facts.file_size > 0
+    assert (facts.file_size is not None and facts.file_size > 0) if facts.dialect == "sqlite" else facts.file_size is None
     assert facts.url == store.url
 
 
@@ -505,8 +564,8 @@ _WRITER = textwrap.dedent(
 )
 
 
-def test_two_processes_write_concurrently(tmp_path: Path) -> None:
-    path = tmp_path / "shared.sqlite"
+def test_two_processes_write_concurrently(tmp_path: Path, db_url: str) -> None:
+    path = db_url
     with open_store(str(path)) as st:
         with st.session() as s:
             register_run(s, "shared", "freefall", spec(n=0))
@@ -535,8 +594,8 @@ def test_two_processes_write_concurrently(tmp_path: Path) -> None:
         assert [(k, step) for k, step, _ in rows if k == key] == [(key, i) for i in range(200)]
 
 
-def test_two_processes_create_the_same_file(tmp_path: Path) -> None:
-    path = tmp_path / "race.sqlite"
+def test_two_processes_create_the_same_file(db_url: str) -> None:
+    path = db_url
     code = (
         "import sys; from ballbot_lab.store import open_store, upsert_sweep\n"
         "st = open_store(sys.argv[1])\n"

@@ -61,3 +61,27 @@ def train(
     typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.8)")
     typer.echo(f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
                f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s")
+
+
+@bench_app.command("executors")
+@user_errors
+def executors(
+    sweep: Annotated[str, typer.Argument(help="Sweep file to run under each executor.")] = "sweeps/freefall.toml",
+    executor: Annotated[list[str] | None, typer.Option("--executor", help="Executor to compare with local (repeatable; default ray and slurm-local).")] = None,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Runs at once, for every executor.")] = 2,
+    pg: Annotated[str | None, typer.Option("--pg", help="PostgreSQL server URL: each executor gets a new database there (default: SQLite files).")] = None,
+) -> None:
+    """Wall time of a whole sweep under each executor against the local one, and whether every
+    executor stored the same numbers (each from scratch, into a temporary database).
+
+    Example: ballbot-lab bench executors sweeps/freefall.toml --jobs 2
+    """
+    from pathlib import Path
+
+    from ballbot_lab.bench.executors import bench_executors
+
+    rows = bench_executors(Path(sweep), ("local", *(executor or ("ray", "slurm-local"))), jobs=jobs, pg_server=pg)
+    typer.echo(f"{sweep}: {rows[0].runs} runs, {jobs} at once, {'PostgreSQL' if pg else 'SQLite'}")
+    for r in rows:
+        typer.echo(f"{r.executor:<12} {r.seconds:8.1f} s  ratio {r.ratio:5.2f}  done {r.done}/{r.runs}  "
+                   f"metrics {'identical to local' if r.identical else 'DIFFER from local'}")

@@ -24,7 +24,8 @@ from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
 from ballbot_lab.store import info as db_info_of
-from ballbot_lab.store import normalize_url, repo, upgrade
+from ballbot_lab.store import mask_url, normalize_url, repo, upgrade
+from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
 
 STATUSES = ("queued", "running", "done", "failed", "interrupted")
 db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is_help=True)
@@ -98,25 +99,40 @@ def show(
 @user_errors
 def status(
     sweep: Annotated[str | None, typer.Option(help="Only this sweep.")] = None,
+    stale_after: Annotated[float, typer.Option("--stale-after", min=1, help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).")] = STALE_AFTER_S,
     db: Db = DEFAULT_DB,
 ) -> None:
-    """Runs per status for each sweep, and what failed.
+    """Runs per status for each sweep, across every machine writing the database: a running run
+    silent for more than --stale-after seconds is counted `stale` (its worker, job or coordinator
+    stopped reporting; `sweep --retry-stale` runs it again); then what failed and what is stale.
 
-    Example: ballbot-lab status
+    Example: ballbot-lab status --db postgresql+psycopg://me@dbhost/ballbot
     """
     store = open_db(db, create=False)
+    since = silent_since(stale_after)
     with store.session() as s:
         sweeps = [w for w in repo.list_sweeps(s) if sweep is None or w.name == sweep]
         if sweep is not None and not sweeps:
             raise UserError(f"no sweep named {sweep!r} in {store.url}")
         total = repo.status_counts(s)
         failed = repo.list_runs(s, sweep=sweep, status="failed")
-    rows = [{"sweep": w.name, **{st: w.counts.get(st, 0) for st in STATUSES}} for w in sweeps]
+        stale = repo.stale_runs(s, since, sweep=sweep)
+        stale_of = {w.name: len(repo.stale_runs(s, since, sweep=w.name)) for w in sweeps}
+    columns = [*STATUSES, "stale"]
+
+    def row(name: str, counts: dict[str, int], n_stale: int) -> dict[str, object]:
+        return {"sweep": name, **{st: counts.get(st, 0) for st in STATUSES},
+                "running": counts.get("running", 0) - n_stale, "stale": n_stale}
+
+    rows = [row(w.name, w.counts, stale_of[w.name]) for w in sweeps]
     if sweep is None:
-        rows.append({"sweep": "(all runs)", **{st: total.get(st, 0) for st in STATUSES}})
-    typer.echo(render(pd.DataFrame(rows, columns=["sweep", *STATUSES]), "table", f"Runs in {store.url}", []))
+        rows.append(row("(all runs)", total, len(stale)))
+    typer.echo(render(pd.DataFrame(rows, columns=["sweep", *columns]), "table", f"Runs in {mask_url(store.url)}", []))
     for r in failed:
         typer.echo(f"failed {r.id}: {_first_line(r.error)}")
+    for r in stale:
+        typer.echo(f"stale {r.id}: on {r.host or '-'} (pid {r.pid or '-'}), attempt {r.attempts}, "
+                   f"last heartbeat {_iso(r.heartbeat_at)}; `ballbot-lab sweep SWEEP --retry-stale` runs it again")
 
 
 @user_errors

@@ -9,9 +9,13 @@ from typing import Annotated, Any
 
 import typer
 
-from ballbot_lab.cli.common import DEFAULT_DB, Db, Jobs, Progress, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import DEFAULT_DB, Db, Progress, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
+from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.local import Task, run_tasks
-from ballbot_lab.dispatch.plan import preview, tasks_to_run
+from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
+from ballbot_lab.dispatch.ray_exec import RayOptions
+from ballbot_lab.dispatch.slurm_exec import SlurmOptions
 from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
@@ -24,18 +28,32 @@ from ballbot_lab.sweep import load_spec_file, load_sweep
 def sweep(
     path: Annotated[Path, typer.Argument(help="Sweep file (TOML): [grid], [[cases]], seeds, [base].")],
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the expanded runs and their stored status; run nothing.")] = False,
-    jobs: Jobs = 1,
+    jobs: Annotated[int | None, typer.Option("--jobs", "-j", min=1, help="Runs at once: worker processes (local, default 1) or Ray tasks (default: what the cluster's CPUs hold).")] = None,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again.")] = False,
+    retry_stale: Annotated[bool, typer.Option("--retry-stale", help="Run stale runs again (running, but no heartbeat for --stale-after seconds).")] = False,
+    stale_after: Annotated[float, typer.Option("--stale-after", min=1, help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).")] = STALE_AFTER_S,
     force: Annotated[bool, typer.Option("--force", help="Run every run again, discarding stored results.")] = False,
+    executor: Annotated[str, typer.Option("--executor", help=f"Where runs execute: {', '.join(EXECUTORS)} (docs/cluster.md).")] = "local",
+    ray_address: Annotated[str | None, typer.Option("--ray-address", help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001. Default: a new local cluster.")] = None,
+    cpus_per_run: Annotated[int, typer.Option("--cpus-per-run", min=1, help="ray, slurm: CPUs reserved per run (its simulator threads).")] = 1,
+    gpus_per_run: Annotated[int, typer.Option("--gpus-per-run", min=0, help="ray, slurm: GPUs reserved per run.")] = 0,
+    max_retries: Annotated[int, typer.Option("--max-retries", min=0, help="ray: tries again of a run whose worker crashed; slurm: requeues after a time-out.")] = 2,
+    slurm_partition: Annotated[str | None, typer.Option("--slurm-partition", help="slurm: partition (default: the cluster's).")] = None,
+    slurm_time: Annotated[float, typer.Option("--slurm-time", min=0.05, help="slurm: time limit per job, minutes; a longer run is requeued and resumes.")] = 240.0,
+    slurm_array_parallelism: Annotated[int, typer.Option("--slurm-array-parallelism", min=1, help="slurm, slurm-local: array tasks (runs) running at once.")] = 16,
+    wait: Annotated[bool, typer.Option("--wait/--no-wait", help="slurm: follow the jobs until they end (--no-wait: submit and return).")] = True,
     run_root: RunRoot = None,
     progress: Progress = True,
     db: Db = DEFAULT_DB,
 ) -> None:
     """Expand a sweep file into runs and execute those not done yet; finished runs are never re-run.
 
-    Example: ballbot-lab sweep sweeps/freefall.toml --jobs 2
+    Example: ballbot-lab sweep sweeps/freefall.toml --jobs 2 ;
+    ballbot-lab sweep sweeps/ch3.toml --executor ray --ray-address auto --db postgresql+psycopg://me@dbhost/ballbot
     """
     plan = load_sweep(path)
+    choice = _executor_choice(executor, jobs, ray_address, cpus_per_run, gpus_per_run, max_retries,
+                              slurm_partition, slurm_time, slurm_array_parallelism, wait)
     if dry_run:
         store = open_db(db, create=False) if _exists(db) else None
         rows = preview(store, plan) if store else None
@@ -48,16 +66,25 @@ def sweep(
                       if method and r.spec.controller == "ppo" else "")
             typer.echo(f"  {r.id}  {status:<11}  {(method or '') + '  ' if method else ''}{_summary(r.spec)}{budget}")
         return
+    prepare(choice)
     store = open_db(db, create=True)
+    if executor == "slurm" and store.engine.dialect.name == "sqlite":
+        typer.echo("warning: Slurm jobs write the database themselves, from their nodes; SQLite on a shared "
+                   "filesystem is not safe for that: use PostgreSQL (docs/cluster.md)", err=True)
     _check_inputs(store, plan)
     root = run_root_for(db, run_root)
-    tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force, run_root=root)
+    tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force, retry_stale=retry_stale,
+                         stale_after_s=stale_after, run_root=root)
     already = len(plan.runs) - len(tasks)
-    typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run", err=True)
+    typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run"
+               + (f" ({executor})" if executor != "local" else ""), err=True)
     try:
-        out = run_tasks(store, tasks, root, jobs=jobs, progress=progress, label=plan.name)
+        out = run_executor(choice, store, tasks, root, progress=progress, label=plan.name)
     except KeyboardInterrupt:
         exit_interrupted(f"interrupted: finished runs are stored; rerun `ballbot-lab sweep {path}` to finish the rest")
+        return
+    if executor == "slurm" and not wait:
+        typer.echo(f"submitted; follow with `ballbot-lab status --sweep {plan.name}`", err=True)
         return
     typer.echo(f"done {out.done}, failed {out.failed}, skipped (claimed elsewhere) {out.skipped}", err=True)
     if out.failed:
@@ -224,6 +251,27 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
         elif len(parts) == 3 and parts[0] == "reduction" and parts[2] in ("mean_max_fz", "p95_max_fz"):
             lines.append(f"  P    {parts[1]:<10} {parts[2]:<11} {value:8.2f} %")
     return "\n".join(lines)
+
+
+def _executor_choice(name: str, jobs: int | None, ray_address: str | None, cpus_per_run: int, gpus_per_run: int,
+                     max_retries: int, slurm_partition: str | None, slurm_time: float,
+                     array_parallelism: int, wait: bool) -> ExecutorChoice:
+    """The sweep's executor options, checked against the executor they belong to."""
+    if name not in EXECUTORS:
+        prepare(ExecutorChoice(name))  # raises the UserError naming the valid executors
+    if ray_address is not None and name != "ray":
+        raise UserError(f"--ray-address is for --executor ray, not {name}")
+    if slurm_partition is not None and name != "slurm":
+        raise UserError(f"--slurm-partition is for --executor slurm, not {name}")
+    if jobs is not None and name in ("slurm", "slurm-local"):
+        raise UserError(f"--jobs is for the local and ray executors; {name} runs --slurm-array-parallelism at once")
+    return ExecutorChoice(
+        name, jobs,
+        ray=RayOptions(address=ray_address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, max_retries=max_retries),
+        slurm=SlurmOptions(partition=slurm_partition, time_min=slurm_time, array_parallelism=array_parallelism,
+                           cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, max_retries=max_retries,
+                           wait=wait),
+    )
 
 
 def _check_inputs(store, plan) -> None:

@@ -30,7 +30,8 @@ from ballbot_lab.jobs.freefall import JobResult
 from ballbot_lab.store import Store, repo
 
 HEARTBEAT_S = 10.0
-"""How often the coordinator stamps its running runs as alive."""
+"""How often the coordinator (or, on Slurm, the job itself) stamps its running runs as alive; a
+run silent for more than two intervals is stale (`ballbot-lab status`, `sweep --retry-stale`)."""
 POLL_S = 0.2
 """Longest wait between looks at a stop request (Ctrl-C, SIGTERM)."""
 
@@ -54,6 +55,7 @@ class Outcome:
 @dataclass
 class _Worker:
     task: Task
+    attempt: int
     process: Any
     conn: Connection
     message: tuple | None = None
@@ -90,7 +92,7 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
     stop: list[int] = []
     handlers = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    bar = _progress(progress, label, len(tasks))
+    bar = progress_bar(progress, label, len(tasks))
     task_id = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
     last_beat = time.monotonic()
     try:
@@ -102,11 +104,11 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
             while pending and len(workers) < jobs and not stop:
                 task = pending.pop(0)
                 with store.session() as s:
-                    claimed = repo.claim_run(s, task.run_id, host=host, pid=pid)
-                if not claimed:
+                    attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
+                if not attempt:
                     outcome.skipped += 1
                     continue
-                workers[task.run_id] = _start(ctx, task, run_root, nthread, store.url)
+                workers[task.run_id] = _start(ctx, task, attempt, run_root, nthread, store.url)
             if not workers:
                 if stop:
                     continue
@@ -125,8 +127,7 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
                     outcome.failed += not ok
                     del workers[w.task.run_id]
             if time.monotonic() - last_beat > HEARTBEAT_S and workers:
-                with store.session() as s:
-                    repo.heartbeat(s, list(workers))
+                beat(store, {i: w.attempt for i, w in workers.items()})
                 last_beat = time.monotonic()
             if bar:
                 finished = outcome.done + outcome.failed + outcome.skipped
@@ -152,13 +153,13 @@ def _worker_context() -> Any:
     return ctx
 
 
-def _start(ctx: Any, task: Task, run_root: Path, nthread: int, db_url: str) -> _Worker:
+def _start(ctx: Any, task: Task, attempt: int, run_root: Path, nthread: int, db_url: str) -> _Worker:
     reader, writer = ctx.Pipe(duplex=False)
     process = ctx.Process(target=_child, args=(writer, task.spec, run_root / task.run_id, nthread, db_url),
                           name=f"ballbot-run-{task.run_id}", daemon=True)
     process.start()
     writer.close()
-    return _Worker(task, process, reader)
+    return _Worker(task, attempt, process, reader)
 
 
 def _child(conn: Connection, spec: Any, run_dir: Path, nthread: int, db_url: str) -> None:
@@ -206,29 +207,42 @@ def _record(store: Store, w: _Worker, run_root: Path) -> bool:
         cause = (f"worker process killed by signal {signal.Signals(-code).name}" if code is not None and code < 0
                  else f"worker process exited with code {code} without a result")
         with store.session() as s:
-            repo.fail_run(s, run_id, cause)
+            repo.fail_run(s, run_id, cause, attempt=w.attempt)
         return False
     status, payload = w.message
     if status != "ok":
         with store.session() as s:
-            repo.fail_run(s, run_id, payload)
+            repo.fail_run(s, run_id, payload, attempt=w.attempt)
         return False
-    store_result(store, run_id, payload, run_root)
+    store_result(store, run_id, payload, run_root, attempt=w.attempt)
     return True
 
 
-def store_result(store: Store, run_id: str, result: JobResult, run_root: Path) -> None:
-    """One transaction: the run's metrics, episodes and artifacts, and its `done` status."""
+def beat(store: Store, claims: dict[str, int]) -> None:
+    """One heartbeat for each claimed run (run id -> attempt), in one transaction."""
     with store.session() as s:
-        record = repo.get_run(s, run_id)
-        if record is None or record.status != "running":
-            return  # requeued or finished elsewhere meanwhile: a late duplicate never overwrites
+        for run_id, attempt in claims.items():
+            repo.heartbeat(s, [run_id], attempt=attempt)
+
+
+def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *,
+                 attempt: int | None = None) -> bool:
+    """One transaction: the run's metrics, episodes and artifacts, and its `done` status; False
+    (nothing written) when the run is no longer running under this claim.
+
+    Every executor stores through here: the local and Ray coordinators, and a Slurm job itself.
+    """
+    with store.session() as s:
+        # The conditional status change first: it locks the run's row (PostgreSQL; SQLite holds
+        # the whole database), so no other claim or result can slip in before our results.
+        if not repo.finish_run(s, run_id, versions=versions(), run_dir=str(run_root / run_id), attempt=attempt):
+            return False  # requeued or finished elsewhere meanwhile: a late duplicate never overwrites
         repo.add_metrics(s, run_id, result.metrics + [("sim_steps", 0, float(result.sim_steps))])
         if result.episodes:
             repo.add_freefall_episodes(s, run_id, result.episodes)
         for a in result.artifacts:
             repo.add_artifact(s, run_id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)
-        repo.finish_run(s, run_id, versions=versions(), run_dir=str(run_root / run_id))
+    return True
 
 
 def _interrupt(store: Store, workers: dict[str, _Worker], run_root: Path, outcome: Outcome) -> int:
@@ -238,7 +252,7 @@ def _interrupt(store: Store, workers: dict[str, _Worker], run_root: Path, outcom
         if w.message is None:
             w.message = _receive(w.conn)
         if w.message is not None and w.message[0] == "ok":
-            store_result(store, w.task.run_id, w.message[1], run_root)
+            store_result(store, w.task.run_id, w.message[1], run_root, attempt=w.attempt)
             outcome.done += 1
             continue
         w.process.terminate()
@@ -264,7 +278,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _progress(enabled: bool, label: str, total: int) -> Progress | None:
+def progress_bar(enabled: bool, label: str, total: int) -> Progress | None:
     if not enabled or total == 0:
         return None
     return Progress(

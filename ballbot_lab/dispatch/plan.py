@@ -4,14 +4,22 @@ from __future__ import annotations
 
 import shutil
 from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from ballbot_lab.dispatch.local import Task, recover_orphans
+from ballbot_lab.dispatch.local import HEARTBEAT_S, Task, recover_orphans
 from ballbot_lab.spec import canonical_json
 from ballbot_lab.store import Store, repo
 from ballbot_lab.sweep import Sweep
 
 RUNNABLE = ("queued", "interrupted")
+STALE_AFTER_S = 2 * HEARTBEAT_S
+"""A running run whose last heartbeat is older than this is stale."""
+
+
+def silent_since(stale_after_s: float = STALE_AFTER_S) -> datetime:
+    """The heartbeat time before which a running run counts as stale, now."""
+    return datetime.now(UTC) - timedelta(seconds=stale_after_s)
 
 
 @dataclass(frozen=True)
@@ -42,13 +50,20 @@ def preview(store: Store, sweep: Sweep) -> list[PlanRow]:
 
 
 def tasks_to_run(store: Store, sweep: Sweep, *, retry_failed: bool = False, force: bool = False,
+                 retry_stale: bool = False, stale_after_s: float = STALE_AFTER_S,
                  run_root: Path | None = None) -> list[Task]:
     """Register the sweep, then pick its runs to execute: queued and interrupted ones, plus failed
-    ones with `retry_failed` (a training resumes from its last checkpoint), plus every done or
-    failed one with `force` (results and run directory discarded: it starts from scratch)."""
+    ones with `retry_failed` (a training resumes from its last checkpoint), plus stale ones with
+    `retry_stale` (running, but silent for `stale_after_s`: requeued, and their silent worker can
+    no longer write them), plus every done or failed one with `force` (results and run directory
+    discarded: it starts from scratch)."""
     register(store, sweep)
     recover_orphans(store)
     ids = [r.id for r in sweep.runs]
+    if retry_stale:
+        with store.session() as s:
+            stale = [r.id for r in repo.stale_runs(s, silent_since(stale_after_s), sweep=sweep.name)]
+            repo.requeue_stale(s, stale, silent_since(stale_after_s))
     with store.session() as s:
         status = {r.id: r.status for r in repo.list_runs(s, sweep=sweep.name)}
         again = [i for i in ids if (force and status[i] in ("done", "failed"))

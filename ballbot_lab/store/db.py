@@ -46,6 +46,12 @@ _SQLITE_TIMEOUT_S = 30
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
+# Seconds to wait for a PostgreSQL server to answer before calling it unreachable.
+_PG_CONNECT_TIMEOUT_S = 10
+
+# Key of the PostgreSQL advisory lock that serialises migrations ("ballbot" in ASCII).
+_PG_MIGRATION_LOCK = 0x62616C6C626F74
+
 # Pause between tries of a migration that met "database is locked" (see _migrate).
 _LOCKED_RETRY_S = 0.1
 
@@ -157,9 +163,15 @@ def make_engine(url: str) -> Engine:
             event.listen(engine, "connect", _sqlite_on_connect)
             event.listen(engine, "begin", _sqlite_on_begin)
             return engine
-        return create_engine(sa_url, pool_pre_ping=True)
+        server: dict[str, Any] = {"pool_pre_ping": True}
+        if sa_url.get_backend_name() == "postgresql" and "connect_timeout" not in sa_url.query:
+            # An unreachable server is an error within seconds, not after the OS's TCP timeout.
+            server["connect_args"] = {"connect_timeout": _PG_CONNECT_TIMEOUT_S}
+        return create_engine(sa_url, **server)
     except ImportError as exc:
-        raise UserError(f"cannot open '{mask_url(url)}': driver not installed ({exc})") from None
+        hint = (" (pip install 'ballbot-lab[postgres]')"
+                if sa_url.get_backend_name() == "postgresql" else "")
+        raise UserError(f"cannot open '{mask_url(url)}': driver not installed ({exc}){hint}") from None
 
 
 # --------------------------------------------------------------------------- checks
@@ -256,6 +268,10 @@ def _migrate(engine: Engine, url: str, where: str) -> None:
     for attempt in itertools.count(1):
         try:
             with engine.begin() as connection:
+                if connection.dialect.name == "postgresql":
+                    # Two processes initialising one new database take turns (SQLite: BEGIN
+                    # IMMEDIATE); the later one finds the schema at head. Released at commit.
+                    connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_PG_MIGRATION_LOCK})")
                 config.attributes["connection"] = connection
                 command.upgrade(config, "head")
                 connection.execute(delete(SchemaInfo))

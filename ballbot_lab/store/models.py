@@ -13,6 +13,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import (
+    BigInteger,
     Boolean,
     CheckConstraint,
     DateTime,
@@ -31,7 +32,10 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
 # Bump together with a new Alembic revision that writes the new number into schema_info.
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+
+# A 64-bit integer: BIGINT on PostgreSQL; SQLite's INTEGER already holds 64 bits (migration 0003).
+INT64 = BigInteger().with_variant(Integer(), "sqlite")
 
 RUN_STATUSES: tuple[str, ...] = ("queued", "running", "done", "failed", "interrupted")
 
@@ -186,7 +190,7 @@ class Artifact(Base):
     name: Mapped[str] = mapped_column(String)
     path: Mapped[str] = mapped_column(String)
     sha256: Mapped[str] = mapped_column(String(64))
-    size: Mapped[int] = mapped_column(Integer)
+    size: Mapped[int] = mapped_column(INT64)
     created_at: Mapped[datetime]
 
 
@@ -203,7 +207,8 @@ class FreefallEpisode(Base):
         String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True
     )
     episode: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
-    seed: Mapped[int] = mapped_column(Integer)
+    # 63-bit episode seeds (jobs/freefall.episode_seed).
+    seed: Mapped[int] = mapped_column(INT64)
     arms: Mapped[str] = mapped_column(String)
     duration: Mapped[float] = mapped_column(NanDouble, nullable=True)
     on_ground: Mapped[bool] = mapped_column(Boolean)

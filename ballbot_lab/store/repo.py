@@ -434,12 +434,16 @@ def claim_run(
     host: str,
     pid: int,
     from_statuses: Sequence[str] = ("queued", "interrupted"),
-) -> bool:
-    """Atomically mark a run running for this host and process; False if someone else has it.
+) -> int:
+    """Atomically mark a run running for this host and process; its attempt number, or 0 if
+    someone else has it.
 
     Only a run currently in ``from_statuses`` is claimed. A successful claim also deletes any
     results left by an earlier, unfinished attempt (an interrupted run's partial metrics), so
-    that the new attempt can write its own without clashing with the old ones.
+    that the new attempt can write its own without clashing with the old ones. The attempt
+    number is the claim's fencing token: pass it to :func:`finish_run`, :func:`fail_run`,
+    :func:`heartbeat` and :func:`interrupt_runs` so that a worker whose run was meanwhile
+    re-queued and claimed again (a stale run retried elsewhere) can no longer change it.
     """
     for status in from_statuses:
         _check_status(status)
@@ -462,35 +466,43 @@ def claim_run(
         execution_options={"synchronize_session": False},
     )
     if _rowcount(result) != 1:
-        return False
+        return 0
     _delete_results(session, [run_id])
-    return True
+    return int(session.scalars(select(Run.attempts).where(Run.id == run_id)).one())
 
 
-def heartbeat(session: Session, run_ids: Sequence[str]) -> None:
-    """Stamp the running ones among ``run_ids`` as alive now."""
+def _owned(stmt: Any, attempt: int | None) -> Any:
+    """Restrict a status UPDATE to one claim (attempt) of the run, when the caller names it."""
+    return stmt if attempt is None else stmt.where(Run.attempts == attempt)
+
+
+def heartbeat(session: Session, run_ids: Sequence[str], *, attempt: int | None = None) -> None:
+    """Stamp the running ones among ``run_ids`` as alive now (only the claim ``attempt``, if given)."""
     now = _now()
     for chunk in _chunks(list(run_ids)):
         session.execute(
-            update(Run)
-            .where(Run.id.in_(chunk), Run.status == "running")
+            _owned(update(Run).where(Run.id.in_(chunk), Run.status == "running"), attempt)
             .values(heartbeat_at=now),
             execution_options={"synchronize_session": False},
         )
 
 
 def finish_run(
-    session: Session, run_id: str, *, versions: dict[str, Any], run_dir: str | None
+    session: Session,
+    run_id: str,
+    *,
+    versions: dict[str, Any],
+    run_dir: str | None,
+    attempt: int | None = None,
 ) -> bool:
     """Mark a running run done, with the versions it ran under; True if it was running.
 
-    A run that is not running (already done, failed, re-queued) is left as it is: a late
-    duplicate never overwrites a finished run.
+    A run that is not running (already done, failed, re-queued), or running under another
+    claim than ``attempt``, is left as it is: a late duplicate never overwrites a finished run.
     """
     now = _now()
     result = session.execute(
-        update(Run)
-        .where(Run.id == run_id, Run.status == "running")
+        _owned(update(Run).where(Run.id == run_id, Run.status == "running"), attempt)
         .values(
             status="done",
             ended_at=now,
@@ -504,26 +516,26 @@ def finish_run(
     return _rowcount(result) == 1
 
 
-def fail_run(session: Session, run_id: str, error: str) -> bool:
-    """Mark a running or queued run failed with ``error``; True if it changed."""
+def fail_run(session: Session, run_id: str, error: str, *, attempt: int | None = None) -> bool:
+    """Mark a running or queued run failed with ``error`` (only the claim ``attempt``, if given);
+    True if it changed."""
     result = session.execute(
-        update(Run)
-        .where(Run.id == run_id, Run.status.in_(["running", "queued"]))
+        _owned(update(Run).where(Run.id == run_id, Run.status.in_(["running", "queued"])), attempt)
         .values(status="failed", error=error, ended_at=_now()),
         execution_options={"synchronize_session": False},
     )
     return _rowcount(result) == 1
 
 
-def interrupt_runs(session: Session, run_ids: Sequence[str]) -> int:
-    """Mark the running ones among ``run_ids`` interrupted (claimable again); how many."""
+def interrupt_runs(session: Session, run_ids: Sequence[str], *, attempt: int | None = None) -> int:
+    """Mark the running ones among ``run_ids`` interrupted (claimable again; only the claim
+    ``attempt``, if given); how many."""
     now = _now()
     changed = 0
     for chunk in _chunks(list(run_ids)):
         changed += _rowcount(
             session.execute(
-                update(Run)
-                .where(Run.id.in_(chunk), Run.status == "running")
+                _owned(update(Run).where(Run.id.in_(chunk), Run.status == "running"), attempt)
                 .values(status="interrupted", ended_at=now),
                 execution_options={"synchronize_session": False},
             )
@@ -567,6 +579,40 @@ def requeue(session: Session, run_ids: Sequence[str]) -> int:
         )
     _delete_results(session, ids)
     return changed
+
+
+def stale_runs(session: Session, silent_since: datetime, sweep: str | None = None) -> list[RunRecord]:
+    """Running runs (of one sweep, or all) whose last heartbeat is older than ``silent_since``:
+    their worker, job or coordinator stopped reporting (killed, node lost, network cut)."""
+    stmt = select(Run.id).where(Run.status == "running", Run.heartbeat_at < silent_since)
+    if sweep is not None:
+        stmt = stmt.join(SweepRun, SweepRun.run_id == Run.id).where(
+            SweepRun.sweep_id == _sweep_id(session, sweep)
+        )
+    ids = set(session.scalars(stmt))
+    return [r for r in list_runs(session, sweep=sweep, status="running") if r.id in ids]
+
+
+def requeue_stale(session: Session, run_ids: Sequence[str], silent_since: datetime) -> int:
+    """Put the stale ones among ``run_ids`` (running, last heartbeat before ``silent_since``)
+    back in the queue, their partial results deleted; how many.
+
+    The condition is re-checked in the UPDATE itself, so a run that sent a heartbeat or
+    finished meanwhile is left alone; and since a new claim raises the run's attempt number,
+    the silent worker, should it wake up, can no longer write the run (see :func:`claim_run`).
+    """
+    ids: list[str] = []
+    for chunk in _chunks(list(run_ids)):
+        stmt = (
+            update(Run)
+            .where(Run.id.in_(chunk), Run.status == "running", Run.heartbeat_at < silent_since)
+            .values(status="queued", host=None, pid=None, heartbeat_at=None, started_at=None,
+                    ended_at=None, error=None, versions_json=None, run_dir=None)
+            .returning(Run.id)
+        )
+        ids.extend(session.scalars(stmt, execution_options={"synchronize_session": False}))
+    _delete_results(session, ids)
+    return len(ids)
 
 
 # --------------------------------------------------------------------------- results
