@@ -40,7 +40,7 @@ def test_reward_terms_match_hand_computed_values():
                          prev_action=np.zeros((1, 3)), v_xy=np.array([[0.3, 0.4]]), yaw_rate=np.array([0.5]),
                          commands=np.zeros((1, 3)))
     expected = {"r_o": -5.0 * 0.05 + 1.0, "r_a": -0.01 * 0.5, "r_l": -0.1 * 0.5,
-                "r_vl": math.exp(-0.25 / 0.25), "r_va": math.exp(-0.25 / 0.25)}
+                "r_vl": math.exp(-0.25 / 0.05), "r_va": math.exp(-0.25 / 0.25)}
     assert set(terms) == set(TERMS)
     for name, value in expected.items():
         assert terms[name][0] == pytest.approx(value, rel=1e-12), name
@@ -77,7 +77,7 @@ def test_step_reward_is_the_sum_of_its_terms_and_terms_follow_the_state():
             mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, task.bm.trunk_body, vel, 0)
             hand = {"r_o": -5.0 * (g[0] ** 2 + g[1] ** 2) + 1.0, "r_a": -0.01 * np.sum(action[i] ** 2),
                     "r_l": -0.1 * np.sum((prev[i] - action[i]) ** 2),
-                    "r_vl": math.exp(-(vel[3] ** 2 + vel[4] ** 2) / 0.25), "r_va": math.exp(-vel[2] ** 2 / 0.25)}
+                    "r_vl": math.exp(-(vel[3] ** 2 + vel[4] ** 2) / 0.05), "r_va": math.exp(-vel[2] ** 2 / 0.25)}
             for name, value in hand.items():
                 assert result.terms[name][i] == pytest.approx(value, rel=1e-9, abs=1e-12), name
         prev = action

@@ -60,7 +60,9 @@ class BalanceRewardSpec:
     """With w_o = 5, r_o stays positive up to the 20 deg termination (5 sin^2 20 deg = 0.58)."""
     w_a: float = -0.01
     w_l: float = -0.1
-    sigma_l: float = 0.25
+    sigma_l: float = 0.05
+    """(m/s)^2: 0.2 m/s of drift halves r_vl. With 0.25 a planar policy learnt to balance while
+    rolling away (0.5 m/s still paid 0.37), sped up until its action hit the limit, and fell."""
     sigma_a: float = 0.25
 
     def validate(self, where: str) -> None:
