@@ -87,60 +87,43 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
     pending = list(tasks)
     workers: dict[str, _Worker] = {}
     host, pid = socket.gethostname(), os.getpid()
-    # A signal only records the request; the loop acts on it between database transactions, so a
-    # KeyboardInterrupt is never raised inside one (where a driver or pool could swallow it).
-    stop: list[int] = []
-    handlers = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    bar = progress_bar(progress, label, len(tasks))
-    task_id = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
     last_beat = time.monotonic()
-    try:
-        if bar:
-            bar.start()
-        while pending or workers:
-            if stop:
-                raise KeyboardInterrupt(signal.Signals(stop[0]).name)
-            while pending and len(workers) < jobs and not stop:
-                task = pending.pop(0)
-                with store.session() as s:
-                    attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
-                if not attempt:
-                    outcome.skipped += 1
-                    continue
-                workers[task.run_id] = _start(ctx, task, attempt, run_root, nthread, store.url)
-            if not workers:
-                if stop:
-                    continue
-                break
-            ready = wait([w.process.sentinel for w in workers.values()] + [w.conn for w in workers.values()],
-                         timeout=POLL_S)
-            for w in list(workers.values()):
-                if w.conn in ready and w.message is None:
-                    w.message = _receive(w.conn)
-                if w.process.sentinel in ready or not w.process.is_alive():
-                    if w.message is None:
+    with Coordination(progress, label, len(tasks)) as loop:
+        try:
+            while pending or workers:
+                loop.check()
+                while pending and len(workers) < jobs and not loop.stop:
+                    task = pending.pop(0)
+                    with store.session() as s:
+                        attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
+                    if not attempt:
+                        outcome.skipped += 1
+                        continue
+                    workers[task.run_id] = _start(ctx, task, attempt, run_root, nthread, store.url)
+                if not workers:
+                    if loop.stop:
+                        continue
+                    break
+                ready = wait([w.process.sentinel for w in workers.values()] + [w.conn for w in workers.values()],
+                             timeout=POLL_S)
+                for w in list(workers.values()):
+                    if w.conn in ready and w.message is None:
                         w.message = _receive(w.conn)
-                    w.process.join()
-                    ok = _record(store, w, run_root)
-                    outcome.done += ok
-                    outcome.failed += not ok
-                    del workers[w.task.run_id]
-            if time.monotonic() - last_beat > HEARTBEAT_S and workers:
-                beat(store, {i: w.attempt for i, w in workers.items()})
-                last_beat = time.monotonic()
-            if bar:
-                finished = outcome.done + outcome.failed + outcome.skipped
-                bar.update(task_id, completed=finished, done=outcome.done, failed=outcome.failed,
-                           remaining=len(tasks) - finished)
-    except KeyboardInterrupt:
-        outcome.interrupted = _interrupt(store, workers, run_root, outcome)
-        raise
-    finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-        if bar:
-            bar.stop()
+                    if w.process.sentinel in ready or not w.process.is_alive():
+                        if w.message is None:
+                            w.message = _receive(w.conn)
+                        w.process.join()
+                        ok = _record(store, w, run_root)
+                        outcome.done += ok
+                        outcome.failed += not ok
+                        del workers[w.task.run_id]
+                if time.monotonic() - last_beat > HEARTBEAT_S and workers:
+                    beat(store, {i: w.attempt for i, w in workers.items()})
+                    last_beat = time.monotonic()
+                loop.show(outcome.done + outcome.failed + outcome.skipped, outcome.done, outcome.failed)
+        except KeyboardInterrupt:
+            outcome.interrupted = _interrupt(store, workers, run_root, outcome)
+            raise
     return outcome
 
 
@@ -276,6 +259,43 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+class Coordination:
+    """What a coordinating loop holds while it follows its runs: the progress bar and, with
+    `signals`, SIGINT/SIGTERM recorded in `stop` instead of raised. A signal only records the
+    request; the loop acts on it (`check()`) between database transactions, so a KeyboardInterrupt
+    is never raised inside one (where a driver or pool could swallow it). Leaving the `with` block
+    restores the handlers and stops the bar."""
+
+    def __init__(self, progress: bool, label: str, total: int, *, signals: bool = True):
+        self.total, self.stop = total, []
+        self._signals, self._handlers = signals, {}
+        self.bar = progress_bar(progress, label, total)
+        self._task = self.bar.add_task(label, total=total, done=0, failed=0, remaining=total) if self.bar else None
+
+    def __enter__(self) -> Coordination:
+        if self._signals:
+            self._handlers = {sig: signal.signal(sig, lambda signum, _frame: self.stop.append(signum))
+                              for sig in (signal.SIGINT, signal.SIGTERM)}
+        if self.bar:
+            self.bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._handlers.items():
+            signal.signal(sig, handler)
+        if self.bar:
+            self.bar.stop()
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt (named after the signal) if one arrived."""
+        if self.stop:
+            raise KeyboardInterrupt(signal.Signals(self.stop[0]).name)
+
+    def show(self, finished: int, done: int, failed: int) -> None:
+        if self.bar:
+            self.bar.update(self._task, completed=finished, done=done, failed=failed, remaining=self.total - finished)
 
 
 def progress_bar(enabled: bool, label: str, total: int) -> Progress | None:

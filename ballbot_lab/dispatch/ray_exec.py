@@ -14,7 +14,6 @@ the job itself is not retried: the run is `failed` with its traceback, as with t
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import time
 import traceback
@@ -24,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Outcome, Task, beat, progress_bar, store_result
+from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Coordination, Outcome, Task, beat, store_result
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, repo
@@ -109,51 +108,36 @@ def run_tasks_ray(store: Store, tasks: Sequence[Task], run_root: Path, options: 
     pending = list(tasks)
     inflight: dict[Any, tuple[Task, int]] = {}
     host, pid = socket.gethostname(), os.getpid()
-    stop: list[int] = []
-    handlers = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    bar = progress_bar(progress, label, len(tasks))
-    bar_task = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
     last_beat = time.monotonic()
-    try:
-        if bar:
-            bar.start()
-        while pending or inflight:
-            if stop:
-                raise KeyboardInterrupt(signal.Signals(stop[0]).name)
-            while pending and len(inflight) < limit:
-                task = pending.pop(0)
-                with store.session() as s:
-                    attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
-                if not attempt:
-                    outcome.skipped += 1
-                    continue
-                ref = remote.options(name=f"ballbot-run-{task.run_id}", **resources).remote(
-                    job or execute, task.spec, str(run_root / task.run_id), options.cpus_per_run, store.url)
-                inflight[ref] = (task, attempt)
-            if not inflight:
-                break
-            ready, _ = ray.wait(list(inflight), num_returns=len(inflight), timeout=POLL_S)
-            for ref in ready:
-                task, attempt = inflight.pop(ref)
-                ok = _record(ray, store, ref, task, attempt, run_root, options)
-                outcome.done += ok
-                outcome.failed += not ok
-            if time.monotonic() - last_beat > HEARTBEAT_S and inflight:
-                beat(store, {t.run_id: a for t, a in inflight.values()})
-                last_beat = time.monotonic()
-            if bar:
-                finished = outcome.done + outcome.failed + outcome.skipped
-                bar.update(bar_task, completed=finished, done=outcome.done, failed=outcome.failed,
-                           remaining=len(tasks) - finished)
-    except KeyboardInterrupt:
-        outcome.interrupted = _interrupt(ray, store, inflight, run_root, options, outcome)
-        raise
-    finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-        if bar:
-            bar.stop()
+    with Coordination(progress, label, len(tasks)) as loop:
+        try:
+            while pending or inflight:
+                loop.check()
+                while pending and len(inflight) < limit:
+                    task = pending.pop(0)
+                    with store.session() as s:
+                        attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
+                    if not attempt:
+                        outcome.skipped += 1
+                        continue
+                    ref = remote.options(name=f"ballbot-run-{task.run_id}", **resources).remote(
+                        job or execute, task.spec, str(run_root / task.run_id), options.cpus_per_run, store.url)
+                    inflight[ref] = (task, attempt)
+                if not inflight:
+                    break
+                ready, _ = ray.wait(list(inflight), num_returns=len(inflight), timeout=POLL_S)
+                for ref in ready:
+                    task, attempt = inflight.pop(ref)
+                    ok = _record(ray, store, ref, task, attempt, run_root, options)
+                    outcome.done += ok
+                    outcome.failed += not ok
+                if time.monotonic() - last_beat > HEARTBEAT_S and inflight:
+                    beat(store, {t.run_id: a for t, a in inflight.values()})
+                    last_beat = time.monotonic()
+                loop.show(outcome.done + outcome.failed + outcome.skipped, outcome.done, outcome.failed)
+        except KeyboardInterrupt:
+            outcome.interrupted = _interrupt(ray, store, inflight, run_root, options, outcome)
+            raise
     return outcome
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import socket
 import threading
 import time
@@ -31,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Outcome, Task, beat, progress_bar, recover_orphans, store_result
+from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Coordination, Outcome, Task, beat, recover_orphans, store_result
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, open_store, repo
@@ -204,42 +203,29 @@ def _follow_local(store: Store, executor: Any, runner: RunJob, tasks: Sequence[T
     pending = list(tasks)
     running: list[tuple[Any, Task]] = []
     finished: list[tuple[Any, Task]] = []
-    stop: list[int] = []
-    handlers = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    bar = progress_bar(progress, label, len(tasks))
-    bar_task = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
-    try:
-        if bar:
-            bar.start()
-        while pending or running:
-            if stop:
-                raise KeyboardInterrupt(signal.Signals(stop[0]).name)
-            while pending and len(running) < options.array_parallelism:
-                task = pending.pop(0)
-                running.append((executor.submit(runner, task), task))
-            time.sleep(POLL_S)
-            for item in [r for r in running if r[0].done()]:
-                running.remove(item)
-                finished.append(item)
-            if bar:
-                counts = _tally(store, finished)
-                n = len(finished)
-                bar.update(bar_task, completed=n, done=counts.done, failed=counts.failed, remaining=len(tasks) - n)
-    except KeyboardInterrupt:
-        for submitted, _ in running:
-            submitted.cancel(check=False)
-        deadline = time.monotonic() + 10
-        while any(not s.done() for s, _ in running) and time.monotonic() < deadline:
-            time.sleep(POLL_S)
-        # A job killed before it could hand its run back leaves it running under a dead pid.
-        recover_orphans(store)
-        raise
-    finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-        if bar:
-            bar.stop()
+    with Coordination(progress, label, len(tasks)) as loop:
+        try:
+            while pending or running:
+                loop.check()
+                while pending and len(running) < options.array_parallelism:
+                    task = pending.pop(0)
+                    running.append((executor.submit(runner, task), task))
+                time.sleep(POLL_S)
+                for item in [r for r in running if r[0].done()]:
+                    running.remove(item)
+                    finished.append(item)
+                if loop.bar:
+                    counts = _tally(store, finished)
+                    loop.show(len(finished), counts.done, counts.failed)
+        except KeyboardInterrupt:
+            for submitted, _ in running:
+                submitted.cancel(check=False)
+            deadline = time.monotonic() + 10
+            while any(not s.done() for s, _ in running) and time.monotonic() < deadline:
+                time.sleep(POLL_S)
+            # A job killed before it could hand its run back leaves it running under a dead pid.
+            recover_orphans(store)
+            raise
     return _tally(store, finished)
 
 
@@ -247,28 +233,21 @@ def _follow(store: Store, submitted: Sequence[Any], tasks: Sequence[Task], progr
             poll_s: float, *, cancel_on_stop: bool) -> Outcome:
     """Wait for submitted jobs to end, showing what they stored."""
     pairs = list(zip(submitted, tasks))
-    bar = progress_bar(progress, label, len(tasks))
-    bar_task = bar.add_task(label, total=len(tasks), done=0, failed=0, remaining=len(tasks)) if bar else None
-    try:
-        if bar:
-            bar.start()
-        while True:
-            ended = [p for p in pairs if p[0].done()]
-            if bar:
-                counts = _tally(store, ended)
-                bar.update(bar_task, completed=len(ended), done=counts.done, failed=counts.failed,
-                           remaining=len(tasks) - len(ended))
-            if len(ended) == len(pairs):
-                return _tally(store, pairs)
-            time.sleep(poll_s)
-    except KeyboardInterrupt:
-        if cancel_on_stop:
-            for s, _ in pairs:
-                s.cancel(check=False)
-        raise
-    finally:
-        if bar:
-            bar.stop()
+    with Coordination(progress, label, len(tasks), signals=False) as loop:
+        try:
+            while True:
+                ended = [p for p in pairs if p[0].done()]
+                if loop.bar:
+                    counts = _tally(store, ended)
+                    loop.show(len(ended), counts.done, counts.failed)
+                if len(ended) == len(pairs):
+                    return _tally(store, pairs)
+                time.sleep(poll_s)
+        except KeyboardInterrupt:
+            if cancel_on_stop:
+                for s, _ in pairs:
+                    s.cancel(check=False)
+            raise
 
 
 def _tally(store: Store, ended: Sequence[tuple[Any, Task]]) -> Outcome:
