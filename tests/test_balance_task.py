@@ -106,8 +106,47 @@ def test_observation_layout():
                                task.actuator_velocity() / task.action_limit, rtol=1e-12)
     probe = task.probe()
     np.testing.assert_allclose(probe["commanded"], action * task.action_limit)
-    np.testing.assert_allclose(probe["speed_xy"], np.hypot(obs[:, 6], obs[:, 7]))
     np.testing.assert_allclose(probe["gravity"], obs[:, :3])
+    omega, v = task.trunk_velocity()
+    rot = task.trunk_rotation()
+    np.testing.assert_allclose(obs[:, OBS_SLICES["trunk_velocity"]], np.einsum("nji,nj->ni", rot, v), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(obs[:, OBS_SLICES["trunk_velocity"]], axis=1),
+                               np.linalg.norm(v, axis=1), rtol=1e-9)
+
+
+def yawed(model: mujoco.MjModel, state: tuple[np.ndarray, np.ndarray], centre: np.ndarray, yaw_deg: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """`state` turned rigidly by `yaw_deg` about the vertical through `centre` (free joints only)."""
+    qpos, qvel = state[0].copy(), state[1].copy()
+    quat_z = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(quat_z, np.array([0.0, 0.0, 1.0]), math.radians(yaw_deg))
+    rot_z = np.zeros(9)
+    mujoco.mju_quat2Mat(rot_z, quat_z)
+    rot_z = rot_z.reshape(3, 3)
+    for j in np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE):
+        a, d = model.jnt_qposadr[j], model.jnt_dofadr[j]
+        qpos[a:a + 3] = centre + rot_z @ (qpos[a:a + 3] - centre)
+        quat = np.zeros(4)
+        mujoco.mju_mulQuat(quat, quat_z, qpos[a + 3:a + 7].copy())
+        qpos[a + 3:a + 7] = quat
+        qvel[d:d + 3] = rot_z @ qvel[d:d + 3]  # linear: world frame; angular: body frame, unchanged
+    return qpos, qvel
+
+
+@pytest.mark.parametrize("paradigm", ["planar", "aniso_capsules"])
+def test_observation_does_not_depend_on_heading(paradigm):
+    # The actuators act in the trunk frame, so what the policy sees must not change when the whole
+    # robot is turned about the vertical: a world-frame velocity would (the heading is unobserved).
+    task = BalanceTask(BalanceSpec(paradigm=paradigm), 2, nthread=1)
+    state = task.tilted_state(3.0, heading_deg=30.0, rate_deg_s=5.0)
+    task.reset_to(np.arange(2), [state, yawed(task.model, state, task.ball_position()[0].copy(), 90.0)])
+    obs = task.observe()
+    assert np.linalg.norm(obs[0, OBS_SLICES["trunk_velocity"]]) > 1e-3  # it is moving
+    np.testing.assert_allclose(obs[1], obs[0], atol=1e-9)
+    after = task.step(np.array([[0.1, -0.2, 0.05]] * 2)).obs
+    np.testing.assert_allclose(after[1], after[0], atol=1e-6)
+    _, v = task.trunk_velocity()
+    assert not np.allclose(v[1], v[0], atol=1e-3)  # while the world-frame velocities differ
 
 
 @pytest.mark.parametrize("paradigm", ["planar", "sphere_rollers", "aniso_capsules", "ideal_omni"])

@@ -48,7 +48,7 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     |-------|-----------------------------------------------------------------|---------|
     | 0-2   | projected gravity (-z_world in the trunk frame; (0, 0, -1) upright) |     |
     | 3-5   | actuator velocities / action limit                              |         |
-    | 6-8   | trunk centre-of-mass velocity, world frame                      | m/s     |
+    | 6-8   | trunk centre-of-mass velocity, trunk frame                      | m/s     |
     | 9-11  | trunk angular velocity, trunk frame                             | rad/s   |
     | 12-14 | commands vx, vy, yaw rate (zero: balancing)                     | m/s, rad/s |
     | 15-17 | previous action (clipped; zeros after a reset)                  |         |
@@ -57,7 +57,7 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     The sum of five terms per step, each in `info` under its name (thesis eqs. 5.1-5.5, with
     the tracking exponents negative; weights in `BalanceRewardSpec`):
     `r_o` = -5 (g_x^2 + g_y^2) + 1 (upright), `r_a` = -0.01 sum a^2 (effort),
-    `r_l` = -0.1 sum (a(t-1) - a(t))^2 (smoothness), `r_vl` = exp(-|v_xy|^2 / 0.25) (standing still),
+    `r_l` = -0.1 sum (a(t-1) - a(t))^2 (smoothness), `r_vl` = exp(-|v_xy|^2 / 0.05) (standing still),
     `r_va` = exp(-yaw_rate^2 / 0.25) (not turning). `info` also holds `tilt_deg`, `fell`,
     `saturated` and `flagged`.
 

@@ -11,7 +11,7 @@ Observation (18, float64; thesis section 5.2.2):
 |-------|------------------------------------------------------------|----------------|
 | 0-2   | projected gravity, the unit vector -z_world in the trunk frame | (0, 0, -1) upright |
 | 3-5   | actuator velocities (action order) / `action_limit`        | O(1)           |
-| 6-8   | trunk centre-of-mass velocity, world frame                 | m/s            |
+| 6-8   | trunk centre-of-mass velocity, trunk frame                 | m/s            |
 | 9-11  | trunk angular velocity, trunk frame                        | rad/s          |
 | 12-14 | commands: vx, vy (world), yaw rate (zero: balancing)       | m/s, rad/s     |
 | 15-17 | previous action (clipped; zeros after a reset)             |                |
@@ -276,9 +276,9 @@ class BalanceTask:
         ids = self._all(ids)
         rot = self.trunk_rotation(ids)
         omega, v = self.trunk_velocity(ids)
-        return np.concatenate([-rot[:, 2, :], self.actuator_velocity(ids) / self.action_limit, v,
-                               np.einsum("nji,nj->ni", rot, omega), self.commands[ids], self.prev_action[ids]],
-                              axis=1)
+        v_trunk, omega_trunk = (np.einsum("nji,nj->ni", rot, w) for w in (v, omega))  # rot.T @ w per robot
+        return np.concatenate([-rot[:, 2, :], self.actuator_velocity(ids) / self.action_limit, v_trunk, omega_trunk,
+                               self.commands[ids], self.prev_action[ids]], axis=1)
 
     def probe(self, ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """What the evaluation traces at each control step: `tilt_deg` (n,), `speed_xy` (n,) m/s
