@@ -135,3 +135,18 @@ def test_bad_balance_input_names_the_field(tmp_path, monkeypatch):
     (tmp_path / "bad.toml").write_text('kind = "balance"\nparadigm = "sphere_rollers"\ncontroller = "lqr"\n')
     out = invoke(CliRunner(), "train", "bad.toml")
     assert out.exit_code == 2 and "LQR" in out.output and not (tmp_path / "results.sqlite").exists()
+
+
+def test_learning_rate_schedule_reaches_rsl_rl_and_a_bad_one_is_named(tmp_path, monkeypatch):
+    from ballbot_lab.balance.spec import BalancePPOSpec
+    from ballbot_lab.rl.config import rsl_rl_config
+
+    assert rsl_rl_config(BalanceSpec())["algorithm"]["schedule"] == "adaptive"
+    fixed = BalanceSpec(ppo=BalancePPOSpec(schedule="fixed", learning_rate=3e-4))
+    assert rsl_rl_config(fixed)["algorithm"]["schedule"] == "fixed"
+    assert rsl_rl_config(fixed)["algorithm"]["learning_rate"] == 3e-4
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.toml").write_text('kind = "balance"\n[ppo]\nschedule = "fixd"\n')
+    out = invoke(CliRunner(), "train", "bad.toml")
+    assert out.exit_code == 2 and "ppo.schedule" in out.output and "fixed" in out.output
+    assert not (tmp_path / "results.sqlite").exists()

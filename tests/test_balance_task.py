@@ -17,7 +17,7 @@ from tensordict import TensorDict
 import ballbot_lab.balance.gym_env as gym_env
 from ballbot_lab.balance.lqr import ACTION_MARGIN, lqr_controller, lqr_design
 from ballbot_lab.balance.model import FLOOR_GEOM
-from ballbot_lab.balance.spec import BalanceInit, BalanceSimSpec, BalanceSpec
+from ballbot_lab.balance.spec import BalanceInit, BalancePPOSpec, BalanceSimSpec, BalanceSpec
 from ballbot_lab.balance.task import (ACT_DIM, OBS_DIM, OBS_SLICES, TERMS, BalanceTask, reward_terms,
                                       run_balance_episodes)
 from ballbot_lab.balance.vecenv import BalanceVecEnv
@@ -307,6 +307,32 @@ def test_vecenv_terminal_ends_and_random_episode_lengths():
     stats = env.pop_stats()
     assert (stats["episode/count"], stats["episode/saturated"], stats["episode/time_outs"]) == (2, 1, 1)
     assert stats["episode/length"] == (1 + 10) / 2
+
+
+def test_training_staggers_the_first_episodes(tmp_path):
+    # The trainer asks rsl-rl for random first-episode lengths, so the fresh starts (and the time-outs)
+    # are spread over the episode instead of arriving all together.
+    from ballbot_lab.jobs.balance import balance_env
+    from ballbot_lab.rl.train import train
+
+    seen: list[np.ndarray] = []
+
+    def factory(*args, **kwargs):
+        env = balance_env(*args, **kwargs)
+        setter = type(env)._set_episode_lengths
+
+        def record(self, steps):
+            seen.append(np.array(steps))
+            setter(self, steps)
+
+        env._set_episode_lengths = record.__get__(env)
+        return env
+
+    spec = BalanceSpec(paradigm="planar", ppo=BalancePPOSpec(num_envs=64, horizon=4, minibatch_size=128,
+                                                             total_steps=256, save_interval=1))
+    train(spec, tmp_path, nthread=1, env_factory=factory)
+    assert len(seen) == 1 and seen[0].shape == (64,)
+    assert seen[0].min() >= 0 and seen[0].max() < 2000 and len(np.unique(seen[0])) > 32
 
 
 # ---------------------------------------------------------------------- gymnasium

@@ -20,6 +20,7 @@ LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni")
 """The LQR is designed on the linearised planar model; it drives the wheel models through the
 omniwheel kinematics (the roller model's bouncing contacts are left out: the thesis shows no
 controller for it)."""
+SCHEDULES = ("adaptive", "fixed")
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,15 @@ class BalancePPOSpec(PPOSpec):
     entropy_coef: float = 0.002
     init_noise_std: float = 0.3
     save_interval: int = 50
+    schedule: str = "adaptive"
+    """Learning rate: "adaptive" (rsl-rl's KL-driven schedule, from `learning_rate`, aiming at
+    `kl_target`) or "fixed" (`learning_rate` throughout)."""
+
+    def validate(self, where: str) -> None:
+        super().validate(where)
+        if self.schedule not in SCHEDULES:
+            raise UserError(f"{where}.schedule = {self.schedule!r}: choose one of {', '.join(SCHEDULES)}"
+                            f"{closest(self.schedule, SCHEDULES)}")
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,8 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
     Fixed choices, not in the spec: observation normalisation (running mean / std, exported with
     the policy), a Gaussian action distribution with a learnt state-independent std starting at
     `ppo.init_noise_std`, Adam, value loss coefficient 1 with clipping, gradient norm 1, advantages
-    normalised over the whole batch.
+    normalised over the whole batch. The adaptive (KL-driven) learning-rate schedule, unless the
+    spec's ppo section has a `schedule` field (chapter 5's `BalancePPOSpec`) that says "fixed".
     """
     p = spec.ppo
 
@@ -46,7 +47,7 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
             "max_grad_norm": 1.0,
             "optimizer": "adam",
             "use_clipped_value_loss": True,
-            "schedule": "adaptive",
+            "schedule": getattr(p, "schedule", "adaptive"),
             "desired_kl": p.kl_target,
             "normalize_advantage_per_mini_batch": False,
             "rnd_cfg": None,

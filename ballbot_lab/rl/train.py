@@ -150,7 +150,7 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
             torchscript.unlink(missing_ok=True)  # a shorter training's policy, stale from now on
             onnx.unlink(missing_ok=True)
             try:
-                runner.learn(total - done)
+                runner.learn(total - done, init_at_random_ep_len=getattr(env, "stagger_episodes", False))
             finally:
                 if runner.logger.writer is not None:
                     runner.logger.writer.close()
