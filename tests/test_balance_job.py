@@ -141,10 +141,14 @@ def test_learning_rate_schedule_reaches_rsl_rl_and_a_bad_one_is_named(tmp_path, 
     from ballbot_lab.balance.spec import BalancePPOSpec
     from ballbot_lab.rl.config import rsl_rl_config
 
-    assert rsl_rl_config(BalanceSpec())["algorithm"]["schedule"] == "adaptive"
-    fixed = BalanceSpec(ppo=BalancePPOSpec(schedule="fixed", learning_rate=3e-4))
-    assert rsl_rl_config(fixed)["algorithm"]["schedule"] == "fixed"
-    assert rsl_rl_config(fixed)["algorithm"]["learning_rate"] == 3e-4
+    from ballbot_lab.spec import PolicySpec
+
+    default = rsl_rl_config(BalanceSpec())["algorithm"]
+    assert (default["schedule"], default["learning_rate"]) == ("fixed", 3e-4)
+    adaptive = BalanceSpec(ppo=BalancePPOSpec(schedule="adaptive", learning_rate=1e-3, kl_target=0.02))
+    assert rsl_rl_config(adaptive)["algorithm"]["schedule"] == "adaptive"
+    assert rsl_rl_config(adaptive)["algorithm"]["desired_kl"] == 0.02
+    assert rsl_rl_config(PolicySpec())["algorithm"]["schedule"] == "adaptive"  # chapters 3-4 unchanged
     monkeypatch.chdir(tmp_path)
     (tmp_path / "bad.toml").write_text('kind = "balance"\n[ppo]\nschedule = "fixd"\n')
     out = invoke(CliRunner(), "train", "bad.toml")

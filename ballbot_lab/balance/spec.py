@@ -80,7 +80,9 @@ class BalancePPOSpec(PPOSpec):
     """PPO for balancing: MLP [512, 256, 128] ELU, symmetric actor-critic (thesis section 5.2.2);
     2048 robots x 24 steps x 1000 iterations (the planar model's 2048 environments and 1000
     "episodes", read as iterations). Mini-batches of a quarter of the batch; an initial action
-    std of 0.3 (a std of 1 would hit the action-limit termination at almost every step)."""
+    std of 0.3 (a std of 1 would hit the action-limit termination at almost every step); a fixed
+    learning rate of 3e-4 (the adaptive schedule, as the action std shrank, ran at 1e-5 to 1e-4 and
+    the capsule policies regressed after reaching 40 s episodes; docs/balance.md)."""
 
     num_envs: int = 2048
     horizon: int = 24
@@ -92,7 +94,8 @@ class BalancePPOSpec(PPOSpec):
     entropy_coef: float = 0.002
     init_noise_std: float = 0.3
     save_interval: int = 50
-    schedule: str = "adaptive"
+    learning_rate: float = 3e-4
+    schedule: str = "fixed"
     """Learning rate: "adaptive" (rsl-rl's KL-driven schedule, from `learning_rate`, aiming at
     `kl_target`) or "fixed" (`learning_rate` throughout)."""
 
