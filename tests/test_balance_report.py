@@ -387,3 +387,16 @@ def test_thesis_outcomes_are_quoted_from_their_sections():
     assert set(THESIS_OUTCOMES) == set(balance.PARADIGMS)
     assert set(ch5_figures.FIGURES.values()) == {(p, panel) for p in ("planar", "sphere_rollers", "aniso_capsules")
                                                  for panel in ch5_figures.PANELS}
+
+
+def test_reward_curve_line_is_broken_where_iterations_have_no_value():
+    from ballbot_lab.report.ch5_figures import broken_at_gaps, reward_figure
+
+    x, y = broken_at_gaps(np.array([0.0, 1.0, 2.0, 40.0, 41.0]), np.array([1.0, 2.0, 3.0, 9.0, 8.0]))
+    np.testing.assert_array_equal(x, [0.0, 1.0, 2.0, np.nan, 40.0, 41.0])
+    np.testing.assert_array_equal(y, [1.0, 2.0, 3.0, np.nan, 9.0, 8.0])
+    assert np.isnan(broken_at_gaps(np.array([0.0, 3.0, 9.0]), np.zeros(3), gap=5.0)[0]).sum() == 1
+    fig = reward_figure(np.array([0.0, 1.0, 5.0, 100.0]), np.array([1.0, 2.0, 4.0, 3.0]))
+    lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    assert np.isnan(lines["raw"].get_ydata()).sum() == 2  # after 1 and after 5
+    assert np.isnan(next(v for k, v in lines.items() if k.startswith("smoothed")).get_ydata()).sum() == 1

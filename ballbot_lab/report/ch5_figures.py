@@ -203,14 +203,18 @@ def tracking_figure(trace: BalanceTrace, title: str = "") -> Figure:
 
 def reward_figure(iterations: np.ndarray, values: np.ndarray, what: str = "mean episode return",
                   title: str = "") -> Figure:
-    """A training curve per iteration, raw and smoothed (trailing mean of `SMOOTH_WINDOW` values)."""
+    """A training curve per iteration, raw and smoothed (trailing mean of `SMOOTH_WINDOW` values).
+
+    The raw line is broken where iterations are missing (an episode return exists only for the
+    iterations in which some episode ended; 40 s episodes leave gaps of many iterations), the
+    smoothed one where more than `SMOOTH_WINDOW` are."""
     x, y = np.asarray(iterations, float), np.asarray(values, float)
     if x.shape != y.shape or x.ndim != 1:
         raise ValueError(f"iterations and values must be 1-d of one length, got {x.shape} and {y.shape}")
     fig, (ax,) = _figure(1, title)
     window = max(1, min(SMOOTH_WINDOW, len(y)))
-    ax.plot(x, y, color=OTHERS, linewidth=0.8, label="raw")
-    ax.plot(x, _trailing_mean(y, window), color=MAIN, linewidth=1.6,
+    ax.plot(*broken_at_gaps(x, y), color=OTHERS, linewidth=0.8, marker=".", markersize=2, label="raw")
+    ax.plot(*broken_at_gaps(x, _trailing_mean(y, window), SMOOTH_WINDOW), color=MAIN, linewidth=1.6,
             label=f"smoothed: mean of the last {window} values")
     ax.set_xlabel("training iteration")
     ax.set_ylabel(f"{what}\n(smoothed: mean of the last {window} values)")
@@ -218,6 +222,13 @@ def reward_figure(iterations: np.ndarray, values: np.ndarray, what: str = "mean 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     return fig
+
+
+def broken_at_gaps(x: np.ndarray, y: np.ndarray, gap: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) with a NaN point between consecutive x more than `gap` apart, so a line does not
+    bridge the iterations that have no value."""
+    gaps = np.flatnonzero(np.diff(x) > gap) + 1
+    return np.insert(x, gaps, np.nan), np.insert(y, gaps, np.nan)
 
 
 PANEL_BUILDERS = {"tilt": tilt_figure, "motion": motion_figure, "actions": actions_figure,
