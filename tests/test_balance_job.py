@@ -154,3 +154,26 @@ def test_learning_rate_schedule_reaches_rsl_rl_and_a_bad_one_is_named(tmp_path, 
     out = invoke(CliRunner(), "train", "bad.toml")
     assert out.exit_code == 2 and "ppo.schedule" in out.output and "fixed" in out.output
     assert not (tmp_path / "results.sqlite").exists()
+
+
+def test_linear_schedule_decays_the_rate_each_iteration_and_resumes_on_it(tmp_path):
+    from ballbot_lab.balance.spec import BalancePPOSpec
+    from ballbot_lab.jobs.balance import balance_env
+    from ballbot_lab.rl.train import train
+
+    def rates(spec, run_dir):
+        curves = train(spec, run_dir, nthread=1, env_factory=balance_env).curves
+        return [v for name, _, v in sorted(curves, key=lambda row: row[1]) if name == "learning_rate"]
+
+    ppo = dict(num_envs=16, horizon=4, minibatch_size=32, total_steps=256, save_interval=2, learning_rate=1e-3)
+    linear = BalanceSpec(paradigm="planar", ppo=BalancePPOSpec(schedule="linear", **ppo))
+    assert linear.ppo.iterations == 4
+    assert rates(linear, tmp_path / "linear") == pytest.approx([1e-3, 7.5e-4, 5e-4, 2.5e-4])
+    fixed = BalanceSpec(paradigm="planar", ppo=BalancePPOSpec(schedule="fixed", **ppo))
+    assert rates(fixed, tmp_path / "fixed") == pytest.approx([1e-3] * 4)
+
+    # a 2-iteration training (its own schedule: 1e-3, 5e-4) extended to 4 resumes from its checkpoint
+    # and goes on with the 4-iteration schedule
+    half = BalanceSpec(paradigm="planar", ppo=BalancePPOSpec(schedule="linear", **{**ppo, "total_steps": 128}))
+    train(half, tmp_path / "cut", nthread=1, env_factory=balance_env)
+    assert rates(linear, tmp_path / "cut") == pytest.approx([1e-3, 5e-4, 5e-4, 2.5e-4])

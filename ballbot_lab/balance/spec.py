@@ -20,7 +20,7 @@ LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni")
 """The LQR is designed on the linearised planar model; it drives the wheel models through the
 omniwheel kinematics (the roller model's bouncing contacts are left out: the thesis shows no
 controller for it)."""
-SCHEDULES = ("adaptive", "fixed")
+SCHEDULES = ("adaptive", "fixed", "linear")
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,8 @@ class BalancePPOSpec(PPOSpec):
     learning_rate: float = 3e-4
     schedule: str = "fixed"
     """Learning rate: "adaptive" (rsl-rl's KL-driven schedule, from `learning_rate`, aiming at
-    `kl_target`) or "fixed" (`learning_rate` throughout)."""
+    `kl_target`), "fixed" (`learning_rate` throughout) or "linear" (from `learning_rate` at the
+    first iteration down to `learning_rate` / iterations at the last, set by the trainer)."""
 
     def validate(self, where: str) -> None:
         super().validate(where)

@@ -18,8 +18,8 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
     Fixed choices, not in the spec: observation normalisation (running mean / std, exported with
     the policy), a Gaussian action distribution with a learnt state-independent std starting at
     `ppo.init_noise_std`, Adam, value loss coefficient 1 with clipping, gradient norm 1, advantages
-    normalised over the whole batch. The adaptive (KL-driven) learning-rate schedule, unless the
-    spec's ppo section has a `schedule` field (chapter 5's `BalancePPOSpec`) that says "fixed".
+    normalised over the whole batch. The learning rate follows `schedule(spec)`: rsl-rl's adaptive
+    (KL-driven) one, or for "fixed" and "linear" rsl-rl keeps it and `train.train` sets it.
     """
     p = spec.ppo
 
@@ -47,7 +47,7 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
             "max_grad_norm": 1.0,
             "optimizer": "adam",
             "use_clipped_value_loss": True,
-            "schedule": getattr(p, "schedule", "adaptive"),
+            "schedule": "adaptive" if schedule(spec) == "adaptive" else "fixed",
             "desired_kl": p.kl_target,
             "normalize_advantage_per_mini_batch": False,
             "rnd_cfg": None,
@@ -58,3 +58,19 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
         "torch_compile_mode": None,
         "run_name": run_id(spec),
     }
+
+
+def schedule(spec: PolicySpec) -> str:
+    """The learning-rate schedule of `spec`: its ppo section's `schedule` field where it has one
+    (chapter 5's `BalancePPOSpec`), else "adaptive" (chapters 3-4)."""
+    return getattr(spec.ppo, "schedule", "adaptive")
+
+
+def learning_rate_at(spec: PolicySpec, iteration: int) -> float:
+    """The rate of 0-based PPO iteration `iteration` under a "fixed" or "linear" schedule (linear:
+    `learning_rate` * (1 - iteration / iterations))."""
+    p = spec.ppo
+    if schedule(spec) == "linear":
+        return p.learning_rate * (1.0 - min(iteration, p.iterations - 1) / p.iterations)
+    return p.learning_rate
+

@@ -35,7 +35,7 @@ import torch
 
 from ballbot_lab.envs.fall_task import FallTask
 from ballbot_lab.errors import UserError
-from ballbot_lab.rl.config import rsl_rl_config
+from ballbot_lab.rl.config import learning_rate_at, rsl_rl_config, schedule
 from ballbot_lab.rl.vecenv import FallVecEnv
 from ballbot_lab.spec import PolicySpec, spec_to_dict
 
@@ -122,6 +122,9 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
         if found:
             runner.load(str(found.path.with_suffix(".pt")), map_location="cpu")
         runner.current_learning_iteration = done
+        set_rate = schedule(spec) != "adaptive"  # fixed or linear: rsl-rl leaves the rate to us
+        if set_rate:
+            _set_learning_rate(runner, learning_rate_at(spec, done))
 
         def on_log(**kw: Any) -> None:
             with _quiet(progress):
@@ -138,6 +141,8 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
             history["learn_s"] += values["time/learning_s"]
             n = it + 1
             runner.current_learning_iteration = n  # stored as the checkpoint's "iter": iterations done
+            if set_rate:
+                _set_learning_rate(runner, learning_rate_at(spec, n))
             if n % spec.ppo.save_interval == 0 or n == total:
                 history["wall_s"] = wall0 + time.perf_counter() - start
                 _write_checkpoint(runner, ckpt_dir, n, key, history)
@@ -193,6 +198,13 @@ def make_runner(spec: PolicySpec, env: FallVecEnv, log_dir: Path | None = None) 
 
 
 # ---------------------------------------------------------------------- internals
+def _set_learning_rate(runner: Any, rate: float) -> None:
+    """The rate of rsl-rl's next PPO update (its optimizer's, and the one it logs)."""
+    runner.alg.learning_rate = rate
+    for group in runner.alg.optimizer.param_groups:
+        group["lr"] = rate
+
+
 def _import_runner() -> type:
     # rsl_rl.runners imports GitPython, which raises at import without a git binary unless told to be quiet
     os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
