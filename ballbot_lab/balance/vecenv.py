@@ -29,9 +29,9 @@ class BalanceVecEnv(TaskVecEnv):
     [0, max_episode_length)). A balancing episode has no special start (every robot starts from a
     small perturbation), so the assignment is honoured: it moves each robot's first time-out closer,
     which spreads the time-outs, and so the fresh starts, over every 40 s instead of having all
-    robots time out together. Without it, once a policy balances every robot for 40 s, a batch holds
-    no recovery from a start for 40 s of training (83 iterations at 24 steps) and the policy
-    forgets it. The episode's own statistics (length) count the assigned offset.
+    robots time out together (without it, once a policy balances every robot, a batch could hold no
+    fresh start for 40 s of training, 83 iterations at 24 steps). The episode's own statistics
+    (length) count the assigned offset.
     """
 
     counters = ENDS
