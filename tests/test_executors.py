@@ -190,9 +190,9 @@ def test_a_running_run_keeps_sending_heartbeats(sweeps: Path, executor: str, req
         root.mkdir()
         if executor == "ray":
             request.getfixturevalue("ray_cluster")
-            from ballbot_lab.dispatch import ray_exec
+            from ballbot_lab.dispatch import local, ray_exec
 
-            monkeypatch.setattr(ray_exec, "HEARTBEAT_S", 0.3)
+            monkeypatch.setattr(local, "HEARTBEAT_S", 0.3)  # read by the coordinator's `Claims`
             out = ray_exec.run_tasks_ray(store, tasks, root, ray_exec.RayOptions(), progress=False, job=watching)
         else:
             pytest.importorskip("submitit")

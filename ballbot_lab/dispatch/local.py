@@ -86,16 +86,14 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
     outcome = Outcome()
     pending = list(tasks)
     workers: dict[str, _Worker] = {}
-    host, pid = socket.gethostname(), os.getpid()
-    last_beat = time.monotonic()
+    claims = Claims(store)
     with Coordination(progress, label, len(tasks)) as loop:
         try:
             while pending or workers:
                 loop.check()
                 while pending and len(workers) < jobs and not loop.stop:
                     task = pending.pop(0)
-                    with store.session() as s:
-                        attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
+                    attempt = claims.claim(task.run_id)
                     if not attempt:
                         outcome.skipped += 1
                         continue
@@ -117,9 +115,7 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
                         outcome.done += ok
                         outcome.failed += not ok
                         del workers[w.task.run_id]
-                if time.monotonic() - last_beat > HEARTBEAT_S and workers:
-                    beat(store, {i: w.attempt for i, w in workers.items()})
-                    last_beat = time.monotonic()
+                claims.keep_alive({i: w.attempt for i, w in workers.items()})
                 loop.show(outcome.done + outcome.failed + outcome.skipped, outcome.done, outcome.failed)
         except KeyboardInterrupt:
             outcome.interrupted = _interrupt(store, workers, run_root, outcome)
@@ -259,6 +255,27 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+class Claims:
+    """This coordinator's claims on runs in `store`: taking one (`claim`) and keeping the ones it
+    follows alive with a heartbeat every `HEARTBEAT_S` (`keep_alive`)."""
+
+    def __init__(self, store: Store):
+        self.store = store
+        self.host, self.pid = socket.gethostname(), os.getpid()
+        self._last_beat = time.monotonic()
+
+    def claim(self, run_id: str) -> int:
+        """The attempt number (fencing token) of the claim, or 0 if another coordinator has the run."""
+        with self.store.session() as s:
+            return repo.claim_run(s, run_id, host=self.host, pid=self.pid)
+
+    def keep_alive(self, attempts: dict[str, int]) -> None:
+        """Beat for `attempts` (run id -> attempt) if the last beat is `HEARTBEAT_S` old."""
+        if attempts and time.monotonic() - self._last_beat > HEARTBEAT_S:
+            beat(self.store, attempts)
+            self._last_beat = time.monotonic()
 
 
 class Coordination:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import socket
-import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Coordination, Outcome, Task, beat, store_result
+from ballbot_lab.dispatch.local import POLL_S, Claims, Coordination, Outcome, Task, store_result
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, repo
@@ -107,16 +106,14 @@ def run_tasks_ray(store: Store, tasks: Sequence[Task], run_root: Path, options: 
     outcome = Outcome()
     pending = list(tasks)
     inflight: dict[Any, tuple[Task, int]] = {}
-    host, pid = socket.gethostname(), os.getpid()
-    last_beat = time.monotonic()
+    claims = Claims(store)
     with Coordination(progress, label, len(tasks)) as loop:
         try:
             while pending or inflight:
                 loop.check()
                 while pending and len(inflight) < limit:
                     task = pending.pop(0)
-                    with store.session() as s:
-                        attempt = repo.claim_run(s, task.run_id, host=host, pid=pid)
+                    attempt = claims.claim(task.run_id)
                     if not attempt:
                         outcome.skipped += 1
                         continue
@@ -131,9 +128,7 @@ def run_tasks_ray(store: Store, tasks: Sequence[Task], run_root: Path, options: 
                     ok = _record(ray, store, ref, task, attempt, run_root, options)
                     outcome.done += ok
                     outcome.failed += not ok
-                if time.monotonic() - last_beat > HEARTBEAT_S and inflight:
-                    beat(store, {t.run_id: a for t, a in inflight.values()})
-                    last_beat = time.monotonic()
+                claims.keep_alive({t.run_id: a for t, a in inflight.values()})
                 loop.show(outcome.done + outcome.failed + outcome.skipped, outcome.done, outcome.failed)
         except KeyboardInterrupt:
             outcome.interrupted = _interrupt(ray, store, inflight, run_root, options, outcome)
