@@ -1,3 +1,3 @@
 """ballbot-lab: reproduce and extend the experiments of a PhD thesis on RL for humanoid ballbots."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -17,6 +17,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from ballbot_lab.calibration_file import default_init, default_physics
 from ballbot_lab.errors import UserError, closest
 
 ARM_CONFIGURATIONS = ("along", "left_bent", "right_bent", "both_bent")
@@ -26,30 +27,43 @@ REWARD_VARIANTS = ("baseline", "momentum", "mean", "dense")
 CONTROLLERS = ("ppo", "reflex")
 
 
+MAX_RATE_HZ = 20_000.0
+"""Largest simulator, physics or controller rate accepted (a 50 us step; beyond it nothing runs)."""
+MAX_EPISODE_S = 3600.0
+"""Longest episode accepted, seconds."""
+
+
 @dataclass(frozen=True)
 class SimSpec:
-    """Simulator settings shared by every job that steps the humanoid."""
+    """The thesis' simulator and controller rates: how an action reaches the actuators.
+
+    For the humanoid (chapters 3-4) `sim_hz` is the thesis' *nominal* simulator rate: the rate at
+    which the position target moves, in equal increments between control steps (thesis Fig. 3.2).
+    The physics is stepped at `PhysicsSpec.hz`, one rate for every row of a table (docs/fall.md);
+    the chapter 5 balance models still step MuJoCo at `sim_hz` (`balance/spec.py`).
+    """
 
     sim_hz: float = 50.0
-    """Simulator rate in Hz: the MuJoCo timestep is 1 / sim_hz (the thesis uses 50 and 200)."""
+    """Nominal simulator rate in Hz (the thesis uses 50 and 200): the position target moves once per
+    1 / sim_hz. Chapter 5: also the MuJoCo step."""
     control_hz: float = 50.0
     """Controller rate in Hz; must divide sim_hz (50/50, 25/200, 12.5/200 in the thesis)."""
     episode_s: float = 5.0
     """Longest episode in seconds (thesis Table 3.1: 5 s)."""
 
     def validate(self, where: str) -> None:
-        if not self.sim_hz > 0:
-            raise UserError(f"{where}.sim_hz must be > 0, got {self.sim_hz}")
-        if not self.control_hz > 0:
-            raise UserError(f"{where}.control_hz must be > 0, got {self.control_hz}")
+        for name in ("sim_hz", "control_hz"):
+            value = getattr(self, name)
+            if not 0 < value <= MAX_RATE_HZ:
+                raise UserError(f"{where}.{name} must be in (0, {MAX_RATE_HZ:g}] Hz, got {value}")
         ratio = self.sim_hz / self.control_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise UserError(
                 f"{where}.control_hz = {self.control_hz} does not divide {where}.sim_hz = {self.sim_hz}: "
                 "the controller must run every whole number of simulator steps"
             )
-        if not self.episode_s > 0:
-            raise UserError(f"{where}.episode_s must be > 0, got {self.episode_s}")
+        if not 0 < self.episode_s <= MAX_EPISODE_S:
+            raise UserError(f"{where}.episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {self.episode_s}")
 
     @property
     def timestep(self) -> float:
@@ -65,6 +79,66 @@ class SimSpec:
         return math.ceil(self.episode_s * self.sim_hz - 1e-9)
 
 
+PHYSICS_HZ = 400.0
+"""The humanoid's physics rate: the lowest whole multiple of the thesis' 200 Hz at which the peak-F_z
+statistics change by <= 5 % when the timestep is halved (`ballbot-lab physics convergence`,
+docs/fall.md)."""
+LEGACY_CONTACT = {"contact_timeconst": 0.02, "contact_dampratio": 1.0}
+"""MuJoCo's default solref, which every run before the physics section existed was simulated with."""
+
+
+@dataclass(frozen=True)
+class PhysicsSpec:
+    """The physics a humanoid run is measured on: the MuJoCo step and the floor contact's softness.
+
+    Every row of a chapter 3 table must share it (the report refuses to mix). The contact defaults
+    come from the shipped calibration (`ballbot_lab/assets/calibration.toml`, fitted by `ballbot-lab
+    calibrate --to thesis`); they set every robot geom's `solref` = (timeconst, dampratio), so each
+    robot-floor contact has them (docs/model.md).
+    """
+
+    hz: float = PHYSICS_HZ
+    """Physics rate in Hz, the MuJoCo timestep being 1 / hz; a whole multiple of `sim.sim_hz`."""
+    contact_timeconst: float = field(default_factory=default_physics("contact_timeconst"))
+    """Contact time constant, seconds (solref[0]): the peak force scales about like its inverse.
+    Must be >= 2 / hz, below which MuJoCo would silently clamp it."""
+    contact_dampratio: float = field(default_factory=default_physics("contact_dampratio"))
+    """Contact damping ratio (solref[1]); 1 is critical damping."""
+
+    def validate(self, where: str, sim: SimSpec | None = None) -> None:
+        if not 0 < self.hz <= MAX_RATE_HZ:
+            raise UserError(f"{where}.hz must be in (0, {MAX_RATE_HZ:g}] Hz, got {self.hz}")
+        if sim is not None:
+            ratio = self.hz / sim.sim_hz
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise UserError(f"{where}.hz = {self.hz:g} is not a whole multiple of sim.sim_hz = {sim.sim_hz:g}: "
+                                "the physics must take whole steps between two moves of the target")
+        if not 0 < self.contact_timeconst <= 1.0:
+            raise UserError(f"{where}.contact_timeconst must be in (0, 1] s, got {self.contact_timeconst}")
+        if self.contact_timeconst < 2.0 / self.hz * (1 - 1e-9):
+            raise UserError(f"{where}.contact_timeconst = {self.contact_timeconst:g} s is below 2 timesteps "
+                            f"({2.0 / self.hz:g} s at hz = {self.hz:g}), where MuJoCo clamps it; raise hz or the "
+                            "time constant")
+        if not 0 < self.contact_dampratio <= 10.0:
+            raise UserError(f"{where}.contact_dampratio must be in (0, 10], got {self.contact_dampratio}")
+
+    @property
+    def timestep(self) -> float:
+        return 1.0 / self.hz
+
+    def hold(self, sim: SimSpec) -> int:
+        """Physics steps per move of the target (per nominal simulator step)."""
+        return round(self.hz / sim.sim_hz)
+
+    def steps_per_control(self, sim: SimSpec) -> int:
+        """Physics steps per control step."""
+        return self.hold(sim) * sim.decimation
+
+    def max_steps(self, sim: SimSpec) -> int:
+        """Physics steps of the longest episode."""
+        return math.ceil(sim.episode_s * self.hz - 1e-9)
+
+
 @dataclass(frozen=True)
 class FallInit:
     """How a fall starts. MuJoCo is deterministic, so the push is ours (docs/fall.md).
@@ -72,18 +146,25 @@ class FallInit:
     The trunk starts tilted by an angle drawn uniformly in [tilt_min_deg, tilt_max_deg] about a
     horizontal axis whose heading is drawn uniformly in [heading_min_deg, heading_max_deg], and
     rotating in the direction of the tilt at a rate drawn uniformly in [0, tilt_rate_max_dps].
+    The tilt and heading defaults come from the shipped calibration (docs/fall.md).
     """
 
-    tilt_min_deg: float = 2.0
+    tilt_min_deg: float = field(default_factory=default_init("tilt_min_deg"))
     """Smallest initial trunk tilt from vertical, degrees."""
-    tilt_max_deg: float = 5.0
+    tilt_max_deg: float = field(default_factory=default_init("tilt_max_deg"))
     """Largest initial trunk tilt from vertical, degrees."""
-    heading_min_deg: float = 0.0
-    """Direction of the fall, degrees about z from the robot's forward (+x) axis: lower bound."""
-    heading_max_deg: float = 360.0
+    heading_min_deg: float = field(default_factory=default_init("heading_min_deg"))
+    """Direction of the fall, degrees about z from the robot's forward (+x) axis, towards its left
+    (+y): lower bound. 0 falls forward, 90 to the robot's left, 270 to its right."""
+    heading_max_deg: float = field(default_factory=default_init("heading_max_deg"))
     """Upper bound of the fall direction, degrees."""
     tilt_rate_max_dps: float = 10.0
     """Largest initial tilt rate, degrees per second, in the direction of the tilt."""
+    bent_shoulder_deg: float = field(default_factory=default_init("bent_shoulder_deg"))
+    """Shoulder sagittal angle of a bent arm (left_bent, right_bent, both_bent), degrees; negative
+    raises the upper arm forward. The thesis does not give its bent pose."""
+    bent_elbow_deg: float = field(default_factory=default_init("bent_elbow_deg"))
+    """Elbow angle of a bent arm, degrees (0 straight, 90 forearm forward)."""
 
     def validate(self, where: str) -> None:
         if not 0 <= self.tilt_min_deg <= self.tilt_max_deg < 90:
@@ -91,10 +172,16 @@ class FallInit:
                 f"{where}: need 0 <= tilt_min_deg <= tilt_max_deg < 90, "
                 f"got {self.tilt_min_deg}, {self.tilt_max_deg}"
             )
-        if not self.heading_min_deg <= self.heading_max_deg:
-            raise UserError(f"{where}: heading_min_deg must be <= heading_max_deg")
-        if self.tilt_rate_max_dps < 0:
-            raise UserError(f"{where}.tilt_rate_max_dps must be >= 0, got {self.tilt_rate_max_dps}")
+        if not -720 <= self.heading_min_deg <= self.heading_max_deg <= 720:
+            raise UserError(f"{where}: need -720 <= heading_min_deg <= heading_max_deg <= 720, "
+                            f"got {self.heading_min_deg}, {self.heading_max_deg}")
+        if not -180 <= self.bent_shoulder_deg <= 90:
+            raise UserError(f"{where}.bent_shoulder_deg must be within the joint's range [-180, 90], "
+                            f"got {self.bent_shoulder_deg}")
+        if not 0 <= self.bent_elbow_deg <= 143:
+            raise UserError(f"{where}.bent_elbow_deg must be within the joint's range [0, 143], got {self.bent_elbow_deg}")
+        if not 0 <= self.tilt_rate_max_dps <= 3600:
+            raise UserError(f"{where}.tilt_rate_max_dps must be in [0, 3600], got {self.tilt_rate_max_dps}")
 
 
 @dataclass(frozen=True)
@@ -133,6 +220,7 @@ class FreeFallSpec:
     """Count the ball's floor contact in the damage metrics. Off: the ball carries the robot's
     weight at all times (about 300 N) and is the wheel, not a body part (docs/model.md)."""
     sim: SimSpec = field(default_factory=SimSpec)
+    physics: PhysicsSpec = field(default_factory=PhysicsSpec)
     init: FallInit = field(default_factory=FallInit)
     ground: GroundRule = field(default_factory=GroundRule)
 
@@ -147,8 +235,14 @@ class FreeFallSpec:
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         self.sim.validate(f"{where}.sim")
+        self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
         self.ground.validate(f"{where}.ground")
+
+    def normalized(self) -> FreeFallSpec:
+        """A free fall moves no target, so the nominal rates change nothing: they are reset to their
+        defaults and the run id depends only on the physics, the start and the episode length."""
+        return dataclasses.replace(self, sim=SimSpec(episode_s=self.sim.episode_s))
 
 
 @dataclass(frozen=True)
@@ -252,8 +346,10 @@ class PPOSpec:
 class EvalSpec:
     """Test episodes of a trained (or scripted) controller and of the free fall on the same seeds."""
 
-    episodes: int = 10
-    """Test episodes per test configuration (thesis: 10)."""
+    episodes: int = 100
+    """Test falls per test configuration, each paired with the free fall from the same start. The
+    thesis tests 10; 100 make a reduction's 95 % interval a few points wide (`eval.episodes = 10`
+    for the thesis' count)."""
     test_arms: tuple[str, ...] = ()
     """Test configurations; empty: the training one, or all four for a `mixed` policy."""
     seed: int = 1_000_000
@@ -289,6 +385,7 @@ class PolicySpec:
     reflex_shoulder: float = -1.57
     """Shoulder sagittal target of the scripted reflex, rad (negative swings the arm forward)."""
     sim: SimSpec = field(default_factory=SimSpec)
+    physics: PhysicsSpec = field(default_factory=PhysicsSpec)
     init: FallInit = field(default_factory=FallInit)
     ground: GroundRule = field(default_factory=GroundRule)
     reward: RewardSpec = field(default_factory=RewardSpec)
@@ -305,6 +402,7 @@ class PolicySpec:
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         self.sim.validate(f"{where}.sim")
+        self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
         self.ground.validate(f"{where}.ground")
         self.reward.validate(f"{where}.reward")
@@ -352,7 +450,8 @@ class PoseDatasetSpec:
     poses: tuple[int, ...] = ()
     """Grid pose ids to simulate; empty: all 625. A subset is for tests and quick looks."""
     sim: SimSpec = field(default_factory=lambda: SimSpec(sim_hz=200.0, control_hz=200.0))
-    """The chapter 4 simulator runs at 200 Hz."""
+    """The chapter 4 simulator runs at 200 Hz (nominal: a free fall moves no target)."""
+    physics: PhysicsSpec = field(default_factory=PhysicsSpec)
     init: FallInit = field(default_factory=FallInit)
     ground: GroundRule = field(default_factory=GroundRule)
 
@@ -367,6 +466,7 @@ class PoseDatasetSpec:
         if len(set(self.poses)) != len(self.poses):
             raise UserError(f"{where}.poses lists a pose twice")
         self.sim.validate(f"{where}.sim")
+        self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
         self.ground.validate(f"{where}.ground")
 
@@ -440,6 +540,7 @@ class Ch4PolicySpec:
     """Count the ball's floor contact in rewards and metrics (see FreeFallSpec)."""
     sim: Ch4SimSpec = field(default_factory=Ch4SimSpec)
     """Table 4.1: 12.5 Hz controller, 200 Hz simulator, 5 s episodes."""
+    physics: PhysicsSpec = field(default_factory=PhysicsSpec)
     init: FallInit = field(default_factory=FallInit)
     ground: GroundRule = field(default_factory=GroundRule)
     reward: RewardSpec = field(default_factory=RewardSpec)
@@ -480,6 +581,7 @@ class Ch4PolicySpec:
         if self.curriculum_max_episodes < 1:
             raise UserError(f"{where}.curriculum_max_episodes must be at least 1, got {self.curriculum_max_episodes}")
         self.sim.validate(f"{where}.sim")
+        self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
         self.ground.validate(f"{where}.ground")
         self.reward.validate(f"{where}.reward")
@@ -546,7 +648,50 @@ def spec_from_dict(kind: str, data: dict[str, Any], where: str = "spec") -> Any:
 def spec_from_json(text: str) -> Any:
     """Inverse of `canonical_json`: the spec stored with a run."""
     payload = json.loads(text)
-    return spec_from_dict(payload["kind"], payload["spec"])
+    return stored_spec(payload["kind"], payload["spec"])
+
+
+HUMANOID_KINDS = (FreeFallSpec.kind, PolicySpec.kind, PoseDatasetSpec.kind, Ch4PolicySpec.kind)
+"""The kinds that step the humanoid and so carry a `physics` section."""
+
+
+def upgraded(kind: str, data: dict[str, Any]) -> dict[str, Any]:
+    """A stored spec as the current code reads it. Specs stored before the physics section existed
+    were stepped at their simulator rate with MuJoCo's default contact (`LEGACY_CONTACT`), whose time
+    constant MuJoCo raised to 2 timesteps where it was shorter: they get that physics, stated, instead
+    of today's defaults. (Stored specs hold every field, so `sim` is there.)"""
+    if kind not in HUMANOID_KINDS or "physics" in data or "sim" not in data:
+        return data
+    hz = float(data["sim"]["sim_hz"])
+    contact = dict(LEGACY_CONTACT, contact_timeconst=max(LEGACY_CONTACT["contact_timeconst"], 2.0 / hz))
+    return {**data, "physics": {"hz": hz, **contact}}
+
+
+def stored_spec(kind: str, data: dict[str, Any]) -> Any:
+    """The spec of a stored run (see `upgraded`)."""
+    return spec_from_dict(kind, upgraded(kind, data), where="stored spec")
+
+
+def physics_id(kind: str, data: dict[str, Any]) -> str:
+    """A short id of what makes two free falls from the same seed the same: the physics (rate and
+    contact), the fall start, the ground rule and whether the ball counts. Rows of a table must
+    share it; `data` is a stored (possibly pre-physics) spec."""
+    if kind not in HUMANOID_KINDS:
+        raise ValueError(f"runs of kind {kind!r} have no humanoid physics")
+    spec = stored_spec(kind, data)
+    key = {"physics": spec_to_dict(spec.physics), "init": spec_to_dict(spec.init),
+           "ground": spec_to_dict(spec.ground), "count_ball": spec.count_ball}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return f"ph-{digest[:8]}"
+
+
+def describe_physics(kind: str, data: dict[str, Any]) -> str:
+    """One line naming a stored spec's physics: "400 Hz, contact 0.012 s / 1.0, heading 240-300 deg"."""
+    spec = stored_spec(kind, data)
+    p, i = spec.physics, spec.init
+    return (f"{p.hz:g} Hz physics, contact {p.contact_timeconst:.4g} s / {p.contact_dampratio:.3g}, "
+            f"tilt {i.tilt_min_deg:.3g}-{i.tilt_max_deg:.3g} deg, heading {i.heading_min_deg:.4g}-"
+            f"{i.heading_max_deg:.4g} deg")
 
 
 def field_names(cls: type, prefix: str = "") -> list[str]:

@@ -63,6 +63,13 @@ def load_sweep(path: str | Path) -> Sweep:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None
 
 
+def sweep_from_text(text: str, label: str) -> Sweep:
+    """A sweep a command generates (e.g. `physics convergence`): TOML text, labelled `label` where a
+    file path would be; the same expansion and validation as a file's."""
+    data = tomllib.loads(text)
+    return _expand(data, Path(label), text)
+
+
 def _read_toml(path: Path, what: str) -> tuple[str, dict[str, Any]]:
     if not path.is_file():
         raise UserError(f"{what} {path} does not exist")

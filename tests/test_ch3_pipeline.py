@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import json
 import sqlite3
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -82,12 +85,16 @@ def test_reflex_run_evaluates_against_the_free_fall_and_fills_the_tables(runner,
     mean_free = sum(v for _, _, v in free) / 4
     assert p_mean == pytest.approx((mean_free - mean_policy) / mean_free * 100)
 
-    table = invoke(runner, "report", "--table", "3.5", "--format", "csv").output
-    reflex_row = next(line for line in table.splitlines() if line.startswith("Scripted reflex"))
-    assert f"{mean_policy:.2e}".replace("e+0", "e") + " N" in reflex_row
-    assert f"({p_mean:.2f}%)" in reflex_row
-    assert "Baseline,-," in table  # not measured: '-' and a note naming the sweep
-    assert "sweeps/ch3-quick.toml" in table or "ch3-quick" in invoke(runner, "report", "--table", "3.5").output
+    table = pd.read_csv(io.StringIO(invoke(runner, "report", "--table", "3.5", "--format", "csv").output))
+    rows = {r["method"]: r for r in table[table["source"] == "ours"].to_dict("records")}
+    reflex = rows["Scripted reflex"]
+    assert (reflex["falls"], reflex["seeds"]) == (4, 1)
+    assert reflex["mean_max_fz"] == pytest.approx(mean_policy)
+    assert reflex["red_mean_max_fz"] == pytest.approx(p_mean)
+    assert reflex["red_mean_max_fz_lo"] <= p_mean <= reflex["red_mean_max_fz_hi"]
+    assert np.isnan(rows["Baseline"]["mean_max_fz"])  # not measured: empty, and a note naming the sweep
+    text = invoke(runner, "report", "--table", "3.5").output
+    assert "sweeps/ch3-quick.toml" in text and "4 x 1" in text
 
     again = invoke(runner, "evaluate", rid[:8], "--episodes", "2").output
     assert "P    along" in again
@@ -126,5 +133,6 @@ def test_tiny_ppo_run_trains_exports_and_evaluates(runner, tmp_path):
     shown = invoke(runner, "show", rid).output
     for name in ("checkpoint", "policy_torchscript", "policy_onnx", "eval_traces/along"):
         assert f"artifact {name}" in shown
-    table = invoke(runner, "report", "--table", "3.5", "--format", "csv").output
-    assert any(line.startswith("Policy 12.5 Hz,3,") for line in table.splitlines())
+    table = pd.read_csv(io.StringIO(invoke(runner, "report", "--table", "3.5", "--format", "csv").output))
+    policy = table[(table["method"] == "Policy 12.5 Hz") & (table["source"] == "ours")].iloc[0]
+    assert (policy["falls"], policy["seeds"]) == (3, 1)

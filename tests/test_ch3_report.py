@@ -1,36 +1,69 @@
-"""Tables 3.5-3.12 and Figures A.1-A.8 from synthetic results: reductions, row order, missing rows,
-the thesis' rows with --paper, every output format, figure panels and files."""
+"""Tables 3.5-3.12, Figures A.1-A.8 and 3.summary from synthetic results: reductions with their
+intervals, row order, missing rows, the thesis' rows with --paper, every output format and the CSV's
+numeric columns, the physics guard, figure panels and files; and `ch3_results` from a real SQLite
+file: falls paired per seed, the mean over seeds, the choice of physics."""
 
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import matplotlib
 import numpy as np
 import pandas as pd
 import pytest
 from matplotlib.figure import Figure
+from typer.testing import CliRunner
 
+from ballbot_lab.cli.main import app
+from ballbot_lab.dispatch.local import store_result
 from ballbot_lab.errors import UserError
+from ballbot_lab.jobs.freefall import JobResult
 from ballbot_lab.report import thesis
-from ballbot_lab.report.ch3 import EXTRA_METHODS, METHODS, TABLE_IDS, ch3_table, table_train_test
+from ballbot_lab.report.ch3 import (
+    EXTRA_METHODS,
+    METHODS,
+    NUMBER_COLUMNS,
+    RESULT_COLUMNS,
+    TABLE_IDS,
+    ch3_table,
+    table_train_test,
+)
+from ballbot_lab.report.ch3_data import ch3_results
+from ballbot_lab.report.ch3_figures import SUMMARY_TABLES, ch3_summary_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
-from ballbot_lab.report.format import FORMATS, render
+from ballbot_lab.report.format import FORMATS, Report, render, render_report
 from ballbot_lab.report.metrics import HEADERS, METRICS
+from ballbot_lab.report.tables import build_table
+from ballbot_lab.spec import canonical_json, physics_id, run_id, spec_from_dict, spec_to_dict
+from ballbot_lab.store import open_store, repo
 
 HINT = "sweeps/ch3-quick.toml"
 FREE = (8000.0, 8000.0, 6000.0, 7000.0, 7500.0)
 
 
-def _row(method: str, values, *, train="along", test="along", free=FREE, episodes=10, free_episodes=10) -> dict:
-    row = {"method": method, "train": train, "test": test, "episodes": episodes, "free_episodes": free_episodes}
-    row.update(zip(METRICS, values))
-    row.update({f"free_{m}": v for m, v in zip(METRICS, free)})
+PHYSICS = "ph-0000abcd"
+
+
+def _row(method: str, values, *, train="along", test="along", free=FREE, falls=10, seeds=1, free_episodes=10,
+         half_width=5.0, physics=PHYSICS) -> dict:
+    """A result row as `ch3_results` makes it: reductions against `free`, intervals of +- `half_width`."""
+    row = {"method": method, "train": train, "test": test, "physics": physics, "seeds": seeds, "falls": falls,
+           "episodes": falls * seeds, "free_episodes": free_episodes}
+    for m, v, f in zip(METRICS, values, free):
+        red = (f - v) / f * 100
+        row.update({m: v, f"{m}_lo": 0.9 * v, f"{m}_hi": 1.1 * v, f"red_{m}": red,
+                    f"red_{m}_lo": red - half_width, f"red_{m}_hi": red + half_width, f"free_{m}": f})
     return row
 
 
 def _results(*rows: dict) -> pd.DataFrame:
     return pd.DataFrame.from_records(list(rows))
+
+
+def _table(table_id: str, results: pd.DataFrame, paper: bool = False) -> tuple[str, pd.DataFrame, list[str]]:
+    report = ch3_table(table_id, results, paper=paper, sweep_hint=HINT)
+    return report.title, report.frame, report.notes
 
 
 def _by_label(frame: pd.DataFrame) -> dict[str, dict]:
@@ -48,15 +81,32 @@ def test_table_ids_and_configurations():
 
 def test_reductions_and_free_fall_row():
     results = _results(_row("Baseline", (2000.0, 2000.0, 3000.0, 7000.0, 9000.0)))
-    title, frame, notes = ch3_table("3.5", results, paper=False, sweep_hint=HINT)
+    title, frame, notes = _table("3.5", results)
     assert title.startswith("Table 3.5: ") and "both arms along the body" in title
     rows = _by_label(frame)
     assert rows["Free Fall"][HEADERS["max_force_norm"]] == "8.00e3 N"
     assert rows["Free Fall"]["Episodes"] == "10"
     base = rows["Baseline"]
     assert [base[HEADERS[m]] for m in METRICS] == [
-        "2.00e3 N (75.00%)", "2.00e3 N (75.00%)", "3.00e3 N (50.00%)", "7.00e3 N (0.00%)", "9.00e3 N (-20.00%)"]
-    assert base["Episodes"] == "10"
+        "2.00e3 N (75.0 % [70.0, 80.0])", "2.00e3 N (75.0 % [70.0, 80.0])", "3.00e3 N (50.0 % [45.0, 55.0])",
+        "7.00e3 N (0.0 % [-5.0, 5.0])", "9.00e3 N (-20.0 % [-25.0, -15.0])"]
+    assert base["Episodes"] == "10 x 1"
+    assert any("95 % bootstrap interval over falls (and training seeds)" in n for n in notes)
+
+
+def test_cells_show_falls_times_seeds_and_drop_what_is_unknown():
+    row = _row("Baseline", (2000.0,) * 5, falls=100, seeds=3)
+    row.update({"red_max_fz_best_env_lo": np.nan, "red_max_fz_best_env_hi": np.nan, "red_mean_max_fz": np.nan})
+    base = _by_label(ch3_table("3.5", _results(row), paper=False, sweep_hint=HINT).frame)["Baseline"]
+    assert base["Episodes"] == "100 x 3"
+    assert base[HEADERS["max_fz_best_env"]] == "2.00e3 N (66.7 %)"  # one fall: no interval
+    assert base[HEADERS["mean_max_fz"]] == "2.00e3 N"  # no reduction (zero free fall)
+
+
+def test_rows_of_two_physics_are_refused():
+    results = _results(_row("Baseline", (2.0e3,) * 5), _row("Dense", (3.0e3,) * 5, physics="ph-ffff0000"))
+    with pytest.raises(UserError, match=r"ph-0000abcd, ph-ffff0000.*--physics"):
+        ch3_table("3.5", results, paper=False, sweep_hint=HINT)
 
 
 def test_row_order_missing_rows_and_extras():
@@ -66,10 +116,10 @@ def test_row_order_missing_rows_and_extras():
         _row("Baseline", (3.0e3,) * 5),
         _row("Baseline", (9.9e3,) * 5, test="left_bent"),  # another table's row: ignored
     )
-    _, frame, notes = ch3_table("3.5", results, paper=False, sweep_hint=HINT)
+    _, frame, notes = _table("3.5", results)
     assert list(frame["Method"]) == ["Free Fall", *METHODS, "Scripted reflex (extra)"]
     rows = _by_label(frame)
-    assert rows["Baseline"][HEADERS["max_force_norm"]] == "3.00e3 N (62.50%)"
+    assert rows["Baseline"][HEADERS["max_force_norm"]] == "3.00e3 N (62.5 % [57.5, 67.5])"
     for missing in ("Momentum-Based", "Mean-Based", "Dense", "Policy 25 Hz"):
         assert set(rows[missing].values()) - {missing} == {"-"}
     note = next(n for n in notes if n.startswith("Missing rows"))
@@ -78,7 +128,7 @@ def test_row_order_missing_rows_and_extras():
 
 
 def test_no_results_at_all():
-    title, frame, notes = ch3_table("3.12", pd.DataFrame(), paper=False, sweep_hint=HINT)
+    title, frame, notes = _table("3.12", pd.DataFrame())
     assert "mixed scenario tested with both arms bent" in title
     assert list(frame["Method"]) == ["Free Fall", *METHODS]
     assert set(frame.drop(columns="Method").to_numpy().ravel()) == {"-"}
@@ -88,7 +138,7 @@ def test_no_results_at_all():
 
 def test_paper_rows_carry_the_thesis_numbers():
     results = _results(_row("Dense", (4.0e3,) * 5, train="mixed", test="right_bent"))
-    _, frame, notes = ch3_table("3.11", results, paper=True, sweep_hint=HINT)
+    _, frame, notes = _table("3.11", results, paper=True)
     labels = list(frame["Method"])
     expected = ["Free Fall", "Free Fall (thesis)"]
     for m in METHODS:
@@ -100,7 +150,7 @@ def test_paper_rows_carry_the_thesis_numbers():
     assert rows["Dense (thesis)"][HEADERS["max_force_norm"]] == "6.94e3 N (-52.63%)"
     assert rows["Policy 12.5 Hz (thesis)"][HEADERS["p95_max_fz"]] == "2.49e3 N (44.54%)"
     assert published["Policy 12.5 Hz"]["reductions"][4] == 44.54
-    assert rows["Dense"][HEADERS["max_force_norm"]] == "4.00e3 N (50.00%)"
+    assert rows["Dense"][HEADERS["max_force_norm"]] == "4.00e3 N (50.0 % [45.0, 55.0])"
     assert any("(thesis)" in n for n in notes)
 
 
@@ -109,19 +159,19 @@ def test_free_fall_from_rows_that_differ():
         _row("Baseline", (2.0e3,) * 5, free=(8000.0,) * 5),
         _row("Dense", (2.0e3,) * 5, free=(4000.0,) * 5, free_episodes=20),
     )
-    _, frame, notes = ch3_table("3.5", results, paper=False, sweep_hint=HINT)
+    _, frame, notes = _table("3.5", results)
     rows = _by_label(frame)
     assert rows["Free Fall"][HEADERS["mean_max_fz"]] == "6.00e3 N"
     assert rows["Free Fall"]["Episodes"] == "10-20"
-    # each reduction against the free fall measured with its own seeds
-    assert rows["Baseline"][HEADERS["mean_max_fz"]] == "2.00e3 N (75.00%)"
-    assert rows["Dense"][HEADERS["mean_max_fz"]] == "2.00e3 N (50.00%)"
+    # each reduction against the free fall of its own row's falls
+    assert rows["Baseline"][HEADERS["mean_max_fz"]] == "2.00e3 N (75.0 % [70.0, 80.0])"
+    assert rows["Dense"][HEADERS["mean_max_fz"]] == "2.00e3 N (50.0 % [45.0, 55.0])"
     assert any("differ" in n and "mean" in n for n in notes)
 
 
 def test_free_fall_from_identical_rows_takes_the_first_method():
     results = _results(_row("Dense", (2.0e3,) * 5), _row("Baseline", (3.0e3,) * 5))
-    _, frame, notes = ch3_table("3.5", results, paper=False, sweep_hint=HINT)
+    _, frame, notes = _table("3.5", results)
     assert _by_label(frame)["Free Fall"][HEADERS["max_force_norm"]] == "8.00e3 N"
     assert any("Baseline row" in n for n in notes)
 
@@ -135,20 +185,43 @@ def test_missing_columns_and_duplicate_rows_are_errors():
                   paper=False, sweep_hint=HINT)
 
 
-@pytest.mark.parametrize("fmt", FORMATS)
-def test_every_format_renders(fmt):
-    results = _results(_row("Baseline", (5620.0, 5620.0, 1840.0, 3400.0, 3130.0)),
+@pytest.mark.parametrize("fmt", [f for f in FORMATS if f != "csv"])
+def test_every_text_format_renders_value_reduction_and_interval(fmt):
+    results = _results(_row("Baseline", (5600.0, 5600.0, 1800.0, 3500.0, 3000.0), falls=100, seeds=3),
                        _row("Scripted reflex", (1.0e3,) * 5))
-    title, frame, notes = ch3_table("3.5", results, paper=True, sweep_hint=HINT)
-    out = render(frame, fmt, title, notes)
-    assert "5.62e3 N" in out and "Baseline (thesis)" in out and "Scripted reflex (extra)" in out
-    reduction = {"latex": r"(29.75\%)"}.get(fmt, "(29.75%)")
-    assert reduction in out
-    if fmt != "csv":
-        assert "Table 3.5" in out and HINT in out
-    if fmt == "csv":
-        back = pd.read_csv(io.StringIO(out))
-        assert list(back.columns) == list(frame.columns) and len(back) == len(frame)
+    out = render_report(ch3_table("3.5", results, paper=True, sweep_hint=HINT), fmt)
+    assert "Baseline (thesis)" in out and "Scripted reflex (extra)" in out and "100 x 3" in out
+    words = " ".join(out.replace(r"\%", "%").split())  # the terminal wraps long notes
+    assert "Table 3.5" in out and HINT in out and "95 % bootstrap interval over falls (and training seeds)" in words
+    percent = r"\%" if fmt == "latex" else "%"
+    assert f"5.60e3 N (30.0 {percent} [25.0, 35.0])" in out  # ours
+    assert f"5.62e3 N (30.06{percent})" in out  # the thesis' row, as printed
+
+
+def test_csv_has_one_numeric_column_per_quantity():
+    results = _results(_row("Baseline", (5600.0, 5600.0, 1800.0, 3500.0, 3000.0), falls=100, seeds=3),
+                       _row("Scripted reflex", (1.0e3,) * 5))
+    report = ch3_table("3.5", results, paper=True, sweep_hint=HINT)
+    back = pd.read_csv(io.StringIO(render_report(report, "csv")))
+    assert list(back.columns) == list(NUMBER_COLUMNS) and len(back) == len(report.frame)
+    rows = {(r["method"], r["source"]): r for r in back.to_dict("records")}
+    ours = rows[("Baseline", "ours")]
+    assert (ours["falls"], ours["seeds"], ours["physics"]) == (100, 3, PHYSICS)
+    assert ours["mean_max_fz"] == 3500.0 and ours["red_mean_max_fz"] == pytest.approx(50.0)
+    assert (ours["red_mean_max_fz_lo"], ours["red_mean_max_fz_hi"]) == pytest.approx((45.0, 55.0))
+    assert (ours["mean_max_fz_lo"], ours["mean_max_fz_hi"]) == pytest.approx((3150.0, 3850.0))
+    paper = rows[("Baseline", "thesis")]
+    assert paper["max_force_norm"] == 5.62e3 and paper["red_max_force_norm"] == 30.06
+    assert np.isnan(paper["red_max_force_norm_lo"]) and np.isnan(paper["seeds"])
+    free = rows[("Free Fall", "ours")]
+    assert free["mean_max_fz"] == 7000.0 and np.isnan(free["red_mean_max_fz"]) and free["falls"] == 10
+    assert np.isnan(rows[("Dense", "ours")]["mean_max_fz"])  # not measured: empty fields
+    assert rows[("Scripted reflex", "ours")]["falls"] == 10
+
+
+def test_reports_without_numbers_render_their_cells_as_csv():
+    frame = pd.DataFrame({"a": ["1 N"], "b": ["x"]})
+    assert render_report(Report("t", frame, []), "csv") == render(frame, "csv", "t", [])
 
 
 # Figures
@@ -209,3 +282,154 @@ def test_save_figure_writes_png_and_pdf(tmp_path):
     assert [p.name for p in paths] == ["figure_A.5.png", "figure_A.5.pdf"]
     assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert paths[1].read_bytes()[:5] == b"%PDF-"
+
+
+# Figure 3.summary
+
+def test_summary_figure_panels_bars_intervals_and_thesis_markers(tmp_path):
+    results = _results(
+        _row("Baseline", (2.0e3,) * 5, falls=100, seeds=3),
+        _row("Scripted reflex", (1.0e3,) * 5),
+        _row("Dense", (9.0e3,) * 5, train="left_bent", test="left_bent", free=(5.0e3,) * 5),
+        _row("Dense", (1.0e3,) * 5, train="mixed", test="along"),  # Table 3.9: not a panel
+    )
+    fig = ch3_summary_figure(results)
+    assert isinstance(fig, Figure) and SUMMARY_TABLES == ("3.5", "3.6", "3.7", "3.8")
+    along, left, right, both = fig.get_axes()
+    assert along.get_title().startswith("Table 3.5") and both.get_title().startswith("Table 3.8")
+    labels = [t.get_text().split("\n")[0] for t in along.get_yticklabels()]
+    assert labels == [*METHODS, "Scripted reflex (extra)"]
+    assert "100 falls x 3 seeds" in along.get_yticklabels()[0].get_text()
+    bars = {round(p.get_width(), 6) for p in along.patches}
+    assert bars == {round(100 * (7000.0 - 2000.0) / 7000.0, 6), round(100 * 6.0 / 7.0, 6)}
+    assert len(along.collections) >= 2  # one error bar per measured method
+    column = METRICS.index("mean_max_fz")
+    markers = [line for line in along.get_lines() if line.get_marker() == "D"]
+    assert sorted(float(m.get_xdata()[0]) for m in markers) == sorted(
+        thesis.CH3_TABLES["3.5"]["rows"][m]["reductions"][column] for m in METHODS)
+    assert [p.get_width() for p in left.patches] == [pytest.approx(-80.0)]  # more force than the free fall
+    for empty in (right, both):
+        assert not empty.patches and any(t.get_text() == "no runs stored" for t in empty.texts)
+        assert len([line for line in empty.get_lines() if line.get_marker() == "D"]) == len(METHODS)
+    assert PHYSICS in fig.get_suptitle()
+    paths = save_figure(fig, tmp_path / "figure_3.summary")
+    assert paths[0].name == "figure_3.summary.png" and paths[0].stat().st_size > 10_000
+
+
+def test_summary_figure_without_results_and_with_two_physics():
+    axes = ch3_summary_figure(pd.DataFrame(columns=list(RESULT_COLUMNS))).get_axes()
+    assert all(any(t.get_text() == "no runs stored" for t in ax.texts) for ax in axes)
+    mixed = _results(_row("Baseline", (2.0e3,) * 5), _row("Dense", (2.0e3,) * 5, test="left_bent",
+                                                         train="left_bent", physics="ph-other"))
+    with pytest.raises(UserError, match="--physics"):
+        ch3_summary_figure(mixed)
+
+
+# ch3_results from a real SQLite file
+
+FALLS = 5
+FREE_FZ = np.array([6000.0, 7000.0, 8000.0, 9000.0, 10000.0])
+
+
+def _store(url: str, root: Path, runs: list[tuple[dict, np.ndarray, set[int]]]) -> list[str]:
+    """Store policy runs, one after the other, as the coordinator does: each (spec overrides, the
+    policy's max F_z per fall, falls flagged for the policy); the free fall is FREE_FZ."""
+    ids = []
+    with open_store(url) as store:
+        for overrides, policy_fz, flagged in runs:
+            spec = spec_from_dict("policy", {"arms": "along", "eval": {"episodes": FALLS}, **overrides})
+            rid = run_id(spec)
+            with store.session() as s:
+                repo.register_runs(s, repo.upsert_sweep(s, "ch3", "sweeps/ch3.toml", ""),
+                                   [(rid, "policy", canonical_json(spec))])
+            with store.session() as s:
+                assert repo.claim_run(s, rid, host="test", pid=1)
+            metrics = []
+            for prefix, fz, skip in (("free", FREE_FZ, set()), ("eval", policy_fz, flagged)):
+                metrics += [(f"{prefix}/along/episode_max_fz", i, v) for i, v in enumerate(fz) if i not in skip]
+                metrics += [(f"{prefix}/along/episode_max_force_norm", i, 1.1 * v)
+                            for i, v in enumerate(fz) if i not in skip]
+            store_result(store, rid, JobResult(metrics=metrics), root)
+            ids.append(rid)
+    return ids
+
+
+def _results_of(url: str, physics: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+    with open_store(url, create=False) as store, store.session() as s:
+        return ch3_results(s, "along", "along", physics=physics)
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory) -> tuple[str, dict[str, str]]:
+    root = tmp_path_factory.mktemp("ch3")
+    url = str(root / "results.sqlite")
+    other = {"physics": {"hz": 800.0}}
+    _store(url, root / "runs", [
+        ({"seed": 0, "ppo": {"learning_rate": 5e-4}}, 0.9 * FREE_FZ, set()),  # replaced by the next run
+        ({"seed": 0}, 0.5 * FREE_FZ, set()),
+        ({"seed": 1}, 0.7 * FREE_FZ, {3}),  # fall 3 flagged: left out of both seeds
+        ({"seed": 0, "controller": "reflex"}, 0.8 * FREE_FZ, set()),
+        ({"seed": 0, **other}, 0.1 * FREE_FZ, set()),  # another physics, finished last
+    ])
+    ids = {"default": physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along"}))),
+           "other": physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along", **other})))}
+    return url, ids
+
+
+def test_results_pair_falls_per_seed_and_average_the_seeds(stored):
+    url, ids = stored
+    results, notes = _results_of(url, physics=ids["default"])
+    assert list(results.columns) == list(RESULT_COLUMNS)
+    rows = {r["method"]: r for r in results.to_dict("records")}
+    assert set(rows) == {"Baseline", "Scripted reflex"}
+    base = rows["Baseline"]
+    assert (base["seeds"], base["falls"], base["episodes"], base["physics"]) == (2, 4, 8, ids["default"])
+    kept = FREE_FZ[[0, 1, 2, 4]]
+    assert base["mean_max_fz"] == pytest.approx((0.5 + 0.7) / 2 * kept.mean())
+    assert base["red_mean_max_fz"] == pytest.approx(40.0)  # the mean of 50 % and 30 %
+    assert base["red_mean_max_fz_lo"] <= 30.0 + 1e-9 and base["red_mean_max_fz_hi"] >= 50.0 - 1e-9
+    assert base["free_mean_max_fz"] == pytest.approx(kept.mean()) and base["free_episodes"] == 4
+    assert base["max_force_norm"] == pytest.approx(1.1 * 0.6 * kept.max())
+    reflex = rows["Scripted reflex"]
+    assert (reflex["seeds"], reflex["falls"]) == (1, FALLS)
+    # the policy is the free fall x 0.8 on every fall: each resample reduces by 20 % exactly
+    assert [reflex[f"red_p95_max_fz{s}"] for s in ("", "_lo", "_hi")] == pytest.approx([20.0] * 3)
+    assert any("older runs" in n and "1 " in n for n in notes)
+    assert any("Baseline" in n and "1 falls not measured in all 2 seeds" in n for n in notes)
+    assert any(f"Left out: 1 runs of other physics ({ids['other']} (1))" in n for n in notes)
+
+
+def test_results_default_to_the_physics_of_the_latest_run(stored):
+    url, ids = stored
+    results, notes = _results_of(url)
+    assert list(results["method"]) == ["Baseline"] and set(results["physics"]) == {ids["other"]}
+    assert results["red_mean_max_fz"].iloc[0] == pytest.approx(90.0)
+    assert notes[0].startswith(f"Physics {ids['other']} (that of the most recently finished run): 800 Hz")
+    assert any(f"Left out: 4 runs of other physics ({ids['default']} (4))" in n for n in notes)
+    empty, notes = _results_of(url, physics="ph-nothere")
+    assert empty.empty and "ph-nothere" in notes[0] and ids["default"] in notes[0]
+
+
+def test_table_from_the_database_shows_seeds_and_the_physics_note(stored):
+    url, ids = stored
+    with open_store(url, create=False) as store, store.session() as s:
+        report = build_table(s, "3.5", physics=ids["default"])
+    base = _by_label(report.frame)["Baseline"]
+    assert base["Episodes"] == "4 x 2" and base[HEADERS["mean_max_fz"]] == "4.65e3 N (40.0 % [30.0, 50.0])"
+    assert any(n.startswith(f"Physics {ids['default']}:") for n in report.notes)
+
+
+def test_cli_draws_the_summary_and_prints_the_table_as_csv(stored, tmp_path):
+    url, ids = stored
+    runner = CliRunner()
+    drawn = runner.invoke(app, ["report", "--figure", "3.summary", "--out", str(tmp_path / "summary"), "--db", url])
+    assert drawn.exit_code == 0, drawn.output
+    assert "wrote" in drawn.output and (tmp_path / "summary.png").stat().st_size > 10_000
+    assert f"Left out: 4 runs of other physics ({ids['default']} (4))" in drawn.output
+    csv = runner.invoke(app, ["report", "--table", "3.5", "--format", "csv", "--db", url])
+    assert csv.exit_code == 0, csv.output
+    back = pd.read_csv(io.StringIO(csv.output))
+    assert list(back.columns) == list(NUMBER_COLUMNS)
+    base = back[(back["method"] == "Baseline") & (back["source"] == "ours")].iloc[0]
+    assert (base["falls"], base["seeds"], base["physics"]) == (FALLS, 1, ids["other"])
+    assert base["red_mean_max_fz"] == pytest.approx(90.0)

@@ -78,7 +78,7 @@ def test_sweep_tour(runner, tmp_path):
     assert "along" in table.output and "excluded from the metrics" in table.output
     assert "right_bent: no free-fall runs stored; run `ballbot-lab sweep sweeps/freefall.toml`" in table.output
     csv = invoke(runner, "report", "--table", "freefall", "--format", "csv", "--paper").output
-    assert csv.splitlines()[0].startswith("Arms,Sim Hz,Episodes")
+    assert csv.splitlines()[0].startswith("Arms,Physics,Episodes")
     assert "8.04e3 N" in csv  # the thesis' Table 3.5 free fall, beside ours
     latex = invoke(runner, "report", "--table", "freefall", "--format", "latex").output
     assert r"\toprule" in latex and r"\bottomrule" in latex
@@ -107,7 +107,7 @@ def test_report_numbers_come_from_the_database(runner, tmp_path):
     (["sweep", "missing.toml"], "does not exist"),
     (["freefall", "--arms", "alng"], "did you mean 'along'"),
     (["freefall", "--episodes", "0"], "episodes must be at least 1"),
-    (["freefall", "--sim-hz", "-5"], "sim_hz must be > 0"),
+    (["freefall", "--physics-hz", "-5"], "physics.hz must be in"),
     (["report", "--table", "3.55"], "unknown table"),
     (["report", "--format", "pdf"], "--format 'pdf'"),
     (["runs", "--status", "finished"], "--status 'finished'"),

@@ -30,7 +30,7 @@ from ballbot_lab.errors import UserError
 from ballbot_lab.report.ch4_figures import ch4_figure, cluster_scatter_figure, silhouette_figure
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id, spec_from_dict, spec_from_json
+from ballbot_lab.spec import PhysicsSpec, PoseDatasetSpec, canonical_json, run_id, spec_from_dict, spec_from_json
 from ballbot_lab.store import SCHEMA_VERSION, Store, info, normalize_url, open_store, repo
 
 SPREAD = (0, 131, 262, 393, 524, 624)
@@ -60,7 +60,7 @@ def test_pose_grid_has_625_symmetric_poses_inside_the_joint_ranges():
     assert grid[1].indices == (0, 0, 0, 1) and grid[5].indices == (0, 0, 1, 0)  # lexicographic
     assert get_pose(137) == grid[137]
 
-    m = load_fall_model(0.005).model
+    m = load_fall_model(PhysicsSpec(hz=200.0)).model
     q = np.array([p.qpos14() for p in grid])
     assert np.array_equal(q[:, :7], q[:, 7:])  # same values on both arms
     assert np.all(q[:, 4:7] == 0) and np.all(q[:, 11:14] == 0)  # wrists at 0
@@ -73,7 +73,7 @@ def test_pose_grid_has_625_symmetric_poses_inside_the_joint_ranges():
 
 def test_same_values_on_both_arms_give_mirrored_hands():
     """The right arm's axes are mirrored (docs/model.md): hands at (x, y, z) and (x, -y, z)."""
-    m = load_fall_model(0.005).model
+    m = load_fall_model(PhysicsSpec(hz=200.0)).model
     d = mujoco.MjData(m)
     adr = [m.joint(j).qposadr[0] for j in C.ARM_JOINTS]
     left, right = (m.body(b).id for b in C.HAND_BODIES)
@@ -155,7 +155,7 @@ def test_interrupted_build_resumes_and_matches_an_uninterrupted_one(tmp_path: Pa
         with other.session() as s:
             assert repo.pose_features(s, dataset_id(spec)) == features
 
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     assert [f.pose_id for f in features] == list(SPREAD)
     for f in features:
         assert f.values == get_pose(f.pose_id).values

@@ -13,14 +13,19 @@ from ballbot_lab.jobs.freefall import initial_states, simulate
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.engine import FallEngine
 from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import FreeFallSpec, SimSpec
+from ballbot_lab.spec import FreeFallSpec, PhysicsSpec
 
 G = 9.81
 MASS = 30.0
 
 
+def physics_at(hz: float) -> PhysicsSpec:
+    """The default contact at `hz`, its time constant raised to 2 timesteps where MuJoCo would."""
+    return PhysicsSpec(hz=hz, contact_timeconst=max(PhysicsSpec().contact_timeconst, 2.0 / hz))
+
+
 def spec_at(hz: float, episodes: int = 6, **kw) -> FreeFallSpec:
-    return FreeFallSpec(episodes=episodes, sim=SimSpec(sim_hz=hz, control_hz=hz), **kw)
+    return FreeFallSpec(episodes=episodes, physics=physics_at(hz), **kw)
 
 
 def floor_contacts_world(m: mujoco.MjModel, d: mujoco.MjData, floor: int) -> dict[int, np.ndarray]:
@@ -43,13 +48,13 @@ def floor_contacts_world(m: mujoco.MjModel, d: mujoco.MjData, floor: int) -> dic
 def fall_in_mjdata(hz: float, seed: int = 0):
     """Step one fall with plain MjData; yield (model, data, fm) after every step."""
     spec = spec_at(hz, episodes=1, seed=seed)
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     qpos, qvel, ctrl = initial_states(spec, range(1))
     m = fm.model
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[0], qvel[0], ctrl[0]
     mujoco.mj_forward(m, d)
-    for _ in range(spec.sim.max_steps):
+    for _ in range(spec.physics.max_steps(spec.sim)):
         mujoco.mj_step(m, d)
         mujoco.mj_forward(m, d)  # sensors and contacts of the new state
         yield m, d, fm
@@ -95,7 +100,7 @@ def test_per_body_forces_add_up_to_total_floor_reaction_every_step(hz):
 
 
 def test_ball_carries_the_weight_at_rest():
-    fm = load_fall_model(1 / 200)
+    fm = load_fall_model(physics_at(200.0))
     m = fm.model
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
@@ -143,7 +148,7 @@ def test_count_ball_includes_the_ball():
 
 
 def test_mechanical_energy_never_grows_during_the_fall():
-    fm = load_fall_model(1 / 200)
+    fm = load_fall_model(physics_at(200.0))
     m = copy.copy(fm.model)
     m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     spec = spec_at(200.0, episodes=1)
@@ -153,7 +158,7 @@ def test_mechanical_energy_never_grows_during_the_fall():
     mujoco.mj_forward(m, d)
     e0 = d.energy.sum()
     worst = -np.inf
-    for _ in range(spec.sim.max_steps):
+    for _ in range(spec.physics.max_steps(spec.sim)):
         mujoco.mj_step(m, d)
         worst = max(worst, d.energy.sum() - e0)
     # held arms and soft contacts only dissipate; allow 1% of the potential energy for integration
@@ -162,10 +167,10 @@ def test_mechanical_energy_never_grows_during_the_fall():
 
 def test_engine_matches_a_plain_mjdata_loop():
     spec = spec_at(200.0, episodes=1, seed=3)
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     engine = FallEngine(fm, 1, nthread=1)
     engine.reset(*initial_states(spec, range(1)))
-    engine.run(spec.sim.max_steps, spec.ground)
+    engine.run(spec.physics.max_steps(spec.sim), spec.ground)
     peak = 0.0
     for step, (m, d, _) in enumerate(fall_in_mjdata(200.0, seed=3)):
         if step >= engine.steps_run - 1:
@@ -179,12 +184,12 @@ def test_engine_matches_a_plain_mjdata_loop():
 def test_a_blown_up_episode_is_flagged_and_the_others_finish(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory
     spec = spec_at(200.0, episodes=3)
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     qpos, qvel, ctrl = initial_states(spec, range(3))
     qvel[1, fm.root_dof_adr] = 1e12  # a physically absurd push: MuJoCo warns about this robot
     engine = FallEngine(fm, 3, nthread=1)
     engine.reset(qpos, qvel, ctrl)
-    outcomes = engine.run(spec.sim.max_steps, spec.ground)
+    outcomes = engine.run(spec.physics.max_steps(spec.sim), spec.ground)
     assert outcomes[1].flagged and "warning" in outcomes[1].flag_reason.lower()
     assert not outcomes[0].flagged and not outcomes[2].flagged
     assert outcomes[0].steps > 100 and outcomes[2].steps > 100

@@ -27,7 +27,7 @@ FALL_S = 1.6
 def fall():
     """(model, qpos (T, nq)): T evenly spaced states of one free fall, plain MjData stepping."""
     spec = FreeFallSpec(episodes=1)
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     model = fm.model
     qpos0, qvel0, ctrl0 = initial_states(spec, range(1))
     data = mujoco.MjData(model)

@@ -124,7 +124,7 @@ def test_new_database_is_at_head(tmp_path: Path) -> None:
             mc = MigrationContext.configure(conn, opts={"compare_type": True})
             # The hand-written migration creates exactly what models.py declares.
             assert compare_metadata(mc, Base.metadata) == []
-        assert info(st).alembic_revision == "0003"
+        assert info(st).alembic_revision == "0004"
 
 
 def test_migrations_apply_to_postgresql(pg_url: str) -> None:
@@ -530,6 +530,7 @@ def test_info_counts(store: Store) -> None:
         "freefall_episodes": 1, "episode_body_forces": 2,
         # chapter 4 tables: every table of the schema is counted
         "pose_datasets": 0, "pose_features": 0, "clusterings": 0, "cluster_labels": 0, "silhouette_scans": 0,
+        "calibrations": 0,
     }
     assert facts.runs_by_status == {
         "queued": 1, "running": 0, "done": 1, "failed": 0, "interrupted": 0}

@@ -27,7 +27,7 @@ seeds = [0, 1, 2]
 episodes = 4
 [grid]
 arms = ["along", "both_bent"]
-sim.sim_hz = [50.0, 200.0]
+physics.contact_timeconst = [0.02, 0.03]
 [[cases]]
 init = { tilt_max_deg = 4.0 }
 [[cases]]
@@ -37,7 +37,7 @@ init = { tilt_max_deg = 6.0 }
     assert len(sweep.runs) == 2 * 2 * 2 * 3
     specs = [r.spec for r in sweep.runs]
     assert {s.arms for s in specs} == {"along", "both_bent"}
-    assert {s.sim.sim_hz for s in specs} == {50.0, 200.0}
+    assert {s.physics.contact_timeconst for s in specs} == {0.02, 0.03}
     assert {s.init.tilt_max_deg for s in specs} == {4.0, 6.0}
     assert {s.seed for s in specs} == {0, 1, 2}
     assert all(s.episodes == 4 for s in specs)
@@ -74,8 +74,8 @@ def test_sweep_key_order_does_not_change_ids(tmp_path):
 
 def test_shipped_freefall_sweep_expands():
     sweep = load_sweep(REPO / "sweeps" / "freefall.toml")
-    assert len(sweep.runs) == 4 * 2 * 3
-    assert {r.spec.sim.sim_hz for r in sweep.runs} == {50.0, 200.0}
+    assert len(sweep.runs) == 4 * 3
+    assert {r.spec.episodes for r in sweep.runs} == {100}
     assert {r.spec.arms for r in sweep.runs} == {"along", "left_bent", "right_bent", "both_bent"}
 
 

@@ -9,7 +9,7 @@ steps/s, measured in one process, alternating, best of `repeats` each.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from mujoco import batch as mjbatch
 
@@ -38,9 +38,10 @@ class BenchResult:
 def bench_freefall(nsim: int = 64, sim_hz: float = 200.0, seconds: float = 2.0, nthread: int = 0,
                    repeats: int = 3) -> BenchResult:
     spec = FreeFallSpec(episodes=nsim, sim=SimSpec(sim_hz=sim_hz, control_hz=sim_hz, episode_s=seconds))
-    fm = load_fall_model(spec.sim.timestep)
+    spec = replace(spec, physics=replace(spec.physics, hz=sim_hz))
+    fm = load_fall_model(spec.physics)
     qpos, qvel, ctrl = initial_states(spec, range(nsim))
-    steps = spec.sim.max_steps
+    steps = spec.physics.max_steps(spec.sim)
     engine = FallEngine(fm, nsim, nthread=nthread)
     bare = mjbatch.Batch(fm.model, nsim, nthread=nthread)
     chunk = engine.chunk_steps

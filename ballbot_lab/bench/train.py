@@ -55,7 +55,7 @@ def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints its model summary
         policy = make_runner(spec, env).get_inference_policy()
     bare = mjbatch.Batch(env.task.fm.model, num_envs, nthread=nthread)
-    dec = spec.sim.decimation
+    dec = env.task.decimation
     # the bare engine steps the same kind of falls (same initial states, arms held), so that both
     # loops pay for the same contacts
     rng = np.random.default_rng(0)

@@ -13,9 +13,10 @@ import typer
 
 from ballbot_lab.cli.common import DEFAULT_DB, Db, open_db, user_errors
 from ballbot_lab.errors import UserError
-from ballbot_lab.report.format import FORMATS, render
+from ballbot_lab.report.format import FORMATS, render, render_report
 from ballbot_lab.errors import closest
-from ballbot_lab.report.ch3_data import ch3_traces
+from ballbot_lab.report.ch3_data import ch3_results_of_tables, ch3_traces
+from ballbot_lab.report.ch3_figures import SUMMARY_FIGURE, SUMMARY_TABLES, ch3_summary_figure
 from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4_figures import ch4_figure
@@ -139,12 +140,14 @@ def status(
 def report(
     table: Annotated[str | None, typer.Option("--table", help=f"Table: {', '.join(TABLES)}.")] = None,
     figure: Annotated[str | None, typer.Option("--figure", help=(
-        f"Figure: {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, 5.5 ... 5.19, "
+        f"Figure: {SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, 5.5 ... 5.19, "
         "balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."))] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
     out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
     paper: Annotated[bool, typer.Option("--paper", help="Tables: add the thesis' published values beside ours.")] = False,
+    physics: Annotated[str | None, typer.Option("--physics", help="Tables 3.5-3.12 and 3.summary: the physics id "
+                                                "(ph-...) whose runs to show; default: the default specs'.")] = None,
     db: Db = DEFAULT_DB,
 ) -> None:
     """Print a thesis table, or draw a thesis figure, computed from the database only.
@@ -159,14 +162,22 @@ def report(
     chapter4 = figure is not None and (figure == "silhouette" or figure.startswith("clusters-k")
                                        or figure in APPENDIX_B)
     chapter5 = figure is not None and is_ch5_figure(figure)
-    if figure is not None and figure not in FIGURE_IDS and not chapter4 and not chapter5:
-        choices = (*FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
+    if figure is not None and figure not in (SUMMARY_FIGURE, *FIGURE_IDS) and not chapter4 and not chapter5:
+        choices = (SUMMARY_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
         raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(choices)}{closest(figure, choices)}")
     store = open_db(db, create=False)
     if table is not None:
         with store.session() as s:
-            result = build_table(s, table, sweep=sweep, paper=paper)
-        typer.echo(render(result.frame, fmt, result.title, result.notes))
+            result = build_table(s, table, sweep=sweep, paper=paper, physics=physics)
+        typer.echo(render_report(result, fmt))
+        return
+    if figure == SUMMARY_FIGURE:
+        with store.session() as s:
+            results, notes = ch3_results_of_tables(s, SUMMARY_TABLES, sweep, physics=physics)
+        for note in notes:
+            typer.echo(note, err=True)
+        paths = save_figure(ch3_summary_figure(results), out or Path("figures") / f"figure_{figure}")
+        typer.echo("wrote " + ", ".join(str(p) for p in paths))
         return
     if chapter4 or chapter5:
         with store.session() as s:

@@ -88,12 +88,12 @@ def _freefall_qpos(spec, episode: int) -> tuple[mujoco.MjModel, np.ndarray]:
 
     if episode >= spec.episodes:
         raise UserError(f"--episode {episode}: the run has episodes 0..{spec.episodes - 1}")
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     qpos0, qvel0, ctrl0 = initial_states(spec, range(episode, episode + 1))
     data = mujoco.MjData(fm.model)
     data.qpos[:], data.qvel[:], data.ctrl[:] = qpos0[0], qvel0[0], ctrl0[0]
     frames = [data.qpos.copy()]
-    for _ in range(spec.sim.max_steps):
+    for _ in range(spec.physics.max_steps(spec.sim)):
         mujoco.mj_step(fm.model, data)
         frames.append(data.qpos.copy())
     return fm.model, np.array(frames)
@@ -102,7 +102,7 @@ def _freefall_qpos(spec, episode: int) -> tuple[mujoco.MjModel, np.ndarray]:
 def _policy_qpos(spec, run_dir: Path, episode: int, test_arms: str | None, free: bool
                  ) -> tuple[mujoco.MjModel, np.ndarray]:
     from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, run_episodes
-    from ballbot_lab.jobs.policy import controller_for, test_falls
+    from ballbot_lab.jobs.policy import controller_for, eval_starts
 
     test = test_arms or spec.test_arms[0]
     if test not in spec.test_arms:
@@ -110,7 +110,7 @@ def _policy_qpos(spec, run_dir: Path, episode: int, test_arms: str | None, free:
     if episode >= spec.eval.episodes:
         raise UserError(f"--episode {episode}: the run has test falls 0..{spec.eval.episodes - 1}")
     task = FallTask(spec, 1, nthread=1)
-    state = test_falls(task, spec, test)[episode]
+    state = eval_starts(task, spec, test)[episode]
     policy = (lambda obs: np.zeros((len(obs), ACT_DIM))) if free else controller_for(spec, run_dir)(task)
     task.qpos_log = []
     run_episodes(task, [state], policy)

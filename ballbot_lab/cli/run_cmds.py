@@ -97,7 +97,8 @@ def freefall(
     arms: Annotated[str, typer.Option(help="Arm configuration: along, left_bent, right_bent, both_bent.")] = "along",
     episodes: Annotated[int, typer.Option(help="Number of falls.")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of the fall initiation.")] = 0,
-    sim_hz: Annotated[float, typer.Option("--sim-hz", help="Simulator rate, Hz.")] = 50.0,
+    physics_hz: Annotated[float | None, typer.Option("--physics-hz", help="Physics rate, Hz (default: the specs' "
+                                                     "converged rate, docs/fall.md).")] = None,
     count_ball: Annotated[bool, typer.Option("--count-ball/--no-count-ball", help="Count the ball's floor contact in the metrics.")] = False,
     fmt: Annotated[str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")] = "table",
     run_root: RunRoot = None,
@@ -109,8 +110,10 @@ def freefall(
     """
     if fmt not in FORMATS:
         raise UserError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
-    spec = spec_from_dict("freefall", {"arms": arms, "episodes": episodes, "seed": seed, "count_ball": count_ball,
-                                       "sim": {"sim_hz": sim_hz, "control_hz": sim_hz}}, where="freefall")
+    fields: dict[str, Any] = {"arms": arms, "episodes": episodes, "seed": seed, "count_ball": count_ball}
+    if physics_hz is not None:
+        fields["physics"] = {"hz": physics_hz}
+    spec = spec_from_dict("freefall", fields, where="freefall")
     store = open_db(db, create=True)
     rid = run_id(spec)
     with store.session() as s:

@@ -6,7 +6,7 @@ the largest vertical contact force F_z occurs, the thesis' definition), the body
 MuJoCo body id carrying that maximum) and the maximum F_z itself; per pose, the mean and median
 time and body and the mean and 95th percentile of the force (`repo.PoseFeatureRow`).
 
-All episodes of `CHUNK_POSES` poses step together in one `FallEngine` batch (500 robots with the
+All episodes of `CHUNK_POSES` poses step together in one `sim.engine.free_falls` batch (500 robots with the
 defaults). Each chunk is stored as soon as it is simulated, through its own short session, so an
 interrupted build keeps its finished chunks and the next build simulates only the missing poses.
 Episode e of pose p always starts from the seed stream (seed, p, e), so the chunking changes
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ballbot_lab.cluster.poses import N_POSES, get_pose
-from ballbot_lab.sim.engine import FallEngine, tilt_state
+from ballbot_lab.sim.engine import free_falls, tilt_state
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id
 from ballbot_lab.store import Store, repo
@@ -84,7 +84,7 @@ def pose_episode_seed(seed: int, pose_id: int, episode: int) -> int:
 def initial_states(spec: PoseDatasetSpec, pose_ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(qpos, qvel, ctrl) of every episode of `pose_ids`, pose-major: the arms in the pose, the servo
     targets holding it, the trunk tilted as drawn from the episode's seed."""
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     n = len(pose_ids) * spec.episodes_per_pose
     qpos, qvel = np.empty((n, fm.model.nq)), np.empty((n, fm.model.nv))
     ctrl = np.zeros((n, fm.model.nu))
@@ -102,18 +102,17 @@ def initial_states(spec: PoseDatasetSpec, pose_ids: Sequence[int]) -> tuple[np.n
 
 def simulate_poses(spec: PoseDatasetSpec, pose_ids: Sequence[int], nthread: int = 0) -> tuple[EpisodeImpacts, int]:
     """Every episode of `pose_ids` in one batch; (impacts pose-major, simulator steps run)."""
-    fm = load_fall_model(spec.sim.timestep)
-    engine = FallEngine(fm, len(pose_ids) * spec.episodes_per_pose, nthread=nthread, count_ball=spec.count_ball)
-    engine.reset(*initial_states(spec, pose_ids))
-    outcomes = engine.run(spec.sim.max_steps, spec.ground)
-    a = engine.acc
+    fm = load_fall_model(spec.physics)
+    falls = free_falls(fm, *initial_states(spec, pose_ids), spec.physics.max_steps(spec.sim), spec.ground,
+                       count_ball=spec.count_ball, nthread=nthread)
+    a = falls.acc
     impacts = EpisodeImpacts(
         time=a.max_fz_step * fm.model.opt.timestep,
         body=fm.body_ids[a.max_fz_body].astype(int),
         force=a.max_fz.copy(),
-        flagged=np.array([o.flagged for o in outcomes], bool),
+        flagged=np.array([o.flagged for o in falls.outcomes], bool),
     )
-    return impacts, engine.steps_run
+    return impacts, falls.sim_steps
 
 
 def summarise(pose_id: int, impacts: EpisodeImpacts) -> PoseFeatureRow:

@@ -8,8 +8,10 @@ Observation (52): 14 arm joint positions, 14 arm joint velocities, trunk orienta
 quaternion, w x y z), trunk linear velocity (world), trunk angular velocity (base frame), the
 previous action (14).
 Action (14): joint velocities in units of `action.max_joint_velocity`, clipped to [-1, 1], integrated
-into position targets over one control step and applied in equal increments at each simulator step
-(thesis Fig. 3.2), the targets kept within the joint limits.
+into position targets over one control step and applied in equal increments at each nominal
+simulator step (`sim.sim_hz`, thesis Fig. 3.2), each increment held for the physics steps
+(`physics.hz`) it spans; the targets kept within the joint limits. At 50/50 Hz the target thus
+moves once per control step, at 12.5/200 Hz in 16 increments.
 An episode ends when the robot lies on the ground (`GroundRule`), at `sim.episode_s` (a time-out),
 or when MuJoCo warns or the state turns non-finite (flagged; its rewards are zero).
 """
@@ -26,7 +28,7 @@ from mujoco import batch as mjbatch
 from ballbot_lab.envs.rewards import reward_terms, total
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.damage import DamageAccumulator
-from ballbot_lab.sim.engine import RECORD, run_length, arm_targets, tilt_state
+from ballbot_lab.sim.engine import RECORD, arm_targets, fold_chunk, tilt_state
 from ballbot_lab.sim.model import FallModel, load_fall_model
 from ballbot_lab.spec import ARM_CONFIGURATIONS, PolicySpec
 
@@ -53,7 +55,7 @@ class FallTask:
     def __init__(self, spec: PolicySpec, num_envs: int, *, nthread: int = 0, seed: int | None = None,
                  trace_steps: int | None = None):
         self.spec, self.n = spec, num_envs
-        self.fm: FallModel = load_fall_model(spec.sim.timestep)
+        self.fm: FallModel = load_fall_model(spec.physics)
         fm = self.fm
         self.batch = mjbatch.Batch(fm.model, num_envs, nthread=nthread)
         mask = np.ones(fm.nbody, bool)
@@ -61,9 +63,12 @@ class FallTask:
         self.acc = DamageAccumulator(num_envs, mask, fm.body_mass, fm.model.opt.timestep, trace_steps)
         ranges = np.array([fm.model.joint(int(j)).range for j in fm.model.actuator_trnid[fm.arm_actuator_ids, 0]])
         self.lo, self.hi = ranges[:, 0], ranges[:, 1]
-        self.decimation = spec.sim.decimation
+        self.decimation = spec.physics.steps_per_control(spec.sim)
+        """Physics steps per control step."""
+        self.hold = spec.physics.hold(spec.sim)
+        """Physics steps per move of the target."""
         self.control_dt = 1.0 / spec.sim.control_hz
-        self.max_steps = spec.sim.max_steps
+        self.max_steps = spec.physics.max_steps(spec.sim)
         self.max_control_steps = -(-self.max_steps // self.decimation)
         self.settle_needed = max(1, round(spec.ground.settle_s / fm.model.opt.timestep))
         self.rng = np.random.default_rng(spec.seed if seed is None else seed)
@@ -86,7 +91,7 @@ class FallTask:
         if arms == "mixed":
             arms = ARM_CONFIGURATIONS[int(rng.integers(len(ARM_CONFIGURATIONS)))]
         qpos, qvel = tilt_state(self.fm, rng, self.spec.init)
-        qpos[self.fm.arm_qpos_adr] = arm_targets(arms)
+        qpos[self.fm.arm_qpos_adr] = arm_targets(arms, self.spec.init)
         return qpos, qvel, arms
 
     def reset(self, ids: np.ndarray | None = None, states: list[tuple[np.ndarray, np.ndarray, str]] | None = None
@@ -133,9 +138,8 @@ class FallTask:
         action = np.clip(np.nan_to_num(np.asarray(actions, float)), -1.0, 1.0)
         start = self.target[ids]
         goal = np.clip(start + action * self.spec.action.max_joint_velocity * self.control_dt, self.lo, self.hi)
-        fractions = np.arange(1, k + 1)[None, :, None] / k
         ctrl = np.broadcast_to(self._ctrl[ids][:, None, :], (len(ids), k, fm.model.nu)).copy()
-        ctrl[:, :, fm.arm_actuator_ids] = start[:, None, :] + fractions * (goal - start)[:, None, :]
+        ctrl[:, :, fm.arm_actuator_ids] = target_schedule(start, goal, k, self.hold)
         record = RECORD if self.qpos_log is None else RECORD + ("qpos",)
         rec = b.rollout(k, control=ctrl, record=record, ids=ids)
         if self.qpos_log is not None:
@@ -143,31 +147,20 @@ class FallTask:
         self.target[ids] = goal
         self.prev_action[ids] = action
 
-        sens = rec["sensordata"]
-        force = sens[:, :, fm.force_slice].reshape(len(ids), k, fm.nbody, 3)
-        acc = sens[:, :, fm.acc_slice].reshape(len(ids), k, fm.nbody, 3) + fm.gravity
-        joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
-        finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
-        valid = np.cumprod(finite, axis=1).astype(bool) & (self.sim_steps[ids, None] + np.arange(k) < self.max_steps)
-        g = self.spec.ground
-        trunk_v = sens[:, :, fm.trunk_vel_slice]
-        still = (sens[:, :, fm.trunk_pos_slice.start + 2] < g.trunk_height_m) & (
-            np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < g.max_speed_mps**2)
-        run = run_length(still, self.settled[ids])
-        self.settled[ids] = run[:, -1]
-        landed = ((run >= self.settle_needed) & valid).any(axis=1)
-        self.acc.update(ids, self.sim_steps[ids], force, joint_force, acc, valid)
-        self.sim_steps[ids] += valid.sum(axis=1)
+        chunk = fold_chunk(fm, self.acc, ids, self.sim_steps[ids], rec, self.settled, self.settle_needed,
+                           self.spec.ground, self.max_steps)
+        landed, finite = chunk.landed, chunk.finite
+        self.sim_steps[ids] += chunk.valid.sum(axis=1)
         self.control_steps[ids] += 1
         self.on_ground[ids] |= landed
 
         warned = (b.warning[ids, :, 1] > self._warnings0[ids]).any(axis=1)
-        flagged = warned | ~finite.all(axis=1)
+        flagged = warned | ~finite
         for i in np.flatnonzero(flagged):
             sim = ids[i]
             delta = b.warning[sim, :, 1] - self._warnings0[sim]
             self.flag_reason[sim] = "; ".join(
-                (["non-finite values in the simulation"] if not finite[i].all() else [])
+                (["non-finite values in the simulation"] if not finite[i] else [])
                 + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)])
         time_out = (self.sim_steps[ids] >= self.max_steps) & ~landed & ~flagged
         done = landed | flagged | time_out
@@ -180,6 +173,15 @@ class FallTask:
             terms[name] = np.where(flagged, 0.0, terms[name])
         obs = np.nan_to_num(self.observe(ids))
         return StepResult(ids, obs, total(terms), terms, done, time_out, flagged)
+
+
+def target_schedule(start: np.ndarray, goal: np.ndarray, steps: int, hold: int) -> np.ndarray:
+    """The position targets of one control step at every physics step, (n, steps, 14): the way from
+    `start` to `goal` in steps // hold equal increments, each held for `hold` physics steps (thesis
+    Fig. 3.2; at 50/50 Hz a single increment: the target jumps to `goal` at the first step)."""
+    moves = steps // hold
+    fractions = (np.arange(steps) // hold + 1)[None, :, None] / moves
+    return start[:, None, :] + fractions * (goal - start)[:, None, :]
 
 
 def run_episodes(task: FallTask, states: list, policy: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:

@@ -67,15 +67,15 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     - `"mean"`: as baseline with the maxima replaced by the mean of the 5 largest values.
     - `"dense"`: every step, `r_eb` and `r_ej` of the running maxima so far; no `r_m`.
 
-    Maxima are taken over every simulator step. The ball's contact is not counted (it carries the
+    Maxima are taken over every physics step (`physics.hz`, 400 Hz by default). The ball's contact is not counted (it carries the
     robot's weight at all times). `info` also holds `max_fz` (the episode's largest floor F_z on a
     counted body so far, N), `max_force_norm` (N) and `flagged`.
 
     ## Starting State
     The arms hold the `arms` configuration; the whole robot is rotated about the ball's centre by a
-    tilt uniform in [2, 5] degrees towards a heading uniform in [0, 360) degrees, with a tilt rate
-    uniform in [0, 10] deg/s in the direction of the tilt (`FallInit`), drawn from the env's
-    `np_random` (`reset(seed=...)`). `arms="mixed"` draws one of the four configurations per episode.
+    tilt and towards a heading drawn uniformly from the ranges of the shipped calibration
+    (`FallInit` defaults, docs/fall.md), with a tilt rate uniform in [0, 10] deg/s in the direction
+    of the tilt, drawn from the env's `np_random` (`reset(seed=...)`). `arms="mixed"` draws one of the four configurations per episode.
 
     ## Episode End
     ### Termination
@@ -83,22 +83,24 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     0.15 m/s for 0.2 s (`GroundRule`). Also when the simulation turns non-finite or MuJoCo warns
     (`info["flagged"]` is then True and the step's reward terms are zero).
     ### Truncation
-    At `episode_s` (default 5 s, thesis Table 3.1), that is 250 steps at 50 Hz.
+    At `episode_s` (default 5 s, thesis Table 3.1), that is 250 steps at a 50 Hz controller.
 
     ## Arguments
     | Parameter        | Type      | Default      | Description |
     |------------------|-----------|--------------|-------------|
     | `arms`           | **str**   | `"along"`    | `along`, `left_bent`, `right_bent`, `both_bent` or `mixed` |
     | `reward_variant` | **str**   | `"baseline"` | `baseline`, `momentum`, `mean` or `dense` (see Rewards) |
-    | `sim_hz`         | **float** | `50.0`       | simulator rate (MuJoCo timestep 1 / sim_hz) |
-    | `control_hz`     | **float** | `50.0`       | control rate; must divide `sim_hz` (one `step` = sim_hz / control_hz simulator steps) |
+    | `sim_hz`         | **float** | `50.0`       | the thesis' nominal simulator rate: the position target moves sim_hz / control_hz times per `step` |
+    | `control_hz`     | **float** | `50.0`       | control rate; must divide `sim_hz`. The physics runs at `PolicySpec().physics.hz` whatever the rates |
     | `episode_s`      | **float** | `5.0`        | time limit of an episode, seconds |
 
     Invalid values raise `ballbot_lab.errors.UserError`. Everything else keeps the defaults of
     `PolicySpec` (ballbot_lab/spec.py).
 
     ## Version History
-    * v0: Initial version (ballbot-lab): the chapter 3 fall task with its four reward variants.
+    * v0: Initial version (ballbot-lab): the chapter 3 fall task with its four reward variants. Since
+      ballbot-lab 0.2 the physics runs at one rate (400 Hz) with the calibrated contact, whatever
+      `sim_hz`; before, MuJoCo stepped at `sim_hz` with its default contact.
     """
 
     metadata = {"render_modes": []}

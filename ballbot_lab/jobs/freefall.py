@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ballbot_lab.report.metrics import five_metrics
-from ballbot_lab.sim.engine import FallEngine, arm_targets, tilt_state
+from ballbot_lab.sim.engine import arm_targets, free_falls, tilt_state
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import FreeFallSpec
 from ballbot_lab.store.repo import EpisodeRow
@@ -47,8 +47,8 @@ def episode_seed(seed: int, episode: int) -> int:
 
 def initial_states(spec: FreeFallSpec, episodes: range) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(qpos, qvel, ctrl) for the given episodes of `spec`: each drawn from its own seed."""
-    fm = load_fall_model(spec.sim.timestep)
-    pose = arm_targets(spec.arms)
+    fm = load_fall_model(spec.physics)
+    pose = arm_targets(spec.arms, spec.init)
     qpos, qvel = [], []
     for ep in episodes:
         q, v = tilt_state(fm, np.random.default_rng(episode_seed(spec.seed, ep)), spec.init)
@@ -62,19 +62,18 @@ def initial_states(spec: FreeFallSpec, episodes: range) -> tuple[np.ndarray, np.
 
 def simulate(spec: FreeFallSpec, nthread: int = 0) -> tuple[list[EpisodeRow], np.ndarray, int]:
     """Run every episode of `spec`; returns the rows, the worst episode's F_z trace and sim steps."""
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     dt = fm.model.opt.timestep
-    max_steps = spec.sim.max_steps
+    max_steps = spec.physics.max_steps(spec.sim)
     rows: list[EpisodeRow] = []
     worst_trace, worst_fz, steps = np.zeros((0, fm.nbody)), -np.inf, 0
     for start in range(0, spec.episodes, BATCH_SIMS):
         eps = range(start, min(spec.episodes, start + BATCH_SIMS))
-        engine = FallEngine(fm, len(eps), nthread=nthread, count_ball=spec.count_ball, trace_steps=max_steps)
-        engine.reset(*initial_states(spec, eps))
-        outcomes = engine.run(max_steps, spec.ground)
-        steps += engine.steps_run
-        a = engine.acc
-        for i, (ep, out) in enumerate(zip(eps, outcomes)):
+        falls = free_falls(fm, *initial_states(spec, eps), max_steps, spec.ground, count_ball=spec.count_ball,
+                           nthread=nthread, trace_steps=max_steps)
+        steps += falls.sim_steps
+        a = falls.acc
+        for i, (ep, out) in enumerate(zip(eps, falls.outcomes)):
             rows.append(EpisodeRow(
                 episode=ep,
                 seed=episode_seed(spec.seed, ep),
@@ -101,7 +100,7 @@ def simulate(spec: FreeFallSpec, nthread: int = 0) -> tuple[list[EpisodeRow], np
 
 def run_freefall(spec: FreeFallSpec, run_dir: Path, nthread: int = 0) -> JobResult:
     """The job: simulate, summarise, write the worst episode's trace."""
-    fm = load_fall_model(spec.sim.timestep)
+    fm = load_fall_model(spec.physics)
     rows, trace, steps = simulate(spec, nthread)
     run_dir.mkdir(parents=True, exist_ok=True)
     artifacts = []

@@ -19,9 +19,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, run_episodes, scripted_reflex
+from ballbot_lab.envs.fall_task import FallTask, run_episodes, scripted_reflex
 from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.report.metrics import METRICS, five_metrics, reduction
+from ballbot_lab.sim.engine import free_falls
 from ballbot_lab.spec import PolicySpec
 
 if TYPE_CHECKING:
@@ -89,9 +90,9 @@ def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
     start = time.perf_counter()
     for test in spec.test_arms:
         task = FallTask(spec, spec.eval.episodes, nthread=nthread, trace_steps=spec.sim.max_steps)
-        states = test_falls(task, spec, test)
+        states = eval_starts(task, spec, test)
         policy = rollout(task, states, make_policy(task))
-        free = rollout(task, states, lambda obs: np.zeros((len(obs), ACT_DIM)))
+        free = free_fall(task, states, nthread)
         for prefix, r in (("eval", policy), ("free", free)):
             good = ~r.flagged
             rows.append((f"{prefix}/{test}/episodes", 0, float(good.sum())))
@@ -113,7 +114,7 @@ def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
     return rows, files
 
 
-def test_falls(task: FallTask, spec: PolicySpec, test: str) -> list[tuple[np.ndarray, np.ndarray, str]]:
+def eval_starts(task: FallTask, spec: PolicySpec, test: str) -> list[tuple[np.ndarray, np.ndarray, str]]:
     """The seeded test falls of one configuration: episode i draws from (eval.seed, i)."""
     return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, i)), test)
             for i in range(spec.eval.episodes)]
@@ -127,6 +128,24 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
     return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged,
                     a.trace[worst, :task.sim_steps[worst]].copy())
+
+
+def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
+    """The free fall from `states` (arms held in their initial pose): `sim.engine.free_falls`, the
+    function behind the free-fall job, on the task's physics."""
+    fm = task.fm
+    qpos = np.array([q for q, _, _ in states])
+    qvel = np.array([v for _, v, _ in states])
+    ctrl = np.zeros((len(states), fm.model.nu))
+    ctrl[:, fm.arm_actuator_ids] = qpos[:, fm.arm_qpos_adr]
+    falls = free_falls(fm, qpos, qvel, ctrl, task.max_steps, task.spec.ground, count_ball=task.spec.count_ball,
+                       nthread=nthread, trace_steps=task.max_steps)
+    a = falls.acc
+    flagged = np.array([o.flagged for o in falls.outcomes], bool)
+    good = np.flatnonzero(~flagged)
+    worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
+    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged,
+                    a.trace[worst, :falls.outcomes[worst].steps].copy())
 
 
 def artifact_of(name: str, path: Path) -> Artifact:

@@ -24,7 +24,7 @@ from ballbot_lab.jobs.ch4 import training_spec
 from ballbot_lab.jobs.freefall import episode_seed
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.engine import tilt_state
-from ballbot_lab.spec import Ch4PolicySpec, spec_from_dict
+from ballbot_lab.spec import Ch4PolicySpec, stored_spec
 from ballbot_lab.store import repo
 
 FIGURES = {"B.1": None, "B.2": "multi", "B.3": "cluster_obs", "B.4": "single", "B.5": "curriculum"}
@@ -53,7 +53,7 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
 
     method = FIGURES[figure_id]
     record = _latest_run(s, method, sweep)
-    spec = spec_from_dict("ch4_policy", record.spec["spec"]) if record else Ch4PolicySpec(method="single")
+    spec = stored_spec("ch4_policy", record.spec["spec"]) if record else Ch4PolicySpec(method="single")
     clustering = repo.get_clustering(s, spec.clustering)
     if clustering is None:
         raise UserError(f"no clustering {spec.clustering!r} stored; run `ballbot-lab cluster --k "

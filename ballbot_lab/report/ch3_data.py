@@ -1,13 +1,16 @@
 """Chapter 3 results out of the database: the frames the table and figure builders take.
 
-Episodes of every stored, finished policy run are pooled per (method, training configuration,
-test configuration); the five metrics are computed from those stored per-episode values.
+Per (method, training configuration, test configuration), on one physics (`spec.physics_id`): the
+latest finished policy run of each training seed; each of its test falls paired with the free fall
+from the same start (the same step of `eval/<test>/episode_*` and `free/<test>/episode_*`); the five
+metrics and reductions averaged over seeds with their 95 % bootstrap intervals (`stats`).
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections import defaultdict
+from collections import Counter, defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +18,15 @@ import pandas as pd
 from sqlalchemy.orm import Session
 
 from ballbot_lab.errors import UserError
-from ballbot_lab.report.metrics import METRICS, five_metrics
-from ballbot_lab.spec import spec_from_dict
+from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
+from ballbot_lab.report.metrics import METRICS, metric_arrays
+from ballbot_lab.report.stats import metric_intervals
+from ballbot_lab.spec import PolicySpec, describe_physics, physics_id, spec_to_dict, stored_spec
 from ballbot_lab.store import repo
+
+_FALL_KEYS = ("free/{}/episode_max_force_norm", "free/{}/episode_max_fz",
+              "eval/{}/episode_max_force_norm", "eval/{}/episode_max_fz")
+"""The per-fall metric keys of one test configuration, in the argument order of `stats`."""
 
 
 def policy_runs(s: Session, sweep: str | None) -> list[repo.RunRecord]:
@@ -25,33 +34,138 @@ def policy_runs(s: Session, sweep: str | None) -> list[repo.RunRecord]:
 
 
 def method_of(record: repo.RunRecord) -> str:
-    return spec_from_dict("policy", record.spec["spec"]).method
+    return stored_spec("policy", record.spec["spec"]).method
 
 
-def ch3_results(s: Session, train: str, test: str, sweep: str | None = None) -> pd.DataFrame:
-    """One row per method trained on `train` and tested on `test`: pooled episodes' five metrics and
-    the free fall's on the same seeds (columns `free_<metric>`)."""
-    runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] == train]
-    metrics = repo.metrics_of_runs(s, [r.id for r in runs])
-    pooled: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
-    for r in runs:
-        bucket = pooled[method_of(r)]
-        for key, _, value in metrics[r.id]:
-            parts = key.split("/")
-            if len(parts) == 3 and parts[1] == test and parts[2].startswith("episode_"):
-                bucket[f"{parts[0]}/{parts[2]}"].append(value)
+def _physics_of(record: repo.RunRecord) -> str:
+    """The run's physics id (`spec.physics_id`): runs of one id have the same free falls."""
+    return physics_id(record.kind, record.spec["spec"])
+
+
+def ch3_results(s: Session, train: str, test: str, sweep: str | None = None, *,
+                physics: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+    """One row per method trained on `train` and tested on `test` (columns `ch3.RESULT_COLUMNS`),
+    and notes for the report.
+
+    Only runs of one physics count: `physics`, or where None that of the most recently finished
+    run trained on `train`; a note says how many runs of other physics were left out. Per method,
+    the latest run of each training seed; a fall counts where it was measured for the policy and the
+    free fall alike and in every seed. Values and reductions are means over seeds (`seeds`) of the
+    per-seed five metrics over `falls` falls; `<metric>_lo`/`_hi` and `red_<metric>_lo`/`_hi` bound
+    their 95 % bootstrap intervals; `free_<metric>` is the mean over seeds of the free fall's metrics,
+    `free_episodes` its falls, `episodes` = falls x seeds."""
+    return _results(s, [(train, test)], sweep, physics)
+
+
+def ch3_results_of_tables(s: Session, table_ids: Sequence[str], sweep: str | None = None, *,
+                          physics: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+    """`ch3_results` of several tables ("3.5" ... "3.12") in one frame, on one physics: `physics`,
+    or that of the most recently finished run trained on any of their training configurations."""
+    return _results(s, [table_train_test(t) for t in table_ids], sweep, physics)
+
+
+def _choose_physics(runs: Sequence[repo.RunRecord], physics: str | None) -> tuple[str | None, list[str]]:
+    """The physics id to report (`physics`; else the default specs' physics where runs of it exist,
+    else the most recently finished run's) and notes naming it and the runs of other physics left out."""
+    if not runs:
+        return physics, []
+    counts = Counter(_physics_of(r) for r in runs)
+    default = physics_id(PolicySpec.kind, spec_to_dict(PolicySpec()))
+    if physics is None and default in counts:
+        chosen, why = default, " (the default specs')"
+    elif physics is None:
+        latest = max(runs, key=_finished)
+        chosen, why = _physics_of(latest), " (that of the most recently finished run)"
+    elif physics in counts:
+        chosen, why = physics, ""
+    else:
+        stored = ", ".join(f"{p} ({n} runs)" for p, n in sorted(counts.items()))
+        return physics, [f"No policy run of physics {physics} matches; stored: {stored}."]
+    sample = next(r for r in runs if _physics_of(r) == chosen)
+    notes = [f"Physics {chosen}{why}: {describe_physics(sample.kind, sample.spec['spec'])}."]
+    others = {p: n for p, n in sorted(counts.items()) if p != chosen}
+    if others:
+        left = ", ".join(f"{p} ({n})" for p, n in others.items())
+        notes.append(f"Left out: {sum(others.values())} runs of other physics ({left}); "
+                     "pick one with --physics.")
+    return chosen, notes
+
+
+def _results(s: Session, pairs: Sequence[tuple[str, str]], sweep: str | None,
+             physics: str | None) -> tuple[pd.DataFrame, list[str]]:
+    """Result rows of the (train, test) `pairs` on one physics, and the report's notes."""
+    trains = {train for train, _ in pairs}
+    runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] in trains]
+    chosen, notes = _choose_physics(runs, physics)
+    runs = [r for r in runs if _physics_of(r) == chosen]
+    ids = [r.id for r in runs]
+    evals, frees = repo.metrics_of_runs(s, ids, "eval/"), repo.metrics_of_runs(s, ids, "free/")
+    metrics = {rid: evals[rid] + frees[rid] for rid in ids}
     rows = []
-    for method, values in pooled.items():
-        if not values["eval/episode_max_fz"] or not values["free/episode_max_fz"]:
+    for train, test in pairs:
+        found, more = _method_rows([r for r in runs if r.spec["spec"]["arms"] == train], metrics,
+                                   train, test, chosen)
+        rows += found
+        notes += more
+    return pd.DataFrame(rows, columns=list(RESULT_COLUMNS)), notes
+
+
+def _finished(r: repo.RunRecord) -> tuple:
+    """Sort key: when the run finished (ties by id)."""
+    return (r.ended_at or r.created_at, r.id)
+
+
+def _method_rows(runs: list[repo.RunRecord], metrics: dict[str, list[tuple[str, int, float]]],
+                 train: str, test: str, physics: str) -> tuple[list[dict], list[str]]:
+    """Result rows of (train, test) from runs of one physics, and notes on what was left out."""
+    latest: dict[str, dict[int, repo.RunRecord]] = defaultdict(dict)
+    superseded = 0
+    for r in sorted(runs, key=_finished):
+        seeds = latest[method_of(r)]
+        superseded += r.spec["spec"]["seed"] in seeds
+        seeds[r.spec["spec"]["seed"]] = r  # later runs replace earlier ones
+    rows, notes = [], []
+    if superseded:
+        notes.append(f"{train} -> {test}: {superseded} older runs of an already measured (method, seed) "
+                     "left out; the latest run of each counts.")
+    for method, by_seed in latest.items():
+        falls = {seed: f for seed, r in sorted(by_seed.items()) if (f := _paired_falls(metrics[r.id], test))}
+        if not falls:
             continue
-        ours = five_metrics(values["eval/episode_max_force_norm"], values["eval/episode_max_fz"])
-        free = five_metrics(values["free/episode_max_force_norm"], values["free/episode_max_fz"])
-        rows.append({"method": method, "train": train, "test": test,
-                     "episodes": len(values["eval/episode_max_fz"]), **ours,
-                     **{f"free_{m}": free[m] for m in METRICS},
-                     "free_episodes": len(values["free/episode_max_fz"])})
-    columns = ["method", "train", "test", "episodes", *METRICS, *(f"free_{m}" for m in METRICS), "free_episodes"]
-    return pd.DataFrame(rows, columns=columns)
+        common = sorted(set.intersection(*(set(f) for f in falls.values())))
+        dropped = sum(len(f) for f in falls.values()) - len(common) * len(falls)
+        if dropped:
+            notes.append(f"{method} ({train} -> {test}): {dropped} falls not measured in all {len(falls)} "
+                         f"seeds (flagged or not evaluated) left out; {len(common)} falls per seed counted.")
+        if common:
+            rows.append(_row(method, train, test, physics, np.array([[f[i] for i in common] for f in falls.values()])))
+    return rows, notes
+
+
+def _paired_falls(rows: list[tuple[str, int, float]], test: str) -> dict[int, tuple[float, ...]]:
+    """Fall index -> (free max ||F||, free max F_z, policy max ||F||, policy max F_z), for the falls
+    of `test` whose four values are all stored (a flagged episode is not)."""
+    slot = {key.format(test): j for j, key in enumerate(_FALL_KEYS)}
+    by_fall: dict[int, dict[int, float]] = defaultdict(dict)
+    for key, step, value in rows:
+        if key in slot:
+            by_fall[step][slot[key]] = value
+    return {i: tuple(v[j] for j in range(len(_FALL_KEYS))) for i, v in by_fall.items() if len(v) == len(_FALL_KEYS)}
+
+
+def _row(method: str, train: str, test: str, physics: str, falls: np.ndarray) -> dict:
+    """The result row of one method from its falls, shape (seeds, falls, 4) in `_FALL_KEYS` order."""
+    free_norm, free_fz, policy_norm, policy_fz = np.moveaxis(falls, -1, 0)
+    n_seeds, n_falls = policy_fz.shape
+    intervals = metric_intervals(free_norm, free_fz, policy_norm, policy_fz)
+    free = metric_arrays(free_norm, free_fz)
+    row = {"method": method, "train": train, "test": test, "physics": physics, "seeds": n_seeds, "falls": n_falls,
+           "episodes": n_seeds * n_falls, "free_episodes": n_falls}
+    for m in METRICS:
+        value, red = intervals[m].value, intervals[m].reduction
+        row.update({m: value.value, f"{m}_lo": value.lo, f"{m}_hi": value.hi, f"red_{m}": red.value,
+                    f"red_{m}_lo": red.lo, f"red_{m}_hi": red.hi, f"free_{m}": float(free[m].mean())})
+    return row
 
 
 def ch3_traces(s: Session, train: str, test: str, sweep: str | None = None

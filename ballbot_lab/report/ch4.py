@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.errors import UserError
 from ballbot_lab.report import thesis
-from ballbot_lab.spec import Ch4PolicySpec, spec_from_dict
+from ballbot_lab.spec import Ch4PolicySpec, stored_spec
 from ballbot_lab.store import repo
 
 TABLE_IDS = ("4.3", "4.4")
@@ -46,7 +46,7 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
     finished run that fills it (of `sweep`, if given)."""
     rows: dict[str, dict] = {}
     runs = repo.list_runs(session, sweep=sweep, status="done", kind=Ch4PolicySpec.kind)
-    found = [(r, spec_from_dict(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
+    found = [(r, stored_spec(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
     found = [(r, s, row_of(table_id, s)) for r, s in found]
     found = [item for item in found if item[2] is not None]
     metrics = repo.metrics_of_runs(session, [r.id for r, _, _ in found], prefix="summary/")

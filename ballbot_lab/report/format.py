@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass
 
 import pandas as pd
 from rich.console import Console
@@ -10,6 +11,23 @@ from rich.markup import escape
 from rich.table import Table
 
 FORMATS = ("table", "markdown", "latex", "csv")
+
+
+@dataclass(frozen=True)
+class Report:
+    """A table ready to render: `frame` holds the cells as printed; `numbers`, where given, holds
+    the same rows as plain numbers, one column per quantity, and replaces `frame` in CSV output."""
+
+    title: str
+    frame: pd.DataFrame
+    notes: list[str]
+    numbers: pd.DataFrame | None = None
+
+
+def render_report(report: Report, fmt: str) -> str:
+    """`render` of a report: CSV gets its numbers where it has them, so that the columns parse."""
+    frame = report.numbers if fmt == "csv" and report.numbers is not None else report.frame
+    return render(frame, fmt, report.title, report.notes)
 
 
 def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 METRICS = ("max_force_norm", "max_fz_worst_env", "max_fz_best_env", "mean_max_fz", "p95_max_fz")
 """Keys, in the column order of Tables 3.5-3.12."""
@@ -23,13 +24,19 @@ def five_metrics(max_force_norms: Sequence[float], max_fzs: Sequence[float]) -> 
     of the best episode, the mean and the 95th percentile (linear interpolation) of the max F_z."""
     if len(max_fzs) == 0:
         raise ValueError("no episodes to summarise")
-    fz = np.asarray(max_fzs, float)
+    return {m: float(v) for m, v in metric_arrays(max_force_norms, max_fzs).items()}
+
+
+def metric_arrays(max_force_norms: ArrayLike, max_fzs: ArrayLike) -> dict[str, np.ndarray]:
+    """`five_metrics` over the last axis (episodes) of arrays of any shape, so that many resamples
+    are summarised at once (`stats`): shape (..., episodes) in, shape (...) out."""
+    norm, fz = np.asarray(max_force_norms, float), np.asarray(max_fzs, float)
     return {
-        "max_force_norm": float(np.max(max_force_norms)),
-        "max_fz_worst_env": float(fz.max()),
-        "max_fz_best_env": float(fz.min()),
-        "mean_max_fz": float(fz.mean()),
-        "p95_max_fz": float(np.percentile(fz, 95)),
+        "max_force_norm": norm.max(axis=-1),
+        "max_fz_worst_env": fz.max(axis=-1),
+        "max_fz_best_env": fz.min(axis=-1),
+        "mean_max_fz": fz.mean(axis=-1),
+        "p95_max_fz": np.percentile(fz, 95, axis=-1),
     }
 
 

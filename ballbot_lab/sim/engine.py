@@ -144,35 +144,88 @@ class FallEngine:
     def _fold(self, st: _RunState, ids: np.ndarray, rec: dict[str, np.ndarray], k: int, ground: GroundRule,
               max_steps: int, warned: np.ndarray, warning_delta: np.ndarray) -> None:
         """One chunk of the still-running simulations `ids` into the episode statistics."""
-        fm = self.fm
         self.steps_run += k * len(ids)
-        sens = rec["sensordata"]
-        # the sensor reports minus the floor's force on the body (DamageAccumulator flips F_z)
-        force = sens[:, :, fm.force_slice].reshape(len(ids), k, fm.nbody, 3)
-        acc = sens[:, :, fm.acc_slice].reshape(len(ids), k, fm.nbody, 3) + fm.gravity
-        trunk_z = sens[:, :, fm.trunk_pos_slice.start + 2]
-        trunk_v = sens[:, :, fm.trunk_vel_slice]
-        joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
-
-        # NaN and inf propagate into sums: one pass instead of an elementwise isfinite
-        finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
-        valid = np.cumprod(finite, axis=1).astype(bool)
-        still = (trunk_z < ground.trunk_height_m) & (
-            np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
-        run = run_length(still, st.settled[ids])
-        st.settled[ids] = run[:, -1]
-        reached = (run >= st.settle_needed) & valid
-        ends = reached.any(axis=1)
-        valid &= ~ends[:, None] | (np.arange(k)[None, :] <= reached.argmax(axis=1)[:, None])
-        st.on_ground[ids[ends]] = True
-        self.acc.update(ids, st.step[ids], force, joint_force, acc, valid)
-
-        st.step[ids] += valid.sum(axis=1)
-        broken = warned | ~finite.all(axis=1)
+        chunk = fold_chunk(self.fm, self.acc, ids, st.step[ids], rec, st.settled, st.settle_needed, ground,
+                           max_steps)
+        st.on_ground[ids[chunk.landed]] = True
+        st.step[ids] += chunk.valid.sum(axis=1)
+        broken = warned | ~chunk.finite
         for i in np.flatnonzero(broken):
-            st.reasons[ids[i]] = _flag_reason(warning_delta[i], bool(finite[i].all()))
-        stopped = ends | broken | (st.step[ids] >= max_steps)
+            st.reasons[ids[i]] = _flag_reason(warning_delta[i], bool(chunk.finite[i]))
+        stopped = chunk.landed | broken | (st.step[ids] >= max_steps)
         st.active[ids[stopped]] = False
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """What `fold_chunk` found in K recorded steps of n simulations."""
+
+    valid: np.ndarray
+    """(n, K): the records that belong to the episode: finite, inside `max_steps`, and not after the
+    step on which the robot came to lie on the ground."""
+    landed: np.ndarray
+    """(n,): the robot came to lie on the ground in this chunk."""
+    finite: np.ndarray
+    """(n,): every record of the chunk is finite."""
+    sums: dict[str, np.ndarray]
+    """Per-step S_c, S_y, S_m, each (n, K) (`DamageAccumulator.update`)."""
+
+
+def fold_chunk(fm: FallModel, acc: DamageAccumulator, ids: np.ndarray, step0: np.ndarray,
+               rec: dict[str, np.ndarray], settled: np.ndarray, settle_needed: int, ground: GroundRule,
+               max_steps: int) -> Chunk:
+    """The one damage accounting of a fall, for the free-fall engine and the policy task alike.
+
+    `rec` holds K recorded steps ("sensordata", "actuator_force") of the simulations `ids`, whose
+    episodes are at physics step `step0`; `settled` (per simulation, updated in place) carries the
+    length of the current run of 'lying still' steps across chunks. Damage is counted up to and
+    including the step on which the ground rule is met, never after it.
+    """
+    n, k = len(ids), rec["sensordata"].shape[1]
+    sens = rec["sensordata"]
+    # the sensor reports minus the floor's force on the body (DamageAccumulator flips F_z)
+    force = sens[:, :, fm.force_slice].reshape(n, k, fm.nbody, 3)
+    lin_acc = sens[:, :, fm.acc_slice].reshape(n, k, fm.nbody, 3) + fm.gravity
+    trunk_z = sens[:, :, fm.trunk_pos_slice.start + 2]
+    trunk_v = sens[:, :, fm.trunk_vel_slice]
+    joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
+
+    # NaN and inf propagate into sums: one pass instead of an elementwise isfinite
+    finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
+    cols = np.arange(k)[None, :]
+    valid = np.cumprod(finite, axis=1).astype(bool) & (step0[:, None] + cols < max_steps)
+    still = (trunk_z < ground.trunk_height_m) & (
+        np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
+    run = run_length(still, settled[ids])
+    settled[ids] = run[:, -1]
+    reached = (run >= settle_needed) & valid
+    landed = reached.any(axis=1)
+    valid &= ~landed[:, None] | (cols <= reached.argmax(axis=1)[:, None])
+    sums = acc.update(ids, step0, force, joint_force, lin_acc, valid)
+    return Chunk(valid, landed, finite.all(axis=1), sums)
+
+
+@dataclass(frozen=True)
+class FreeFalls:
+    """A batch of free falls: per-episode outcomes and the statistics `DamageAccumulator` kept."""
+
+    outcomes: list[EpisodeOutcome]
+    acc: DamageAccumulator
+    sim_steps: int
+
+
+def free_falls(fm: FallModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, max_steps: int,
+               ground: GroundRule, *, count_ball: bool = False, nthread: int = 0,
+               trace_steps: int | None = None) -> FreeFalls:
+    """The free fall: the robots start from (qpos, qvel), the arm servos hold `ctrl`, no policy.
+
+    The one function behind the free-fall job, the free fall every policy is compared with, the
+    chapter 4 pose dataset and the calibration, so that they cannot disagree.
+    """
+    engine = FallEngine(fm, len(qpos), nthread=nthread, count_ball=count_ball, trace_steps=trace_steps)
+    engine.reset(qpos, qvel, ctrl)
+    outcomes = engine.run(max_steps, ground)
+    return FreeFalls(outcomes, engine.acc, engine.steps_run)
 
 
 class _RunState:
@@ -203,6 +256,15 @@ def _flag_reason(warning_delta: np.ndarray, finite: bool) -> str:
     return "; ".join(parts)
 
 
-def arm_targets(pose: str) -> np.ndarray:
-    """The 14 arm joint angles of a named pose."""
-    return np.array(C.ARM_POSES[pose], dtype=float)
+def arm_targets(pose: str, init: FallInit | None = None) -> np.ndarray:
+    """The 14 arm joint angles of a named pose; a bent arm takes the shoulder and elbow angles of
+    `init` (`FallInit.bent_shoulder_deg`, `bent_elbow_deg`), else the model's default bent pose."""
+    angles = np.array(C.ARM_POSES[pose], dtype=float)
+    if init is not None:
+        for side in _BENT_SIDES[pose]:
+            angles[C.ARM_JOINTS.index(f"{side}_shoulder_sagittal")] = math.radians(init.bent_shoulder_deg)
+            angles[C.ARM_JOINTS.index(f"{side}_elbow")] = math.radians(init.bent_elbow_deg)
+    return angles
+
+
+_BENT_SIDES = {"along": (), "left_bent": ("left",), "right_bent": ("right",), "both_bent": C.ARM_SIDES}

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from ballbot_lab.sim import constants as C
+from ballbot_lab.spec import PhysicsSpec
 
 # mjsSensor.intprm of <contact data="force" reduce="netforce" num="1">, as the XML compiler writes it.
 _CONTACT_FORCE_NETFORCE = (2, 3, 1)
@@ -57,10 +58,16 @@ class FallModel:
         return np.array(self.model.opt.gravity)
 
 
-def build_spec(timestep: float) -> mujoco.MjSpec:
-    """The MJCF with damage sensors added and the timestep set."""
+def build_spec(physics: PhysicsSpec) -> mujoco.MjSpec:
+    """The MJCF with damage sensors added, the timestep and the contact softness set.
+
+    Every geom gets solref = (contact_timeconst, contact_dampratio): the only contacts are robot-floor
+    ones, and with the same solref on both geoms MuJoCo's mixing leaves it unchanged.
+    """
     spec = mujoco.MjSpec.from_file(str(C.model_path()))
-    spec.option.timestep = timestep
+    spec.option.timestep = physics.timestep
+    for geom in spec.geoms:
+        geom.solref = [physics.contact_timeconst, physics.contact_dampratio]
     probe = spec.compile()
     bodies = [probe.body(i).name for i in range(1, probe.nbody) if probe.body_geomnum[i] > 0]
     for name in bodies:
@@ -79,9 +86,9 @@ def build_spec(timestep: float) -> mujoco.MjSpec:
 
 
 @lru_cache(maxsize=8)
-def load_fall_model(timestep: float) -> FallModel:
-    """Compile the humanoid at `timestep` (cached per process: compiling costs ~0.1 s)."""
-    model = build_spec(timestep).compile()
+def load_fall_model(physics: PhysicsSpec) -> FallModel:
+    """Compile the humanoid with `physics` (cached per process: compiling costs ~0.1 s)."""
+    model = build_spec(physics).compile()
     names = tuple(model.body(i).name for i in range(1, model.nbody) if model.body_geomnum[i] > 0)
     nb = len(names)
     ids = np.array([model.body(n).id for n in names])

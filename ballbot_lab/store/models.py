@@ -32,7 +32,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
 # Bump together with a new Alembic revision that writes the new number into schema_info.
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 # A 64-bit integer: BIGINT on PostgreSQL; SQLite's INTEGER already holds 64 bits (migration 0003).
 INT64 = BigInteger().with_variant(Integer(), "sqlite")
@@ -335,4 +335,25 @@ class SilhouetteScan(Base):
     k: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
     seed: Mapped[int] = mapped_column(Integer)
     silhouette: Mapped[float] = mapped_column(Double)
+    created_at: Mapped[datetime]
+
+
+class Calibration(Base):
+    """A fit of the model's unknowns to measurements (`ballbot-lab calibrate`), by name.
+
+    `params_json` holds the fitted spec fields (a dict), `residuals_json` one entry per target cell
+    (configuration, metric, target value, ours, relative error), `settings_json` how it was fitted
+    (trials, falls per configuration, physics rate, optimiser, seed), `versions_json` the code.
+    """
+
+    __tablename__ = "calibrations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String, unique=True)
+    target: Mapped[str] = mapped_column(String)
+    objective: Mapped[float] = mapped_column(Double)
+    params_json: Mapped[str] = mapped_column(Text)
+    residuals_json: Mapped[str] = mapped_column(Text)
+    settings_json: Mapped[str] = mapped_column(Text)
+    versions_json: Mapped[str] = mapped_column(Text)
     created_at: Mapped[datetime]
