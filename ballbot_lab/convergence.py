@@ -5,8 +5,9 @@ is at least 0.04 s soft and the peak force about halves. The study runs the same
 at several physics rates and contact time constants (free-fall runs, stored like any other, in a
 sweep named `physics-convergence-<arms>`), and the table says, per time constant, how much the mean
 and the 95th percentile of the per-fall peak F_z move when the timestep is halved. The physics rate
-of every humanoid run (`spec.PHYSICS_HZ`) is the lowest rate whose statistics move by at most
-`TOLERANCE` on halving at the shipped (calibrated) time constant.
+of every humanoid run (`spec.PHYSICS_HZ`) is the lowest rate at which every time constant studied from
+0.01 s up to MuJoCo's default 0.02 s has converged (the calibrated one lies there, and a
+recalibration may move it within that range).
 """
 
 from __future__ import annotations
@@ -129,17 +130,22 @@ def convergence_table(results: pd.DataFrame, arms: str, skipped: Sequence[tuple[
 
 def convergence_figure(results: pd.DataFrame, arms: str) -> Figure:
     """Mean and p95 peak F_z against the timestep, one line per contact time constant."""
-    fig = Figure(figsize=(7, 4), layout="constrained")
+    fig = Figure(figsize=(7, 4.2), layout="constrained")
     ax = fig.subplots()
     for tc, group in results.groupby("timeconst", sort=False):
         dt = 1000 / group["hz"]
-        line, = ax.plot(dt, group["mean"] / 1e3, "o-", label=f"mean, {tc:g} s")
-        ax.plot(dt, group["p95"] / 1e3, "s--", color=line.get_color(), label=f"p95, {tc:g} s")
+        line, = ax.plot(dt, group["mean"] / 1e3, "o-", label=f"mean, {tc:.3g} s")
+        ax.plot(dt, group["p95"] / 1e3, "s--", color=line.get_color(), label=f"p95, {tc:.3g} s")
     ax.set_xscale("log")
+    ticks = sorted({1000 / hz for hz in results["hz"]}, reverse=True)
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.minorticks_off()
     ax.invert_xaxis()
     ax.set_xlabel("physics timestep [ms]")
     ax.set_ylabel("peak F_z per fall [kN]")
-    ax.set_title(f"Physics convergence, arms {arms}: free falls vs timestep and contact time constant")
+    n = int(results["falls"].min()) if len(results) else 0
+    ax.set_title(f"Free falls, arms {arms} ({n} falls per point): peak F_z vs timestep\n"
+                 "one colour per contact time constant", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return fig

@@ -80,9 +80,9 @@ class SimSpec:
 
 
 PHYSICS_HZ = 400.0
-"""The humanoid's physics rate: the lowest whole multiple of the thesis' 200 Hz at which the peak-F_z
-statistics change by <= 5 % when the timestep is halved (`ballbot-lab physics convergence`,
-docs/fall.md)."""
+"""The humanoid's physics rate: the lowest rate at which the mean and p95 peak F_z of 30 free falls
+change by <= 5 % when the timestep is halved, for every contact time constant from 0.01 s to 0.02 s
+(`ballbot-lab physics convergence`, docs/fall.md)."""
 LEGACY_CONTACT = {"contact_timeconst": 0.02, "contact_dampratio": 1.0}
 """MuJoCo's default solref, which every run before the physics section existed was simulated with."""
 

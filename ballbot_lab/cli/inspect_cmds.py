@@ -192,7 +192,9 @@ def report(
         return
     train, test = figure_train_test(figure)
     with store.session() as s:
-        traces = ch3_traces(s, train, test, sweep)
+        traces, notes = ch3_traces(s, train, test, sweep, physics=physics)
+    for note in notes:
+        typer.echo(note, err=True)
     if not traces:
         typer.echo(f"no evaluation traces stored for {train} -> {test}; run `ballbot-lab sweep {CH3_SWEEP}`", err=True)
     paths = save_figure(appendix_a_figure(figure, traces), out or Path("figures") / f"figure_{figure}")

@@ -168,14 +168,17 @@ def _row(method: str, train: str, test: str, physics: str, falls: np.ndarray) ->
     return row
 
 
-def ch3_traces(s: Session, train: str, test: str, sweep: str | None = None
-               ) -> dict[str, tuple[np.ndarray, tuple[str, ...], float]]:
+def ch3_traces(s: Session, train: str, test: str, sweep: str | None = None, *, physics: str | None = None
+               ) -> tuple[dict[str, tuple[np.ndarray, tuple[str, ...], float]], list[str]]:
     """Per method, the worst test episode's per-body F_z trace (and the free fall's), read from the
-    artifacts the database lists; a file whose checksum differs from the stored one is an error."""
+    artifacts the database lists, from runs of one physics (chosen as by `ch3_results`), and notes
+    naming it; a file whose checksum differs from the stored one is an error."""
     traces: dict[str, tuple[np.ndarray, tuple[str, ...], float]] = {}
     best: dict[str, float] = {}
-    for r in policy_runs(s, sweep):
-        if r.spec["spec"]["arms"] != train or not r.run_dir:
+    runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] == train]
+    chosen, notes = _choose_physics(runs, physics)
+    for r in runs:
+        if _physics_of(r) != chosen or not r.run_dir:
             continue
         art = next((a for a in repo.list_artifacts(s, r.id) if a.name == f"eval_traces/{test}"), None)
         if art is None:
@@ -192,4 +195,4 @@ def ch3_traces(s: Session, train: str, test: str, sweep: str | None = None
                 peak = float(fz.max()) if fz.size else -np.inf
                 if label not in best or peak > best[label]:  # the worst episode over pooled runs
                     best[label], traces[label] = peak, (fz, bodies, dt)
-    return traces
+    return traces, notes
