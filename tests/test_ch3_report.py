@@ -399,15 +399,25 @@ def test_results_pair_falls_per_seed_and_average_the_seeds(stored):
     assert any(f"Left out: 1 runs of other physics ({ids['other']} (1))" in n for n in notes)
 
 
-def test_results_default_to_the_physics_of_the_latest_run(stored):
+def test_results_default_to_the_default_specs_physics(stored):
     url, ids = stored
     results, notes = _results_of(url)
-    assert list(results["method"]) == ["Baseline"] and set(results["physics"]) == {ids["other"]}
-    assert results["red_mean_max_fz"].iloc[0] == pytest.approx(90.0)
-    assert notes[0].startswith(f"Physics {ids['other']} (that of the most recently finished run): 800 Hz")
-    assert any(f"Left out: 4 runs of other physics ({ids['default']} (4))" in n for n in notes)
+    assert set(results["method"]) == {"Baseline", "Scripted reflex"} and set(results["physics"]) == {ids["default"]}
+    assert notes[0].startswith(f"Physics {ids['default']} (the default specs'): 400 Hz")
+    assert any(f"Left out: 1 runs of other physics ({ids['other']} (1))" in n for n in notes)
     empty, notes = _results_of(url, physics="ph-nothere")
     assert empty.empty and "ph-nothere" in notes[0] and ids["default"] in notes[0]
+
+
+def test_without_default_physics_runs_the_latest_runs_physics_is_shown(tmp_path):
+    url = str(tmp_path / "results.sqlite")
+    other = {"physics": {"hz": 800.0}}
+    _store(url, tmp_path / "runs", [({"seed": 0, **other}, 0.1 * FREE_FZ, set())])
+    results, notes = _results_of(url)
+    pid = physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along", **other})))
+    assert list(results["method"]) == ["Baseline"] and set(results["physics"]) == {pid}
+    assert results["red_mean_max_fz"].iloc[0] == pytest.approx(90.0)
+    assert notes[0].startswith(f"Physics {pid} (that of the most recently finished run): 800 Hz")
 
 
 def test_table_from_the_database_shows_seeds_and_the_physics_note(stored):
@@ -425,8 +435,8 @@ def test_cli_draws_the_summary_and_prints_the_table_as_csv(stored, tmp_path):
     drawn = runner.invoke(app, ["report", "--figure", "3.summary", "--out", str(tmp_path / "summary"), "--db", url])
     assert drawn.exit_code == 0, drawn.output
     assert "wrote" in drawn.output and (tmp_path / "summary.png").stat().st_size > 10_000
-    assert f"Left out: 4 runs of other physics ({ids['default']} (4))" in drawn.output
-    csv = runner.invoke(app, ["report", "--table", "3.5", "--format", "csv", "--db", url])
+    assert f"Left out: 1 runs of other physics ({ids['other']} (1))" in drawn.output
+    csv = runner.invoke(app, ["report", "--table", "3.5", "--format", "csv", "--physics", ids["other"], "--db", url])
     assert csv.exit_code == 0, csv.output
     back = pd.read_csv(io.StringIO(csv.output))
     assert list(back.columns) == list(NUMBER_COLUMNS)

@@ -28,6 +28,8 @@ from ballbot_lab.spec import PolicySpec, PPOSpec, SimSpec
 class TrainBench:
     num_envs: int
     decimation: int
+    """Physics steps per env step."""
+    physics_hz: float
     bare_env_steps_per_s: float
     policy_env_steps_per_s: float
     iterations: int
@@ -84,5 +86,5 @@ def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5
     run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
     with tempfile.TemporaryDirectory() as tmp:
         result = train(run, Path(tmp), nthread=nthread)
-    return TrainBench(num_envs, dec, best_bare, best_policy, result.iterations,
+    return TrainBench(num_envs, dec, spec.physics.hz, best_bare, best_policy, result.iterations,
                       result.sim_s / result.iterations, result.learn_s / result.iterations)

@@ -39,7 +39,7 @@ def freefall(
 def train(
     num_envs: Annotated[int, typer.Option("--num-envs", min=4, help="Robots per PPO batch.")] = 512,
     horizon: Annotated[int, typer.Option(min=1, help="Control steps per robot per PPO iteration.")] = 24,
-    control_hz: Annotated[float, typer.Option("--control-hz", help="Controller rate (the simulator runs at 200 Hz).")] = 12.5,
+    control_hz: Annotated[float, typer.Option("--control-hz", help="Controller rate (nominal simulator 200 Hz, physics at physics.hz).")] = 12.5,
     steps: Annotated[int, typer.Option(min=1, help="Env steps timed per repetition.")] = 48,
     iterations: Annotated[int, typer.Option(min=1, help="PPO iterations timed for the split.")] = 3,
     threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
@@ -55,7 +55,8 @@ def train(
         raise UserError(f"--control-hz {control_hz} does not divide the 200 Hz simulator rate")
     r = bench_train(num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps,
                     iterations=iterations, nthread=threads)
-    typer.echo(f"{r.num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz ({r.decimation} sim steps per env step)")
+    typer.echo(f"{r.num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz, physics {r.physics_hz:g} Hz "
+               f"({r.decimation} physics steps per env step)")
     typer.echo(f"bare batch engine  : {r.bare_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"policy in the loop : {r.policy_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.8)")
