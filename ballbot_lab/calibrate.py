@@ -72,33 +72,47 @@ def thesis_cells() -> Cells:
     """The 16 cells of the thesis' Free Fall rows (Tables 3.5-3.8)."""
     from ballbot_lab.report.metrics import METRICS
 
-    return {(arms, m): thesis.FREE_FALL[arms][METRICS.index(m)] for arms in ARM_CONFIGURATIONS
-            for m in CELL_METRICS}
+    return {(arms, m): thesis.FREE_FALL[arms][METRICS.index(m)] for arms in ARM_CONFIGURATIONS for m in CELL_METRICS}
 
 
 def params_of(physics: PhysicsSpec, init: FallInit) -> dict[str, float]:
     """The fitted parameters as a spec states them."""
     centre = (init.heading_min_deg + init.heading_max_deg) / 2
-    return {"contact_timeconst": physics.contact_timeconst, "contact_dampratio": physics.contact_dampratio,
-            "heading_centre_deg": centre, "heading_spread_deg": (init.heading_max_deg - init.heading_min_deg) / 2,
-            "tilt_min_deg": init.tilt_min_deg, "tilt_span_deg": init.tilt_max_deg - init.tilt_min_deg,
-            "bent_shoulder_deg": init.bent_shoulder_deg, "bent_elbow_deg": init.bent_elbow_deg}
+    return {
+        "contact_timeconst": physics.contact_timeconst,
+        "contact_dampratio": physics.contact_dampratio,
+        "heading_centre_deg": centre,
+        "heading_spread_deg": (init.heading_max_deg - init.heading_min_deg) / 2,
+        "tilt_min_deg": init.tilt_min_deg,
+        "tilt_span_deg": init.tilt_max_deg - init.tilt_min_deg,
+        "bent_shoulder_deg": init.bent_shoulder_deg,
+        "bent_elbow_deg": init.bent_elbow_deg,
+    }
 
 
 def spec_sections(params: Mapping[str, float], physics: PhysicsSpec, init: FallInit) -> tuple[PhysicsSpec, FallInit]:
     """`physics` and `init` with the fitted parameters put in."""
     centre, spread = params["heading_centre_deg"], params["heading_spread_deg"]
-    physics = replace(physics, contact_timeconst=float(params["contact_timeconst"]),
-                      contact_dampratio=float(params["contact_dampratio"]))
-    init = replace(init, heading_min_deg=float(centre - spread), heading_max_deg=float(centre + spread),
-                   tilt_min_deg=float(params["tilt_min_deg"]),
-                   tilt_max_deg=float(params["tilt_min_deg"] + params["tilt_span_deg"]),
-                   bent_shoulder_deg=float(params["bent_shoulder_deg"]), bent_elbow_deg=float(params["bent_elbow_deg"]))
+    physics = replace(
+        physics,
+        contact_timeconst=float(params["contact_timeconst"]),
+        contact_dampratio=float(params["contact_dampratio"]),
+    )
+    init = replace(
+        init,
+        heading_min_deg=float(centre - spread),
+        heading_max_deg=float(centre + spread),
+        tilt_min_deg=float(params["tilt_min_deg"]),
+        tilt_max_deg=float(params["tilt_min_deg"] + params["tilt_span_deg"]),
+        bent_shoulder_deg=float(params["bent_shoulder_deg"]),
+        bent_elbow_deg=float(params["bent_elbow_deg"]),
+    )
     return physics, init
 
 
-def measure(physics: PhysicsSpec, init: FallInit, falls: int, seed: int, configurations: Sequence[str],
-            nthread: int = 0) -> tuple[Cells, int]:
+def measure(
+    physics: PhysicsSpec, init: FallInit, falls: int, seed: int, configurations: Sequence[str], nthread: int = 0
+) -> tuple[Cells, int]:
     """The Free Fall cells of `configurations`, each over `falls` seeded falls; (cells, falls flagged)."""
     cells: Cells = {}
     flagged = 0
@@ -148,9 +162,19 @@ class CalibrationResult:
     seed: int
 
 
-def calibrate(target: Cells, *, physics: PhysicsSpec, init: FallInit, fit: Sequence[str] = PARAMETER_NAMES,
-              trials: int = 150, falls: int = 20, final_falls: int = 100, seed: int = 0, nthread: int = 0,
-              on_trial: Callable[[int, float, float], None] | None = None) -> CalibrationResult:
+def calibrate(
+    target: Cells,
+    *,
+    physics: PhysicsSpec,
+    init: FallInit,
+    fit: Sequence[str] = PARAMETER_NAMES,
+    trials: int = 150,
+    falls: int = 20,
+    final_falls: int = 100,
+    seed: int = 0,
+    nthread: int = 0,
+    on_trial: Callable[[int, float, float], None] | None = None,
+) -> CalibrationResult:
     """Fit the parameters named in `fit` (the others keep the values `physics` and `init` give) so that
     free falls reproduce `target`; `physics.hz` is the physics rate they are simulated at.
 
@@ -160,7 +184,9 @@ def calibrate(target: Cells, *, physics: PhysicsSpec, init: FallInit, fit: Seque
 
     unknown = [n for n in fit if n not in PARAMETER_NAMES]
     if unknown or not fit:
-        raise UserError(f"cannot fit {', '.join(unknown) or 'nothing'}; the parameters are {', '.join(PARAMETER_NAMES)}")
+        raise UserError(
+            f"cannot fit {', '.join(unknown) or 'nothing'}; the parameters are {', '.join(PARAMETER_NAMES)}"
+        )
     configurations = sorted({arms for arms, _ in target}, key=ARM_CONFIGURATIONS.index)
     start = params_of(physics, init)
     ranges = {p.name: _range(p, physics) for p in PARAMETERS}
@@ -178,16 +204,25 @@ def calibrate(target: Cells, *, physics: PhysicsSpec, init: FallInit, fit: Seque
     sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=min(10, max(1, trials // 3)))
     study = optuna.create_study(direction="minimize", sampler=sampler)
     study.enqueue_trial({n: min(max(start[n], ranges[n][0]), ranges[n][1]) for n in fit})
-    callbacks = [] if on_trial is None else [
-        lambda s, t: on_trial(t.number, float(t.value), float(s.best_value))]
+    callbacks = [] if on_trial is None else [lambda s, t: on_trial(t.number, float(t.value), float(s.best_value))]
     study.optimize(evaluate, n_trials=trials, callbacks=callbacks)
 
     best = dict(start, **study.best_params)
     best_physics, best_init = spec_sections(best, physics, init)
     cells, _ = measure(best_physics, best_init, final_falls, seed, configurations, nthread)
     residuals = [Residual(arms, m, target[(arms, m)], cells[(arms, m)]) for arms, m in target]
-    return CalibrationResult(best, best_physics, best_init, objective(cells, target), float(study.best_value),
-                             residuals, trials, falls, final_falls, seed)
+    return CalibrationResult(
+        best,
+        best_physics,
+        best_init,
+        objective(cells, target),
+        float(study.best_value),
+        residuals,
+        trials,
+        falls,
+        final_falls,
+        seed,
+    )
 
 
 def _range(p: Parameter, physics: PhysicsSpec) -> tuple[float, float, bool]:

@@ -17,8 +17,14 @@ from typing import Any
 
 FILE_NAME = "calibration.toml"
 PHYSICS_KEYS = ("contact_timeconst", "contact_dampratio")
-INIT_KEYS = ("tilt_min_deg", "tilt_max_deg", "heading_min_deg", "heading_max_deg", "bent_shoulder_deg",
-             "bent_elbow_deg")
+INIT_KEYS = (
+    "tilt_min_deg",
+    "tilt_max_deg",
+    "heading_min_deg",
+    "heading_max_deg",
+    "bent_shoulder_deg",
+    "bent_elbow_deg",
+)
 
 
 @dataclass(frozen=True)
@@ -49,8 +55,9 @@ def read(path: Path) -> ShippedCalibration:
     )
 
 
-def render(name: str, target: str, physics: dict[str, float], init: dict[str, float],
-           header: list[str], extra: dict[str, Any]) -> str:
+def render(
+    name: str, target: str, physics: dict[str, float], init: dict[str, float], header: list[str], extra: dict[str, Any]
+) -> str:
     """The TOML text of a calibration file (header lines become comments)."""
     lines = [f"# {h}" for h in header]
     lines += [f'name = "{name}"', f'target = "{target}"']

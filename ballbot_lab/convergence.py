@@ -34,8 +34,9 @@ def sweep_name(arms: str) -> str:
     return f"physics-convergence-{arms}"
 
 
-def convergence_sweep(arms: str, falls: int, rates: Sequence[float], timeconsts: Sequence[float],
-                      seed: int = 0) -> tuple[Sweep, list[tuple[float, float]]]:
+def convergence_sweep(
+    arms: str, falls: int, rates: Sequence[float], timeconsts: Sequence[float], seed: int = 0
+) -> tuple[Sweep, list[tuple[float, float]]]:
     """The free-fall runs of the study, and the (rate, time constant) pairs left out because the time
     constant is below 2 timesteps there (MuJoCo would clamp it: that is not the physics asked for)."""
     if falls < 1:
@@ -51,8 +52,10 @@ def convergence_sweep(arms: str, falls: int, rates: Sequence[float], timeconsts:
             cases.append(f"[[cases]]\nphysics = {{ hz = {float(hz)!r}, contact_timeconst = {float(tc)!r} }}\n")
     if not cases:
         raise UserError("every (rate, time constant) pair has a time constant below 2 timesteps")
-    text = (f'name = "{sweep_name(arms)}"\nkind = "freefall"\nseeds = [{seed}]\n\n'
-            f'[base]\narms = "{arms}"\nepisodes = {falls}\n\n' + "\n".join(cases))
+    text = (
+        f'name = "{sweep_name(arms)}"\nkind = "freefall"\nseeds = [{seed}]\n\n'
+        f'[base]\narms = "{arms}"\nepisodes = {falls}\n\n' + "\n".join(cases)
+    )
     return sweep_from_text(text, f"<physics convergence --arms {arms}>"), skipped
 
 
@@ -66,9 +69,17 @@ def convergence_results(s: Session, arms: str) -> pd.DataFrame:
         fz = np.array([e.max_fz for e in episodes.get(r.id, []) if not e.flagged])
         if not len(fz):
             continue
-        rows.append({"hz": float(physics["hz"]), "timeconst": float(physics["contact_timeconst"]), "falls": len(fz),
-                     "mean": float(fz.mean()), "p95": float(np.percentile(fz, 95)), "worst": float(fz.max()),
-                     "best": float(fz.min())})
+        rows.append(
+            {
+                "hz": float(physics["hz"]),
+                "timeconst": float(physics["contact_timeconst"]),
+                "falls": len(fz),
+                "mean": float(fz.mean()),
+                "p95": float(np.percentile(fz, 95)),
+                "worst": float(fz.max()),
+                "best": float(fz.min()),
+            }
+        )
     frame = pd.DataFrame(rows, columns=["hz", "timeconst", "falls", "mean", "p95", "worst", "best"])
     return frame.sort_values(["timeconst", "hz"], ascending=[False, True]).reset_index(drop=True)
 
@@ -96,31 +107,39 @@ def converged_rate(changes: pd.DataFrame, timeconst: float) -> float | None:
     return float(ok["hz"].iloc[0]) if len(ok) else None
 
 
-def convergence_table(results: pd.DataFrame, arms: str, skipped: Sequence[tuple[float, float]] = ()
-                      ) -> tuple[str, pd.DataFrame, list[str]]:
+def convergence_table(
+    results: pd.DataFrame, arms: str, skipped: Sequence[tuple[float, float]] = ()
+) -> tuple[str, pd.DataFrame, list[str]]:
     """(title, frame, notes) of the study, in kN, for `report`-style rendering."""
     changes = with_changes(results)
 
     def pct(v: float) -> str:
         return "-" if np.isnan(v) else f"{100 * v:+.1f} %"
 
-    frame = pd.DataFrame({
-        "Contact time constant [s]": [f"{v:g}" for v in changes["timeconst"]],
-        "Physics [Hz]": [f"{v:g}" for v in changes["hz"]],
-        "Timestep [ms]": [f"{1000 / v:g}" for v in changes["hz"]],
-        "Falls": changes["falls"],
-        "Mean peak F_z [kN]": [f"{v / 1e3:.2f}" for v in changes["mean"]],
-        "p95 [kN]": [f"{v / 1e3:.2f}" for v in changes["p95"]],
-        "Best-worst [kN]": [f"{b / 1e3:.2f}-{w / 1e3:.2f}" for b, w in zip(changes["best"], changes["worst"])],
-        "Mean on halving dt": [pct(v) for v in changes["d_mean"]],
-        "p95 on halving dt": [pct(v) for v in changes["d_p95"]],
-    })
-    notes = [f"Free falls of arms {arms}, the same seeded starts at every rate; 'on halving dt': the change "
-             f"from this rate to twice it (converged: both within {TOLERANCE:.0%})."]
+    frame = pd.DataFrame(
+        {
+            "Contact time constant [s]": [f"{v:g}" for v in changes["timeconst"]],
+            "Physics [Hz]": [f"{v:g}" for v in changes["hz"]],
+            "Timestep [ms]": [f"{1000 / v:g}" for v in changes["hz"]],
+            "Falls": changes["falls"],
+            "Mean peak F_z [kN]": [f"{v / 1e3:.2f}" for v in changes["mean"]],
+            "p95 [kN]": [f"{v / 1e3:.2f}" for v in changes["p95"]],
+            "Best-worst [kN]": [f"{b / 1e3:.2f}-{w / 1e3:.2f}" for b, w in zip(changes["best"], changes["worst"])],
+            "Mean on halving dt": [pct(v) for v in changes["d_mean"]],
+            "p95 on halving dt": [pct(v) for v in changes["d_p95"]],
+        }
+    )
+    notes = [
+        f"Free falls of arms {arms}, the same seeded starts at every rate; 'on halving dt': the change "
+        f"from this rate to twice it (converged: both within {TOLERANCE:.0%})."
+    ]
     for tc in changes["timeconst"].unique():
         rate = converged_rate(changes, tc)
-        notes.append(f"{tc:g} s: converged from {rate:g} Hz." if rate is not None else
-                     f"{tc:g} s: no rate studied has converged; add a higher rate.")
+        notes.append(
+            f"{tc:g} s: converged from {rate:g} Hz."
+            if rate is not None
+            else f"{tc:g} s: no rate studied has converged; add a higher rate."
+        )
     if len(changes) and changes["falls"].min() < MIN_FALLS:
         notes.append(f"Fewer than {MIN_FALLS} falls per cell: the changes are within noise of each other.")
     for hz, tc in skipped:
@@ -134,7 +153,7 @@ def convergence_figure(results: pd.DataFrame, arms: str) -> Figure:
     ax = fig.subplots()
     for tc, group in results.groupby("timeconst", sort=False):
         dt = 1000 / group["hz"]
-        line, = ax.plot(dt, group["mean"] / 1e3, "o-", label=f"mean, {tc:.3g} s")
+        (line,) = ax.plot(dt, group["mean"] / 1e3, "o-", label=f"mean, {tc:.3g} s")
         ax.plot(dt, group["p95"] / 1e3, "s--", color=line.get_color(), label=f"p95, {tc:.3g} s")
     ax.set_xscale("log")
     ticks = sorted({1000 / hz for hz in results["hz"]}, reverse=True)
@@ -144,8 +163,10 @@ def convergence_figure(results: pd.DataFrame, arms: str) -> Figure:
     ax.set_xlabel("physics timestep [ms]")
     ax.set_ylabel("peak F_z per fall [kN]")
     n = int(results["falls"].min()) if len(results) else 0
-    ax.set_title(f"Free falls, arms {arms} ({n} falls per point): peak F_z vs timestep\n"
-                 "one colour per contact time constant", fontsize=10)
+    ax.set_title(
+        f"Free falls, arms {arms} ({n} falls per point): peak F_z vs timestep\none colour per contact time constant",
+        fontsize=10,
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return fig

@@ -186,8 +186,15 @@ def free_camera(lookat: np.ndarray, azimuth: float) -> mujoco.MjvCamera:
     return cam
 
 
-def render_frames(model: mujoco.MjModel, qpos: np.ndarray, *, width: int = 640, height: int = 480,
-                  camera: str | None = None, trunk_body: str | int = C.TRUNK_BODY) -> np.ndarray:
+def render_frames(
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    *,
+    width: int = 640,
+    height: int = 480,
+    camera: str | None = None,
+    trunk_body: str | int = C.TRUNK_BODY,
+) -> np.ndarray:
     """(T, height, width, 3) uint8 images of the states `qpos` (T, nq).
 
     `camera` names a camera of the model; None uses the tracking side camera of the module
@@ -261,8 +268,15 @@ def write_mp4(frames: np.ndarray, path: Path | str, fps: float) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = imageio.get_writer(
-        path, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
-        macro_block_size=1, ffmpeg_log_level="error", output_params=["-movflags", "+faststart"],
+        path,
+        format="FFMPEG",
+        mode="I",
+        fps=fps,
+        codec="libx264",
+        pixelformat="yuv420p",
+        macro_block_size=1,
+        ffmpeg_log_level="error",
+        output_params=["-movflags", "+faststart"],
     )
     try:
         for frame in frames:
@@ -272,8 +286,9 @@ def write_mp4(frames: np.ndarray, path: Path | str, fps: float) -> Path:
     return path
 
 
-def render_rollout(model: mujoco.MjModel, qpos: np.ndarray, out: Path | str, fps: float,
-                   trunk_body: str | int = C.TRUNK_BODY) -> tuple[Path, Path]:
+def render_rollout(
+    model: mujoco.MjModel, qpos: np.ndarray, out: Path | str, fps: float, trunk_body: str | int = C.TRUNK_BODY
+) -> tuple[Path, Path]:
     """Render `qpos` and write the video `out` (.mp4) and its film strip `out.with_suffix('.png')`."""
     out = Path(out)
     frames = render_frames(model, qpos, trunk_body=trunk_body)

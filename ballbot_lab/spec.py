@@ -111,14 +111,18 @@ class PhysicsSpec:
         if sim is not None:
             ratio = self.hz / sim.sim_hz
             if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-                raise UserError(f"{where}.hz = {self.hz:g} is not a whole multiple of sim.sim_hz = {sim.sim_hz:g}: "
-                                "the physics must take whole steps between two moves of the target")
+                raise UserError(
+                    f"{where}.hz = {self.hz:g} is not a whole multiple of sim.sim_hz = {sim.sim_hz:g}: "
+                    "the physics must take whole steps between two moves of the target"
+                )
         if not 0 < self.contact_timeconst <= 1.0:
             raise UserError(f"{where}.contact_timeconst must be in (0, 1] s, got {self.contact_timeconst}")
         if self.contact_timeconst < 2.0 / self.hz * (1 - 1e-9):
-            raise UserError(f"{where}.contact_timeconst = {self.contact_timeconst:g} s is below 2 timesteps "
-                            f"({2.0 / self.hz:g} s at hz = {self.hz:g}), where MuJoCo clamps it; raise hz or the "
-                            "time constant")
+            raise UserError(
+                f"{where}.contact_timeconst = {self.contact_timeconst:g} s is below 2 timesteps "
+                f"({2.0 / self.hz:g} s at hz = {self.hz:g}), where MuJoCo clamps it; raise hz or the "
+                "time constant"
+            )
         if not 0 < self.contact_dampratio <= 10.0:
             raise UserError(f"{where}.contact_dampratio must be in (0, 10], got {self.contact_dampratio}")
 
@@ -169,17 +173,21 @@ class FallInit:
     def validate(self, where: str) -> None:
         if not 0 <= self.tilt_min_deg <= self.tilt_max_deg < 90:
             raise UserError(
-                f"{where}: need 0 <= tilt_min_deg <= tilt_max_deg < 90, "
-                f"got {self.tilt_min_deg}, {self.tilt_max_deg}"
+                f"{where}: need 0 <= tilt_min_deg <= tilt_max_deg < 90, got {self.tilt_min_deg}, {self.tilt_max_deg}"
             )
         if not -720 <= self.heading_min_deg <= self.heading_max_deg <= 720:
-            raise UserError(f"{where}: need -720 <= heading_min_deg <= heading_max_deg <= 720, "
-                            f"got {self.heading_min_deg}, {self.heading_max_deg}")
+            raise UserError(
+                f"{where}: need -720 <= heading_min_deg <= heading_max_deg <= 720, "
+                f"got {self.heading_min_deg}, {self.heading_max_deg}"
+            )
         if not -180 <= self.bent_shoulder_deg <= 90:
-            raise UserError(f"{where}.bent_shoulder_deg must be within the joint's range [-180, 90], "
-                            f"got {self.bent_shoulder_deg}")
+            raise UserError(
+                f"{where}.bent_shoulder_deg must be within the joint's range [-180, 90], got {self.bent_shoulder_deg}"
+            )
         if not 0 <= self.bent_elbow_deg <= 143:
-            raise UserError(f"{where}.bent_elbow_deg must be within the joint's range [0, 143], got {self.bent_elbow_deg}")
+            raise UserError(
+                f"{where}.bent_elbow_deg must be within the joint's range [0, 143], got {self.bent_elbow_deg}"
+            )
         if not 0 <= self.tilt_rate_max_dps <= 3600:
             raise UserError(f"{where}.tilt_rate_max_dps must be in [0, 3600], got {self.tilt_rate_max_dps}")
 
@@ -271,8 +279,10 @@ class RewardSpec:
 
     def validate(self, where: str) -> None:
         if self.variant not in REWARD_VARIANTS:
-            raise UserError(f"{where}.variant = {self.variant!r}: choose one of {', '.join(REWARD_VARIANTS)}"
-                            f"{closest(self.variant, REWARD_VARIANTS)}")
+            raise UserError(
+                f"{where}.variant = {self.variant!r}: choose one of {', '.join(REWARD_VARIANTS)}"
+                f"{closest(self.variant, REWARD_VARIANTS)}"
+            )
         if not self.scale > 0:
             raise UserError(f"{where}.scale must be > 0, got {self.scale}")
         if self.top_k != 5:
@@ -334,8 +344,10 @@ class PPOSpec:
             if getattr(self, name) < 1:
                 raise UserError(f"{where}.{name} must be at least 1, got {getattr(self, name)}")
         if (self.num_envs * self.horizon) % self.minibatch_size:
-            raise UserError(f"{where}: num_envs * horizon = {self.num_envs * self.horizon} is not a multiple of "
-                            f"minibatch_size = {self.minibatch_size}")
+            raise UserError(
+                f"{where}: num_envs * horizon = {self.num_envs * self.horizon} is not a multiple of "
+                f"minibatch_size = {self.minibatch_size}"
+            )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise UserError(f"{where}.hidden must list positive layer sizes, got {self.hidden}")
         if self.activation not in ("elu", "relu", "tanh"):
@@ -360,8 +372,10 @@ class EvalSpec:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
         for arms in self.test_arms:
             if arms not in ARM_CONFIGURATIONS:
-                raise UserError(f"{where}.test_arms: {arms!r} is not an arm configuration; choose from "
-                                f"{', '.join(ARM_CONFIGURATIONS)}{closest(arms, ARM_CONFIGURATIONS)}")
+                raise UserError(
+                    f"{where}.test_arms: {arms!r} is not an arm configuration; choose from "
+                    f"{', '.join(ARM_CONFIGURATIONS)}{closest(arms, ARM_CONFIGURATIONS)}"
+                )
 
 
 @dataclass(frozen=True)
@@ -395,8 +409,10 @@ class PolicySpec:
 
     def validate(self, where: str = "spec") -> None:
         if self.arms not in TRAIN_CONFIGURATIONS:
-            raise UserError(f"{where}.arms = {self.arms!r}: choose one of {', '.join(TRAIN_CONFIGURATIONS)}"
-                            f"{closest(self.arms, TRAIN_CONFIGURATIONS)}")
+            raise UserError(
+                f"{where}.arms = {self.arms!r}: choose one of {', '.join(TRAIN_CONFIGURATIONS)}"
+                f"{closest(self.arms, TRAIN_CONFIGURATIONS)}"
+            )
         if self.controller not in CONTROLLERS:
             raise UserError(f"{where}.controller = {self.controller!r}: choose one of {', '.join(CONTROLLERS)}")
         if self.seed < 0:
@@ -430,8 +446,9 @@ class PolicySpec:
             return "Scripted reflex"
         if self.reward.variant == "baseline" and self.sim.control_hz != self.sim.sim_hz:
             return f"Policy {self.sim.control_hz:g} Hz"
-        return {"baseline": "Baseline", "momentum": "Momentum-Based", "mean": "Mean-Based",
-                "dense": "Dense"}[self.reward.variant]
+        return {"baseline": "Baseline", "momentum": "Momentum-Based", "mean": "Mean-Based", "dense": "Dense"}[
+            self.reward.variant
+        ]
 
 
 @dataclass(frozen=True)
@@ -562,10 +579,12 @@ class Ch4PolicySpec:
 
     def validate(self, where: str = "spec") -> None:
         if self.method not in CH4_METHODS:
-            raise UserError(f"{where}.method = {self.method!r}: choose one of {', '.join(CH4_METHODS)}"
-                            f"{closest(self.method, CH4_METHODS)}")
+            raise UserError(
+                f"{where}.method = {self.method!r}: choose one of {', '.join(CH4_METHODS)}"
+                f"{closest(self.method, CH4_METHODS)}"
+            )
         if not self.clustering.strip():
-            raise UserError(f"{where}.clustering must name a stored clustering, e.g. \"k12\"")
+            raise UserError(f'{where}.clustering must name a stored clustering, e.g. "k12"')
         if any(c < 0 for c in self.clusters):
             raise UserError(f"{where}.clusters: labels are >= 0, got {min(self.clusters)}")
         if len(set(self.clusters)) != len(self.clusters):
@@ -603,8 +622,12 @@ class Ch4PolicySpec:
         return "ppo"
 
 
-SPEC_KINDS: dict[str, type] = {FreeFallSpec.kind: FreeFallSpec, PolicySpec.kind: PolicySpec,
-                              PoseDatasetSpec.kind: PoseDatasetSpec, Ch4PolicySpec.kind: Ch4PolicySpec}
+SPEC_KINDS: dict[str, type] = {
+    FreeFallSpec.kind: FreeFallSpec,
+    PolicySpec.kind: PolicySpec,
+    PoseDatasetSpec.kind: PoseDatasetSpec,
+    Ch4PolicySpec.kind: Ch4PolicySpec,
+}
 
 
 def _register_balance() -> None:
@@ -679,8 +702,12 @@ def physics_id(kind: str, data: dict[str, Any]) -> str:
     if kind not in HUMANOID_KINDS:
         raise ValueError(f"runs of kind {kind!r} have no humanoid physics")
     spec = stored_spec(kind, data)
-    key = {"physics": spec_to_dict(spec.physics), "init": spec_to_dict(spec.init),
-           "ground": spec_to_dict(spec.ground), "count_ball": spec.count_ball}
+    key = {
+        "physics": spec_to_dict(spec.physics),
+        "init": spec_to_dict(spec.init),
+        "ground": spec_to_dict(spec.ground),
+        "count_ball": spec.count_ball,
+    }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     return f"ph-{digest[:8]}"
 
@@ -689,9 +716,11 @@ def describe_physics(kind: str, data: dict[str, Any]) -> str:
     """One line naming a stored spec's physics: "400 Hz, contact 0.012 s / 1.0, heading 240-300 deg"."""
     spec = stored_spec(kind, data)
     p, i = spec.physics, spec.init
-    return (f"{p.hz:g} Hz physics, contact {p.contact_timeconst:.4g} s / {p.contact_dampratio:.3g}, "
-            f"tilt {i.tilt_min_deg:.3g}-{i.tilt_max_deg:.3g} deg, heading {i.heading_min_deg:.4g}-"
-            f"{i.heading_max_deg:.4g} deg")
+    return (
+        f"{p.hz:g} Hz physics, contact {p.contact_timeconst:.4g} s / {p.contact_dampratio:.3g}, "
+        f"tilt {i.tilt_min_deg:.3g}-{i.tilt_max_deg:.3g} deg, heading {i.heading_min_deg:.4g}-"
+        f"{i.heading_max_deg:.4g} deg"
+    )
 
 
 def field_names(cls: type, prefix: str = "") -> list[str]:
@@ -760,5 +789,11 @@ def _coerce(value: Any, expected: Any, where: str) -> Any:
 
 
 def _type_name(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
-            dict: "a table"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)

@@ -83,11 +83,15 @@ def _read_toml(path: Path, what: str) -> tuple[str, dict[str, Any]]:
 def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
     for key in data:
         if key not in TOP_LEVEL_KEYS:
-            raise UserError(f"unknown key {key!r}{closest(key, TOP_LEVEL_KEYS)}; valid keys: {', '.join(TOP_LEVEL_KEYS)}")
+            raise UserError(
+                f"unknown key {key!r}{closest(key, TOP_LEVEL_KEYS)}; valid keys: {', '.join(TOP_LEVEL_KEYS)}"
+            )
     kind = data.get("kind", "freefall")
     if not isinstance(kind, str) or kind not in SWEEP_KINDS:
-        raise UserError(f"kind = {kind!r} is not a kind a sweep runs; choose one of {', '.join(SWEEP_KINDS)}"
-                        f"{closest(str(kind), SWEEP_KINDS)}")
+        raise UserError(
+            f"kind = {kind!r} is not a kind a sweep runs; choose one of {', '.join(SWEEP_KINDS)}"
+            f"{closest(str(kind), SWEEP_KINDS)}"
+        )
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
         raise UserError(f"name must be a non-empty string, got {name!r}")

@@ -19,8 +19,9 @@ OVERLAP = 0.004
 LOW_FRICTION, HIGH_FRICTION = 0.02, 1.0
 # xyz Euler angles in degrees of a world-fixed capsule; the first leaves its axis on world z
 ORIENTATIONS = [(0, 0, 0), (90, 0, 0), (0, 90, 0), (0, 90, 30), (35, -60, 110), (170, 20, -75)]
-PLANE, SPHERE, CAPSULE = (int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE,
-                                           mujoco.mjtGeom.mjGEOM_CAPSULE))
+PLANE, SPHERE, CAPSULE = (
+    int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE)
+)
 
 
 @pytest.fixture(autouse=True)
@@ -279,7 +280,9 @@ def test_batch_and_rollout_threads_use_the_shim():
     initial = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, mujoco.MjData(m), initial, spec)
     state, _ = mujoco.rollout.rollout(
-        m, [mujoco.MjData(m), mujoco.MjData(m)], np.tile(initial, (nsim, 1)),
+        m,
+        [mujoco.MjData(m), mujoco.MjData(m)],
+        np.tile(initial, (nsim, 1)),
         np.repeat(ctrl[:, None, :], steps, axis=1),
     )
     qpos_at = slice(1, 1 + m.nq)  # FULLPHYSICS starts with time
@@ -311,8 +314,19 @@ def other_pairs() -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(xml)
 
 
-CONTACT_FIELDS = ("dist", "pos", "frame", "includemargin", "friction", "solref", "solreffriction",
-                  "solimp", "dim", "geom", "exclude")
+CONTACT_FIELDS = (
+    "dist",
+    "pos",
+    "frame",
+    "includemargin",
+    "friction",
+    "solref",
+    "solreffriction",
+    "solimp",
+    "dim",
+    "geom",
+    "exclude",
+)
 
 
 def test_other_pairs_have_identical_contacts_with_and_without_the_shim():

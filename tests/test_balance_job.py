@@ -55,8 +55,9 @@ def test_episode_metrics_by_hand():
 
 
 def test_lqr_run_balances_the_planar_model_and_stores_its_trace(tmp_path):
-    spec = spec_from_dict("balance", {"paradigm": "planar", "controller": "lqr",
-                                      "eval": {"duration_s": 10.0, "episodes": 2}})
+    spec = spec_from_dict(
+        "balance", {"paradigm": "planar", "controller": "lqr", "eval": {"duration_s": 10.0, "episodes": 2}}
+    )
     result = run_balance(spec, tmp_path)
     rows = {k: v for k, s, v in result.metrics if s == 0}
     assert rows["eval/survived"] == 1.0 and rows["eval/balanced_s"] == pytest.approx(10.0)
@@ -74,8 +75,9 @@ def test_lqr_run_balances_the_planar_model_and_stores_its_trace(tmp_path):
 
 
 def test_same_seed_same_test_episode(tmp_path):
-    spec = spec_from_dict("balance", {"paradigm": "ideal_omni", "controller": "lqr", "eval": {"duration_s": 1.0,
-                                                                                               "settle_s": 0.5}})
+    spec = spec_from_dict(
+        "balance", {"paradigm": "ideal_omni", "controller": "lqr", "eval": {"duration_s": 1.0, "settle_s": 0.5}}
+    )
     a = run_balance(spec, tmp_path / "a").metrics
     b = run_balance(spec, tmp_path / "b").metrics
     strip = [(k, s, v) for k, s, v in a if k != "eval/wall_s"]
@@ -104,8 +106,9 @@ def test_sweep_trains_tests_stores_and_resumes(tmp_path, monkeypatch):
 def test_render_replays_a_stored_test_episode(tmp_path, monkeypatch):
     pytest.importorskip("imageio_ffmpeg")
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "lqr.toml").write_text('kind = "balance"\nparadigm = "planar"\ncontroller = "lqr"\n'
-                                       'eval = { duration_s = 1.0, settle_s = 0.5 }\n')
+    (tmp_path / "lqr.toml").write_text(
+        'kind = "balance"\nparadigm = "planar"\ncontroller = "lqr"\neval = { duration_s = 1.0, settle_s = 0.5 }\n'
+    )
     runner = CliRunner()
     trained = invoke(runner, "train", "lqr.toml")
     assert trained.exit_code == 0, trained.output
@@ -120,8 +123,14 @@ def test_shipped_sweeps_expand(name):
     sweep = load_sweep(REPO / "sweeps" / name)
     specs = [r.spec for r in sweep.runs]
     assert {(s.paradigm, s.controller) for s in specs} == {
-        ("planar", "ppo"), ("sphere_rollers", "ppo"), ("aniso_capsules", "ppo"), ("ideal_omni", "ppo"),
-        ("planar", "lqr"), ("aniso_capsules", "lqr"), ("ideal_omni", "lqr")}
+        ("planar", "ppo"),
+        ("sphere_rollers", "ppo"),
+        ("aniso_capsules", "ppo"),
+        ("ideal_omni", "ppo"),
+        ("planar", "lqr"),
+        ("aniso_capsules", "lqr"),
+        ("ideal_omni", "lqr"),
+    }
     assert all(isinstance(s, BalanceSpec) for s in specs)
     if name == "ch5.toml":
         budget = {s.paradigm: (s.ppo.num_envs, s.ppo.iterations) for s in specs if s.controller == "ppo"}

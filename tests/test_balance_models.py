@@ -113,16 +113,18 @@ def test_trunk_and_ball_are_identical_across_paradigms():
             bm = bal.load_balance_model(paradigm, upright_rig=rig)
             m = bm.model
             trunk_geom, ball_geom = _geom(m, bal.TRUNK_GEOM), _geom(m, bal.BALL_GEOM)
-            seen.add((
-                round(float(m.body_mass[bm.trunk_body]), 9),
-                round(float(m.body_mass[bm.ball_body]), 9),
-                round(float(np.sum(m.body_mass)), 9),
-                tuple(np.round(m.geom_size[trunk_geom], 9)),
-                tuple(np.round(m.geom_pos[trunk_geom], 9)),
-                tuple(np.round(m.geom_size[ball_geom], 9)),
-                m.geom_type[trunk_geom],
-                m.geom_type[ball_geom],
-            ))
+            seen.add(
+                (
+                    round(float(m.body_mass[bm.trunk_body]), 9),
+                    round(float(m.body_mass[bm.ball_body]), 9),
+                    round(float(np.sum(m.body_mass)), 9),
+                    tuple(np.round(m.geom_size[trunk_geom], 9)),
+                    tuple(np.round(m.geom_pos[trunk_geom], 9)),
+                    tuple(np.round(m.geom_size[ball_geom], 9)),
+                    m.geom_type[trunk_geom],
+                    m.geom_type[ball_geom],
+                )
+            )
     assert len(seen) == 1
     trunk_mass, ball_mass, total, trunk_size, _, ball_size, _, _ = seen.pop()
     assert trunk_mass == pytest.approx(26.3) and ball_mass == pytest.approx(2.5)
@@ -230,7 +232,7 @@ def test_only_the_sphere_rollers_bounce_off_the_ball(paradigm):
         d.ctrl[list(bm.actuators)] = target * min(1.0, (i + 1) / 50)
         mujoco.mj_step(m, d)
         if i >= 100:
-            touching = {m.body(m.geom_bodyid[g]).name for c in d.contact[:d.ncon] if c.dist < 0 for g in c.geom}
+            touching = {m.body(m.geom_bodyid[g]).name for c in d.contact[: d.ncon] if c.dist < 0 for g in c.geom}
             lost += not set(bal.WHEEL_BODIES) <= touching
     if paradigm == "sphere_rollers":
         assert lost > 50
@@ -275,7 +277,7 @@ def test_ideal_omni_actuator_velocity_is_the_wheel_rate_about_its_axle():
             assert d.actuator_velocity[bm.actuators[k]] == pytest.approx(expected, abs=1e-9)
     # the passive directions do move: the wheels are not hinges in disguise
     wheel_dofs = [m.jnt_dofadr[m.joint(f"{w}_joint").id] for w in bal.WHEEL_BODIES]
-    assert max(np.linalg.norm(d.qvel[a:a + 2]) for a in wheel_dofs) > 1.0
+    assert max(np.linalg.norm(d.qvel[a : a + 2]) for a in wheel_dofs) > 1.0
 
 
 def test_planar_actuators_track_the_ball_rate_relative_to_the_trunk():
@@ -338,7 +340,7 @@ def test_planar_trunk_falls_from_a_small_tilt_with_zero_ctrl():
     adr = m.jnt_qposadr[m.joint(bal.TRUNK_JOINT).id]
     quat = np.zeros(4)
     mujoco.mju_axisAngle2Quat(quat, np.array([1.0, 0.0, 0.0]), math.radians(2.0))
-    d.qpos[adr + 3:adr + 7] = quat
+    d.qpos[adr + 3 : adr + 7] = quat
     mujoco.mj_forward(m, d)
     tilts = []
     while d.time < 2.0 and _tilt_deg(d, bm.trunk_body) < 20.0:

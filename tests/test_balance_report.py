@@ -42,19 +42,64 @@ SWEEP = "ch5-quick"
 
 # (paradigm, controller, seed) -> eval scalars; first_10deg_s left out where the tilt never reached 10 deg
 RUNS = {
-    ("planar", "ppo", 0): {"balanced_s": 40.0, "survived": 1.0, "fell": 0.0, "saturated": 0.0, "max_tilt_deg": 4.0,
-                           "rms_tilt_deg": 2.0, "drift_m": 0.5, "smoothness": 0.02, "episodes": 2.0},
-    ("planar", "ppo", 1): {"balanced_s": 30.0, "survived": 0.5, "fell": 0.5, "saturated": 0.0, "max_tilt_deg": 8.0,
-                           "rms_tilt_deg": 3.0, "drift_m": 1.5, "smoothness": 0.04, "first_10deg_s": 29.0,
-                           "episodes": 2.0},
-    ("sphere_rollers", "ppo", 0): {"balanced_s": 0.7, "survived": 0.0, "fell": 0.0, "saturated": 0.5, "flagged": 0.5,
-                                   "max_tilt_deg": 12.0, "rms_tilt_deg": 9.0, "drift_m": 0.05, "smoothness": 0.3,
-                                   "first_10deg_s": 0.6, "episodes": 2.0},
-    ("aniso_capsules", "ppo", 0): {"balanced_s": 40.0, "survived": 1.0, "fell": 0.0, "saturated": 0.0,
-                                   "max_tilt_deg": 1.5, "rms_tilt_deg": 0.5, "drift_m": 0.2, "smoothness": 0.001,
-                                   "episodes": 2.0},
-    ("planar", "lqr", 0): {"balanced_s": 40.0, "survived": 1.0, "fell": 0.0, "saturated": 0.0, "max_tilt_deg": 0.9,
-                           "rms_tilt_deg": 0.3, "drift_m": 0.1, "smoothness": 0.0005, "episodes": 2.0},
+    ("planar", "ppo", 0): {
+        "balanced_s": 40.0,
+        "survived": 1.0,
+        "fell": 0.0,
+        "saturated": 0.0,
+        "max_tilt_deg": 4.0,
+        "rms_tilt_deg": 2.0,
+        "drift_m": 0.5,
+        "smoothness": 0.02,
+        "episodes": 2.0,
+    },
+    ("planar", "ppo", 1): {
+        "balanced_s": 30.0,
+        "survived": 0.5,
+        "fell": 0.5,
+        "saturated": 0.0,
+        "max_tilt_deg": 8.0,
+        "rms_tilt_deg": 3.0,
+        "drift_m": 1.5,
+        "smoothness": 0.04,
+        "first_10deg_s": 29.0,
+        "episodes": 2.0,
+    },
+    ("sphere_rollers", "ppo", 0): {
+        "balanced_s": 0.7,
+        "survived": 0.0,
+        "fell": 0.0,
+        "saturated": 0.5,
+        "flagged": 0.5,
+        "max_tilt_deg": 12.0,
+        "rms_tilt_deg": 9.0,
+        "drift_m": 0.05,
+        "smoothness": 0.3,
+        "first_10deg_s": 0.6,
+        "episodes": 2.0,
+    },
+    ("aniso_capsules", "ppo", 0): {
+        "balanced_s": 40.0,
+        "survived": 1.0,
+        "fell": 0.0,
+        "saturated": 0.0,
+        "max_tilt_deg": 1.5,
+        "rms_tilt_deg": 0.5,
+        "drift_m": 0.2,
+        "smoothness": 0.001,
+        "episodes": 2.0,
+    },
+    ("planar", "lqr", 0): {
+        "balanced_s": 40.0,
+        "survived": 1.0,
+        "fell": 0.0,
+        "saturated": 0.0,
+        "max_tilt_deg": 0.9,
+        "rms_tilt_deg": 0.3,
+        "drift_m": 0.1,
+        "smoothness": 0.0005,
+        "episodes": 2.0,
+    },
 }
 WALL_S = {("planar", 0): 1200.0, ("planar", 1): 1500.0, ("sphere_rollers", 0): 600.0, ("aniso_capsules", 0): 900.0}
 STEPS = 100
@@ -66,27 +111,39 @@ def _trace(path: Path, paradigm: str, seed: int) -> None:
     e, t = 2, STEPS
     time = np.arange(t) * DT
     length = np.array([t, t // 2])
+
     def nan_past(x):
         x = np.array(x, float)
-        x[1, length[1]:] = np.nan
+        x[1, length[1] :] = np.nan
         return x
+
     actions = np.clip(rng.normal(0, 0.3, (e, t, 3)), -1, 1)
     commanded = 20.0 * actions
     names = ["ball_roll", "ball_pitch", "ball_yaw"] if paradigm == "planar" else ["wheel_0", "wheel_1", "wheel_2"]
-    np.savez(path, t=time, tilt_deg=nan_past(5 + rng.normal(0, 1, (e, t))),
-             speed_xy=nan_past(np.abs(rng.normal(0, 0.1, (e, t)))), yaw_rate=nan_past(rng.normal(0, 0.2, (e, t))),
-             actions=nan_past(actions), commanded=nan_past(commanded),
-             measured=nan_past(commanded + rng.normal(0, 0.5, (e, t, 3))),
-             ball_xy=nan_past(rng.normal(0, 0.1, (e, t, 2))), length=length, action_names=np.array(names),
-             paradigm=np.array(paradigm), control_dt=np.float64(DT))
+    np.savez(
+        path,
+        t=time,
+        tilt_deg=nan_past(5 + rng.normal(0, 1, (e, t))),
+        speed_xy=nan_past(np.abs(rng.normal(0, 0.1, (e, t)))),
+        yaw_rate=nan_past(rng.normal(0, 0.2, (e, t))),
+        actions=nan_past(actions),
+        commanded=nan_past(commanded),
+        measured=nan_past(commanded + rng.normal(0, 0.5, (e, t, 3))),
+        ball_xy=nan_past(rng.normal(0, 0.1, (e, t, 2))),
+        length=length,
+        action_names=np.array(names),
+        paradigm=np.array(paradigm),
+        control_dt=np.float64(DT),
+    )
 
 
 def _store_runs(url: str, root: Path, runs: dict, sweep: str = SWEEP) -> dict[tuple, str]:
     """Register `runs` as one sweep and store each result as the coordinator does; their ids."""
     ids = {}
     with open_store(url) as store:
-        specs = {key: spec_from_dict("balance", {"paradigm": key[0], "controller": key[1], "seed": key[2]})
-                 for key in runs}
+        specs = {
+            key: spec_from_dict("balance", {"paradigm": key[0], "controller": key[1], "seed": key[2]}) for key in runs
+        }
         with store.session() as s:
             sweep_id = repo.upsert_sweep(s, sweep, f"sweeps/{sweep}.toml", "")
             repo.register_runs(s, sweep_id, [(run_id(sp), "balance", canonical_json(sp)) for sp in specs.values()])
@@ -140,14 +197,28 @@ def test_table_rows_equal_the_stored_metrics(stored):
     assert "balance" in TABLES
     report = _table(url)
     frame = report.frame
-    assert list(frame.columns) == ["Paradigm", "Controller", "Runs (seeds)", "Balanced (s)",
-                                   "Ended by (time-out / fell / saturated)", "First 10 deg (s)",
-                                   "Max tilt after 5 s (deg)", "RMS tilt (deg)", "Drift (m)", "Smoothness",
-                                   "Training (min)"]
+    assert list(frame.columns) == [
+        "Paradigm",
+        "Controller",
+        "Runs (seeds)",
+        "Balanced (s)",
+        "Ended by (time-out / fell / saturated)",
+        "First 10 deg (s)",
+        "Max tilt after 5 s (deg)",
+        "RMS tilt (deg)",
+        "Drift (m)",
+        "Smoothness",
+        "Training (min)",
+    ]
     assert [tuple(r) for r in frame[["Paradigm", "Controller"]].itertuples(index=False)] == [
-        ("planar", "PPO"), ("sphere_rollers", "PPO"), ("aniso_capsules", "PPO"), ("ideal_omni", "PPO"),
-        ("planar", "LQR (planar design)"), ("aniso_capsules", "LQR (planar design)"),
-        ("ideal_omni", "LQR (planar design)")]
+        ("planar", "PPO"),
+        ("sphere_rollers", "PPO"),
+        ("aniso_capsules", "PPO"),
+        ("ideal_omni", "PPO"),
+        ("planar", "LQR (planar design)"),
+        ("aniso_capsules", "LQR (planar design)"),
+        ("ideal_omni", "LQR (planar design)"),
+    ]
     rows = _rows(frame)
     planar = rows[("planar", "PPO")]
     a, b = RUNS[("planar", "ppo", 0)], RUNS[("planar", "ppo", 1)]
@@ -161,11 +232,18 @@ def test_table_rows_equal_the_stored_metrics(stored):
     assert planar["Smoothness"] == _pm([0.02, 0.04], ".3g") == "0.03 +- 0.01"
     assert planar["Training (min)"] == _pm([20.0, 25.0], ".1f") == "22.5 +- 2.5"
     sphere = rows[("sphere_rollers", "PPO")]
-    assert (sphere["Balanced (s)"], sphere["Ended by (time-out / fell / saturated)"], sphere["First 10 deg (s)"],
-            sphere["Training (min)"]) == ("0.7 of 40", "0 / 0 / 1", "0.60", "10.0")
+    assert (
+        sphere["Balanced (s)"],
+        sphere["Ended by (time-out / fell / saturated)"],
+        sphere["First 10 deg (s)"],
+        sphere["Training (min)"],
+    ) == ("0.7 of 40", "0 / 0 / 1", "0.60", "10.0")
     aniso = rows[("aniso_capsules", "PPO")]
-    assert (aniso["First 10 deg (s)"], aniso["Smoothness"], aniso["Max tilt after 5 s (deg)"]) == ("never", "0.001",
-                                                                                                   "1.50")
+    assert (aniso["First 10 deg (s)"], aniso["Smoothness"], aniso["Max tilt after 5 s (deg)"]) == (
+        "never",
+        "0.001",
+        "1.50",
+    )
     lqr = rows[("planar", "LQR (planar design)")]
     assert (lqr["Training (min)"], lqr["RMS tilt (deg)"], lqr["Runs (seeds)"]) == ("none (designed)", "0.30", "1 (0)")
 
@@ -200,8 +278,16 @@ def test_paper_rows_carry_the_thesis_outcomes(stored):
     url, _, _ = stored
     report = _table(url, paper=True)
     labels = list(report.frame["Paradigm"])
-    assert labels[:8] == ["planar", "planar (thesis 5.3.1)", "sphere_rollers", "sphere_rollers (thesis 5.3.2)",
-                          "aniso_capsules", "aniso_capsules (thesis 5.3.3)", "ideal_omni", "ideal_omni (thesis)"]
+    assert labels[:8] == [
+        "planar",
+        "planar (thesis 5.3.1)",
+        "sphere_rollers",
+        "sphere_rollers (thesis 5.3.2)",
+        "aniso_capsules",
+        "aniso_capsules (thesis 5.3.3)",
+        "ideal_omni",
+        "ideal_omni (thesis)",
+    ]
     rows = {r["Paradigm"]: r for r in report.frame.to_dict("records")}
     assert rows["sphere_rollers (thesis 5.3.2)"]["First 10 deg (s)"] == "0.6"
     assert rows["aniso_capsules (thesis 5.3.3)"]["Training (min)"] == "94"
@@ -285,9 +371,13 @@ def test_figures_by_name_for_any_paradigm_and_controller(stored):
         with pytest.raises(UserError, match=re.escape(BALANCE_SWEEP)):
             ch5_figure(s, "balance-ideal_omni-tilt")
     assert parse_figure("balance-ideal_omni-lqr-actions") == (None, "ideal_omni", "lqr", "actions")
-    for bad, needle in (("balance-planar-lqr-reward", "no reward panel"), ("balance-planr-tilt", "planar"),
-                        ("balance-planar-tlt", "tilt"), ("balance-sphere_rollers-lqr-tilt", "LQR"),
-                        ("5.20", "5.5")):
+    for bad, needle in (
+        ("balance-planar-lqr-reward", "no reward panel"),
+        ("balance-planr-tilt", "planar"),
+        ("balance-planar-tlt", "tilt"),
+        ("balance-sphere_rollers-lqr-tilt", "LQR"),
+        ("5.20", "5.5"),
+    ):
         with pytest.raises(UserError, match=re.escape(needle)):
             parse_figure(bad)
 
@@ -321,8 +411,9 @@ def test_cli_table_and_figure(stored, tmp_path, monkeypatch):
     url, _, _ = stored
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
-    table = runner.invoke(app, ["report", "--table", "balance", "--paper", "--format", "markdown", "--db", url],
-                          catch_exceptions=False)
+    table = runner.invoke(
+        app, ["report", "--table", "balance", "--paper", "--format", "markdown", "--db", url], catch_exceptions=False
+    )
     assert table.exit_code == 0, table.output
     assert "| planar | PPO | 2 (0, 1) | 35.0 +- 5.0 of 40 |" in table.output and "thesis 5.3.3" in table.output
     figure = runner.invoke(app, ["report", "--figure", "5.15", "--db", url], catch_exceptions=False)
@@ -366,7 +457,7 @@ def _section(text: str, section: str) -> str:
     start = text.index(f"### {section} ")
     end = text.find("\n## ", start)
     nxt = text.find("\n### ", start + 1)
-    return text[start:min(e for e in (end, nxt) if e > 0)]
+    return text[start : min(e for e in (end, nxt) if e > 0)]
 
 
 def test_thesis_outcomes_are_quoted_from_their_sections():
@@ -385,8 +476,9 @@ def test_thesis_outcomes_are_quoted_from_their_sections():
         assert stated and set(stated) <= printed, (paradigm, set(stated) - printed)
         assert set(outcome.cells) <= set(balance.COLUMNS)
     assert set(THESIS_OUTCOMES) == set(balance.PARADIGMS)
-    assert set(ch5_figures.FIGURES.values()) == {(p, panel) for p in ("planar", "sphere_rollers", "aniso_capsules")
-                                                 for panel in ch5_figures.PANELS}
+    assert set(ch5_figures.FIGURES.values()) == {
+        (p, panel) for p in ("planar", "sphere_rollers", "aniso_capsules") for panel in ch5_figures.PANELS
+    }
 
 
 def test_reward_curve_line_is_broken_where_iterations_have_no_value():

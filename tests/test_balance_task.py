@@ -18,8 +18,15 @@ import ballbot_lab.balance.gym_env as gym_env
 from ballbot_lab.balance.lqr import ACTION_MARGIN, lqr_controller, lqr_design
 from ballbot_lab.balance.model import FLOOR_GEOM
 from ballbot_lab.balance.spec import BalanceInit, BalancePPOSpec, BalanceSimSpec, BalanceSpec
-from ballbot_lab.balance.task import (ACT_DIM, OBS_DIM, OBS_SLICES, TERMS, BalanceTask, reward_terms,
-                                      run_balance_episodes)
+from ballbot_lab.balance.task import (
+    ACT_DIM,
+    OBS_DIM,
+    OBS_SLICES,
+    TERMS,
+    BalanceTask,
+    reward_terms,
+    run_balance_episodes,
+)
 from ballbot_lab.balance.vecenv import BalanceVecEnv
 from ballbot_lab.jobs.freefall import episode_seed
 
@@ -36,11 +43,22 @@ def zero_policy(obs: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------- rewards
 def test_reward_terms_match_hand_computed_values():
-    terms = reward_terms(PLANAR, gravity=np.array([[0.1, 0.2, -0.97]]), action=np.array([[0.5, -0.5, 0.0]]),
-                         prev_action=np.zeros((1, 3)), v_xy=np.array([[0.3, 0.4]]), yaw_rate=np.array([0.5]),
-                         commands=np.zeros((1, 3)))
-    expected = {"r_o": -5.0 * 0.05 + 1.0, "r_a": -0.01 * 0.5, "r_l": -0.1 * 0.5,
-                "r_vl": math.exp(-0.25 / 0.05), "r_va": math.exp(-0.25 / 0.25)}
+    terms = reward_terms(
+        PLANAR,
+        gravity=np.array([[0.1, 0.2, -0.97]]),
+        action=np.array([[0.5, -0.5, 0.0]]),
+        prev_action=np.zeros((1, 3)),
+        v_xy=np.array([[0.3, 0.4]]),
+        yaw_rate=np.array([0.5]),
+        commands=np.zeros((1, 3)),
+    )
+    expected = {
+        "r_o": -5.0 * 0.05 + 1.0,
+        "r_a": -0.01 * 0.5,
+        "r_l": -0.1 * 0.5,
+        "r_vl": math.exp(-0.25 / 0.05),
+        "r_va": math.exp(-0.25 / 0.25),
+    }
     assert set(terms) == set(TERMS)
     for name, value in expected.items():
         assert terms[name][0] == pytest.approx(value, rel=1e-12), name
@@ -49,9 +67,15 @@ def test_reward_terms_match_hand_computed_values():
 def test_tracking_terms_peak_at_zero_velocity_and_fall_with_speed():
     speeds = np.array([0.0, 0.1, 0.3, 1.0, 3.0])
     n = len(speeds)
-    terms = reward_terms(PLANAR, gravity=np.tile([0.0, 0.0, -1.0], (n, 1)), action=np.zeros((n, 3)),
-                         prev_action=np.zeros((n, 3)), v_xy=np.stack([speeds, 0 * speeds], axis=1), yaw_rate=speeds,
-                         commands=np.zeros((n, 3)))
+    terms = reward_terms(
+        PLANAR,
+        gravity=np.tile([0.0, 0.0, -1.0], (n, 1)),
+        action=np.zeros((n, 3)),
+        prev_action=np.zeros((n, 3)),
+        v_xy=np.stack([speeds, 0 * speeds], axis=1),
+        yaw_rate=speeds,
+        commands=np.zeros((n, 3)),
+    )
     for name in ("r_vl", "r_va"):
         assert terms[name][0] == 1.0
         assert np.all(np.diff(terms[name]) < 0) and terms[name][-1] < 1e-6
@@ -60,8 +84,9 @@ def test_tracking_terms_peak_at_zero_velocity_and_fall_with_speed():
 
 def test_step_reward_is_the_sum_of_its_terms_and_terms_follow_the_state():
     task = BalanceTask(PLANAR, 3, nthread=1, seed=4)
-    task.reset_to(np.arange(3), [task.tilted_state(5.0, 30.0, 10.0), task.tilted_state(2.0, 200.0, 0.0),
-                                 task.tilted_state(0.0)])
+    task.reset_to(
+        np.arange(3), [task.tilted_state(5.0, 30.0, 10.0), task.tilted_state(2.0, 200.0, 0.0), task.tilted_state(0.0)]
+    )
     rng = np.random.default_rng(0)
     prev = np.zeros((3, 3))
     for _ in range(5):
@@ -75,9 +100,13 @@ def test_step_reward_is_the_sum_of_its_terms_and_terms_follow_the_state():
             g = -d.xmat[task.bm.trunk_body].reshape(3, 3)[2]
             vel = np.zeros(6)
             mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, task.bm.trunk_body, vel, 0)
-            hand = {"r_o": -5.0 * (g[0] ** 2 + g[1] ** 2) + 1.0, "r_a": -0.01 * np.sum(action[i] ** 2),
-                    "r_l": -0.1 * np.sum((prev[i] - action[i]) ** 2),
-                    "r_vl": math.exp(-(vel[3] ** 2 + vel[4] ** 2) / 0.05), "r_va": math.exp(-vel[2] ** 2 / 0.25)}
+            hand = {
+                "r_o": -5.0 * (g[0] ** 2 + g[1] ** 2) + 1.0,
+                "r_a": -0.01 * np.sum(action[i] ** 2),
+                "r_l": -0.1 * np.sum((prev[i] - action[i]) ** 2),
+                "r_vl": math.exp(-(vel[3] ** 2 + vel[4] ** 2) / 0.05),
+                "r_va": math.exp(-(vel[2] ** 2) / 0.25),
+            }
             for name, value in hand.items():
                 assert result.terms[name][i] == pytest.approx(value, rel=1e-9, abs=1e-12), name
         prev = action
@@ -102,20 +131,23 @@ def test_observation_layout():
     obs = result.obs
     np.testing.assert_array_equal(obs[:, OBS_SLICES["prev_action"]], action)
     np.testing.assert_array_equal(obs[:, OBS_SLICES["commands"]], 0.0)
-    np.testing.assert_allclose(obs[:, OBS_SLICES["actuator_velocity"]],
-                               task.actuator_velocity() / task.action_limit, rtol=1e-12)
+    np.testing.assert_allclose(
+        obs[:, OBS_SLICES["actuator_velocity"]], task.actuator_velocity() / task.action_limit, rtol=1e-12
+    )
     probe = task.probe()
     np.testing.assert_allclose(probe["commanded"], action * task.action_limit)
     np.testing.assert_allclose(probe["gravity"], obs[:, :3])
     omega, v = task.trunk_velocity()
     rot = task.trunk_rotation()
     np.testing.assert_allclose(obs[:, OBS_SLICES["trunk_velocity"]], np.einsum("nji,nj->ni", rot, v), atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(obs[:, OBS_SLICES["trunk_velocity"]], axis=1),
-                               np.linalg.norm(v, axis=1), rtol=1e-9)
+    np.testing.assert_allclose(
+        np.linalg.norm(obs[:, OBS_SLICES["trunk_velocity"]], axis=1), np.linalg.norm(v, axis=1), rtol=1e-9
+    )
 
 
-def yawed(model: mujoco.MjModel, state: tuple[np.ndarray, np.ndarray], centre: np.ndarray, yaw_deg: float
-          ) -> tuple[np.ndarray, np.ndarray]:
+def yawed(
+    model: mujoco.MjModel, state: tuple[np.ndarray, np.ndarray], centre: np.ndarray, yaw_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
     """`state` turned rigidly by `yaw_deg` about the vertical through `centre` (free joints only)."""
     qpos, qvel = state[0].copy(), state[1].copy()
     quat_z = np.zeros(4)
@@ -125,11 +157,11 @@ def yawed(model: mujoco.MjModel, state: tuple[np.ndarray, np.ndarray], centre: n
     rot_z = rot_z.reshape(3, 3)
     for j in np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE):
         a, d = model.jnt_qposadr[j], model.jnt_dofadr[j]
-        qpos[a:a + 3] = centre + rot_z @ (qpos[a:a + 3] - centre)
+        qpos[a : a + 3] = centre + rot_z @ (qpos[a : a + 3] - centre)
         quat = np.zeros(4)
-        mujoco.mju_mulQuat(quat, quat_z, qpos[a + 3:a + 7].copy())
-        qpos[a + 3:a + 7] = quat
-        qvel[d:d + 3] = rot_z @ qvel[d:d + 3]  # linear: world frame; angular: body frame, unchanged
+        mujoco.mju_mulQuat(quat, quat_z, qpos[a + 3 : a + 7].copy())
+        qpos[a + 3 : a + 7] = quat
+        qvel[d : d + 3] = rot_z @ qvel[d : d + 3]  # linear: world frame; angular: body frame, unchanged
     return qpos, qvel
 
 
@@ -153,8 +185,9 @@ def test_observation_does_not_depend_on_heading(paradigm):
 def test_reset_state_is_physically_consistent(paradigm):
     spec = BalanceSpec(paradigm=paradigm)
     task = BalanceTask(spec, 3, nthread=1)
-    task.reset_to(np.arange(3), [task.tilted_state(0.0), task.tilted_state(3.0, 40.0, 5.0),
-                                 task.tilted_state(10.0, 250.0, 20.0)])
+    task.reset_to(
+        np.arange(3), [task.tilted_state(0.0), task.tilted_state(3.0, 40.0, 5.0), task.tilted_state(10.0, 250.0, 20.0)]
+    )
     ball_before = task.ball_position().copy()
     result = task.step(np.zeros((3, ACT_DIM)))
     assert not result.flagged.any()
@@ -293,8 +326,13 @@ def test_vecenv_shapes_and_time_outs_at_the_limit():
     assert stats["episode/length"] == 5
     assert stats["episode/return"] == pytest.approx(float(returns.mean()), rel=1e-5)
     assert set(stats) >= {"reward/mean", *(f"reward/{t}" for t in TERMS)}
-    assert env.pop_stats() == {"episode/count": 0.0, "episode/time_outs": 0.0, "episode/fell": 0.0,
-                               "episode/saturated": 0.0, "episode/flagged": 0.0}
+    assert env.pop_stats() == {
+        "episode/count": 0.0,
+        "episode/time_outs": 0.0,
+        "episode/fell": 0.0,
+        "episode/saturated": 0.0,
+        "episode/flagged": 0.0,
+    }
 
 
 def test_vecenv_terminal_ends_and_random_episode_lengths():
@@ -328,8 +366,10 @@ def test_training_staggers_the_first_episodes(tmp_path):
         env._set_episode_lengths = record.__get__(env)
         return env
 
-    spec = BalanceSpec(paradigm="planar", ppo=BalancePPOSpec(num_envs=64, horizon=4, minibatch_size=128,
-                                                             total_steps=256, save_interval=1))
+    spec = BalanceSpec(
+        paradigm="planar",
+        ppo=BalancePPOSpec(num_envs=64, horizon=4, minibatch_size=128, total_steps=256, save_interval=1),
+    )
     train(spec, tmp_path, nthread=1, env_factory=factory)
     assert len(seen) == 1 and seen[0].shape == (64,)
     assert seen[0].min() >= 0 and seen[0].max() < 2000 and len(np.unique(seen[0])) > 32

@@ -66,8 +66,9 @@ def only_run(runner: CliRunner) -> str:
 def metric_rows(db: Path, run_id: str, like: str) -> list[tuple[str, int, float]]:
     con = sqlite3.connect(db)
     try:
-        return con.execute("SELECT key, step, value FROM metrics WHERE run_id = ? AND key LIKE ? ORDER BY key, step",
-                           (run_id, like)).fetchall()
+        return con.execute(
+            "SELECT key, step, value FROM metrics WHERE run_id = ? AND key LIKE ? ORDER BY key, step", (run_id, like)
+        ).fetchall()
     finally:
         con.close()
 
@@ -80,7 +81,7 @@ def test_reflex_run_evaluates_against_the_free_fall_and_fills_the_tables(runner,
     episodes = metric_rows(db, rid, "eval/along/episode_max_fz")
     free = metric_rows(db, rid, "free/along/episode_max_fz")
     assert len(episodes) == len(free) == 4
-    (_, _, p_mean), = metric_rows(db, rid, "reduction/along/mean_max_fz")
+    ((_, _, p_mean),) = metric_rows(db, rid, "reduction/along/mean_max_fz")
     mean_policy = sum(v for _, _, v in episodes) / 4
     mean_free = sum(v for _, _, v in free) / 4
     assert p_mean == pytest.approx((mean_free - mean_policy) / mean_free * 100)

@@ -45,15 +45,43 @@ FREE = (8000.0, 8000.0, 6000.0, 7000.0, 7500.0)
 PHYSICS = "ph-0000abcd"
 
 
-def _row(method: str, values, *, train="along", test="along", free=FREE, falls=10, seeds=1, free_episodes=10,
-         half_width=5.0, physics=PHYSICS) -> dict:
+def _row(
+    method: str,
+    values,
+    *,
+    train="along",
+    test="along",
+    free=FREE,
+    falls=10,
+    seeds=1,
+    free_episodes=10,
+    half_width=5.0,
+    physics=PHYSICS,
+) -> dict:
     """A result row as `ch3_results` makes it: reductions against `free`, intervals of +- `half_width`."""
-    row = {"method": method, "train": train, "test": test, "physics": physics, "seeds": seeds, "falls": falls,
-           "episodes": falls * seeds, "free_episodes": free_episodes}
+    row = {
+        "method": method,
+        "train": train,
+        "test": test,
+        "physics": physics,
+        "seeds": seeds,
+        "falls": falls,
+        "episodes": falls * seeds,
+        "free_episodes": free_episodes,
+    }
     for m, v, f in zip(METRICS, values, free):
         red = (f - v) / f * 100
-        row.update({m: v, f"{m}_lo": 0.9 * v, f"{m}_hi": 1.1 * v, f"red_{m}": red,
-                    f"red_{m}_lo": red - half_width, f"red_{m}_hi": red + half_width, f"free_{m}": f})
+        row.update(
+            {
+                m: v,
+                f"{m}_lo": 0.9 * v,
+                f"{m}_hi": 1.1 * v,
+                f"red_{m}": red,
+                f"red_{m}_lo": red - half_width,
+                f"red_{m}_hi": red + half_width,
+                f"free_{m}": f,
+            }
+        )
     return row
 
 
@@ -88,8 +116,12 @@ def test_reductions_and_free_fall_row():
     assert rows["Free Fall"]["Episodes"] == "10"
     base = rows["Baseline"]
     assert [base[HEADERS[m]] for m in METRICS] == [
-        "2.00e3 N (75.0 % [70.0, 80.0])", "2.00e3 N (75.0 % [70.0, 80.0])", "3.00e3 N (50.0 % [45.0, 55.0])",
-        "7.00e3 N (0.0 % [-5.0, 5.0])", "9.00e3 N (-20.0 % [-25.0, -15.0])"]
+        "2.00e3 N (75.0 % [70.0, 80.0])",
+        "2.00e3 N (75.0 % [70.0, 80.0])",
+        "3.00e3 N (50.0 % [45.0, 55.0])",
+        "7.00e3 N (0.0 % [-5.0, 5.0])",
+        "9.00e3 N (-20.0 % [-25.0, -15.0])",
+    ]
     assert base["Episodes"] == "10 x 1"
     assert any("95 % bootstrap interval over falls (and training seeds)" in n for n in notes)
 
@@ -178,17 +210,21 @@ def test_free_fall_from_identical_rows_takes_the_first_method():
 
 def test_missing_columns_and_duplicate_rows_are_errors():
     with pytest.raises(ValueError, match="free_episodes"):
-        ch3_table("3.5", _results(_row("Baseline", (1.0,) * 5)).drop(columns="free_episodes"),
-                  paper=False, sweep_hint=HINT)
+        ch3_table(
+            "3.5", _results(_row("Baseline", (1.0,) * 5)).drop(columns="free_episodes"), paper=False, sweep_hint=HINT
+        )
     with pytest.raises(ValueError, match="Baseline"):
-        ch3_table("3.5", _results(_row("Baseline", (1.0,) * 5), _row("Baseline", (2.0,) * 5)),
-                  paper=False, sweep_hint=HINT)
+        ch3_table(
+            "3.5", _results(_row("Baseline", (1.0,) * 5), _row("Baseline", (2.0,) * 5)), paper=False, sweep_hint=HINT
+        )
 
 
 @pytest.mark.parametrize("fmt", [f for f in FORMATS if f != "csv"])
 def test_every_text_format_renders_value_reduction_and_interval(fmt):
-    results = _results(_row("Baseline", (5600.0, 5600.0, 1800.0, 3500.0, 3000.0), falls=100, seeds=3),
-                       _row("Scripted reflex", (1.0e3,) * 5))
+    results = _results(
+        _row("Baseline", (5600.0, 5600.0, 1800.0, 3500.0, 3000.0), falls=100, seeds=3),
+        _row("Scripted reflex", (1.0e3,) * 5),
+    )
     out = render_report(ch3_table("3.5", results, paper=True, sweep_hint=HINT), fmt)
     assert "Baseline (thesis)" in out and "Scripted reflex (extra)" in out and "100 x 3" in out
     words = " ".join(out.replace(r"\%", "%").split())  # the terminal wraps long notes
@@ -199,8 +235,10 @@ def test_every_text_format_renders_value_reduction_and_interval(fmt):
 
 
 def test_csv_has_one_numeric_column_per_quantity():
-    results = _results(_row("Baseline", (5600.0, 5600.0, 1800.0, 3500.0, 3000.0), falls=100, seeds=3),
-                       _row("Scripted reflex", (1.0e3,) * 5))
+    results = _results(
+        _row("Baseline", (5600.0, 5600.0, 1800.0, 3500.0, 3000.0), falls=100, seeds=3),
+        _row("Scripted reflex", (1.0e3,) * 5),
+    )
     report = ch3_table("3.5", results, paper=True, sweep_hint=HINT)
     back = pd.read_csv(io.StringIO(render_report(report, "csv")))
     assert list(back.columns) == list(NUMBER_COLUMNS) and len(back) == len(report.frame)
@@ -226,9 +264,10 @@ def test_reports_without_numbers_render_their_cells_as_csv():
 
 # Figures
 
+
 def _trace(peaks: dict[str, float], steps: int = 50, dt: float = 0.02):
     t = np.linspace(0.0, 1.0, steps)
-    fz = np.stack([p * np.exp(-((t - 0.5) / 0.1) ** 2) for p in peaks.values()], axis=1)
+    fz = np.stack([p * np.exp(-(((t - 0.5) / 0.1) ** 2)) for p in peaks.values()], axis=1)
     return fz, tuple(peaks), dt
 
 
@@ -286,6 +325,7 @@ def test_save_figure_writes_png_and_pdf(tmp_path):
 
 # Figure 3.summary
 
+
 def test_summary_figure_panels_bars_intervals_and_thesis_markers(tmp_path):
     results = _results(
         _row("Baseline", (2.0e3,) * 5, falls=100, seeds=3),
@@ -306,7 +346,8 @@ def test_summary_figure_panels_bars_intervals_and_thesis_markers(tmp_path):
     column = METRICS.index("mean_max_fz")
     markers = [line for line in along.get_lines() if line.get_marker() == "D"]
     assert sorted(float(m.get_xdata()[0]) for m in markers) == sorted(
-        thesis.CH3_TABLES["3.5"]["rows"][m]["reductions"][column] for m in METHODS)
+        thesis.CH3_TABLES["3.5"]["rows"][m]["reductions"][column] for m in METHODS
+    )
     assert [p.get_width() for p in left.patches] == [pytest.approx(-80.0)]  # more force than the free fall
     for empty in (right, both):
         assert not empty.patches and any(t.get_text() == "no runs stored" for t in empty.texts)
@@ -319,8 +360,10 @@ def test_summary_figure_panels_bars_intervals_and_thesis_markers(tmp_path):
 def test_summary_figure_without_results_and_with_two_physics():
     axes = ch3_summary_figure(pd.DataFrame(columns=list(RESULT_COLUMNS))).get_axes()
     assert all(any(t.get_text() == "no runs stored" for t in ax.texts) for ax in axes)
-    mixed = _results(_row("Baseline", (2.0e3,) * 5), _row("Dense", (2.0e3,) * 5, test="left_bent",
-                                                         train="left_bent", physics="ph-other"))
+    mixed = _results(
+        _row("Baseline", (2.0e3,) * 5),
+        _row("Dense", (2.0e3,) * 5, test="left_bent", train="left_bent", physics="ph-other"),
+    )
     with pytest.raises(UserError, match="--physics"):
         ch3_summary_figure(mixed)
 
@@ -340,15 +383,17 @@ def _store(url: str, root: Path, runs: list[tuple[dict, np.ndarray, set[int]]]) 
             spec = spec_from_dict("policy", {"arms": "along", "eval": {"episodes": FALLS}, **overrides})
             rid = run_id(spec)
             with store.session() as s:
-                repo.register_runs(s, repo.upsert_sweep(s, "ch3", "sweeps/ch3.toml", ""),
-                                   [(rid, "policy", canonical_json(spec))])
+                repo.register_runs(
+                    s, repo.upsert_sweep(s, "ch3", "sweeps/ch3.toml", ""), [(rid, "policy", canonical_json(spec))]
+                )
             with store.session() as s:
                 assert repo.claim_run(s, rid, host="test", pid=1)
             metrics = []
             for prefix, fz, skip in (("free", FREE_FZ, set()), ("eval", policy_fz, flagged)):
                 metrics += [(f"{prefix}/along/episode_max_fz", i, v) for i, v in enumerate(fz) if i not in skip]
-                metrics += [(f"{prefix}/along/episode_max_force_norm", i, 1.1 * v)
-                            for i, v in enumerate(fz) if i not in skip]
+                metrics += [
+                    (f"{prefix}/along/episode_max_force_norm", i, 1.1 * v) for i, v in enumerate(fz) if i not in skip
+                ]
             store_result(store, rid, JobResult(metrics=metrics), root)
             ids.append(rid)
     return ids
@@ -364,15 +409,21 @@ def stored(tmp_path_factory) -> tuple[str, dict[str, str]]:
     root = tmp_path_factory.mktemp("ch3")
     url = str(root / "results.sqlite")
     other = {"physics": {"hz": 800.0}}
-    _store(url, root / "runs", [
-        ({"seed": 0, "ppo": {"learning_rate": 5e-4}}, 0.9 * FREE_FZ, set()),  # replaced by the next run
-        ({"seed": 0}, 0.5 * FREE_FZ, set()),
-        ({"seed": 1}, 0.7 * FREE_FZ, {3}),  # fall 3 flagged: left out of both seeds
-        ({"seed": 0, "controller": "reflex"}, 0.8 * FREE_FZ, set()),
-        ({"seed": 0, **other}, 0.1 * FREE_FZ, set()),  # another physics, finished last
-    ])
-    ids = {"default": physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along"}))),
-           "other": physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along", **other})))}
+    _store(
+        url,
+        root / "runs",
+        [
+            ({"seed": 0, "ppo": {"learning_rate": 5e-4}}, 0.9 * FREE_FZ, set()),  # replaced by the next run
+            ({"seed": 0}, 0.5 * FREE_FZ, set()),
+            ({"seed": 1}, 0.7 * FREE_FZ, {3}),  # fall 3 flagged: left out of both seeds
+            ({"seed": 0, "controller": "reflex"}, 0.8 * FREE_FZ, set()),
+            ({"seed": 0, **other}, 0.1 * FREE_FZ, set()),  # another physics, finished last
+        ],
+    )
+    ids = {
+        "default": physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along"}))),
+        "other": physics_id("policy", spec_to_dict(spec_from_dict("policy", {"arms": "along", **other}))),
+    }
     return url, ids
 
 

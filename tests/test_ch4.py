@@ -50,10 +50,20 @@ SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 
 def record(labels: dict[int, int], k: int, force: list[float] | None = None) -> ClusteringRecord:
     force = force or [0.0] * k
-    return ClusteringRecord(id=1, name="test", dataset_id="d", k=k, seed=0, silhouette=0.3,
-                            created_at=datetime.datetime.now(datetime.UTC),
-                            features=kmeans.FEATURES, scaler_mean=(0, 0, 0), scaler_std=(1, 1, 1),
-                            centroids=tuple((0.0, 0.0, f) for f in force), labels=labels)
+    return ClusteringRecord(
+        id=1,
+        name="test",
+        dataset_id="d",
+        k=k,
+        seed=0,
+        silhouette=0.3,
+        created_at=datetime.datetime.now(datetime.UTC),
+        features=kmeans.FEATURES,
+        scaler_mean=(0, 0, 0),
+        scaler_std=(1, 1, 1),
+        centroids=tuple((0.0, 0.0, f) for f in force),
+        labels=labels,
+    )
 
 
 ALL = {p: p % 3 for p in range(625)}
@@ -66,25 +76,35 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
     spec = spec_from_dict("ch4_policy", {"method": "single", "ppo": {"total_steps": 29491200}, "sim": {"episode_s": 4}})
     p = spec.ppo
     assert (p.num_envs, p.horizon, p.minibatch_size, p.kl_target, p.hidden, p.activation) == (
-        4096, 24, 16384, 8e-3, (512, 256, 128), "elu")
+        4096,
+        24,
+        16384,
+        8e-3,
+        (512, 256, 128),
+        "elu",
+    )
     assert p.iterations == 300
     assert (spec.sim.sim_hz, spec.sim.control_hz, spec.sim.episode_s) == (200.0, 12.5, 4.0)
     assert spec_from_dict("ch4_policy", {}).ppo.iterations == 5200
     assert (spec.eval_episodes, spec.curriculum_max_episodes, spec.clustering) == (20, 1200, "k12")
     assert spec_from_json(canonical_json(spec)) == spec
     assert run_id(spec_from_dict("ch4_policy", {"clusters": [3, 1]})) == run_id(
-        spec_from_dict("ch4_policy", {"clusters": [1, 3]}))
+        spec_from_dict("ch4_policy", {"clusters": [1, 3]})
+    )
     assert "ch4_policy" in SWEEP_KINDS and "ch4_policy" in JOBS
 
 
-@pytest.mark.parametrize("data, needle", [
-    ({"method": "mult"}, "did you mean 'multi'"),
-    ({"clusters": [1, 1]}, "twice"),
-    ({"clusters": [1], "top_clusters": 1}, "not both"),
-    ({"eval_episodes": 0}, "eval_episodes"),
-    ({"curriculum_max_episodes": 0}, "curriculum_max_episodes"),
-    ({"ppo": {"minibatch_size": 1000}}, "multiple"),
-])
+@pytest.mark.parametrize(
+    "data, needle",
+    [
+        ({"method": "mult"}, "did you mean 'multi'"),
+        ({"clusters": [1, 1]}, "twice"),
+        ({"clusters": [1], "top_clusters": 1}, "not both"),
+        ({"eval_episodes": 0}, "eval_episodes"),
+        ({"curriculum_max_episodes": 0}, "curriculum_max_episodes"),
+        ({"ppo": {"minibatch_size": 1000}}, "multiple"),
+    ],
+)
 def test_spec_rejects_bad_values_naming_the_key(data, needle):
     with pytest.raises(UserError, match=needle):
         spec_from_dict("ch4_policy", data)
@@ -92,7 +112,11 @@ def test_spec_rejects_bad_values_naming_the_key(data, needle):
 
 def test_sweeps_expand():
     assert [s.spec.method for s in load_sweep(SWEEPS / "ch4-quick.toml").runs] == [
-        "multi", "cluster_obs", "single", "curriculum"]
+        "multi",
+        "cluster_obs",
+        "single",
+        "curriculum",
+    ]
     full = load_sweep(SWEEPS / "ch4.toml").runs
     assert [r.spec.clustering for r in full[:3]] == ["k4", "k12", "k52"]
     assert all(r.spec.ppo.num_envs == 4096 for r in full)
@@ -146,8 +170,9 @@ def test_curriculum_advances_on_the_threshold_and_on_the_cap():
 
 
 def test_curriculum_task_feeds_finished_episodes_and_draws_from_the_current_stage():
-    spec = spec_from_dict("ch4_policy", {"method": "curriculum", "curriculum_max_episodes": 1,
-                                         "curriculum_threshold": -1e9})
+    spec = spec_from_dict(
+        "ch4_policy", {"method": "curriculum", "curriculum_max_episodes": 1, "curriculum_threshold": -1e9}
+    )
     task = Ch4FallTask(spec, 4, labels=ALL, k=3, nthread=1, seed=0)
     task.reset()
     assert np.all(task.observe()[:, 1:7] == 0)  # stage 1: only shoulder sagittal of the left arm set
@@ -205,13 +230,16 @@ def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, mon
     with store.session() as s:
         kmeans.cluster(s, dataset_id(dataset), k=2, name="k12")  # a tiny stand-in for k12
     monkeypatch.setenv(DB_ENV, url)  # the worker reads the clustering from here
-    specs = [spec_from_dict("ch4_policy", {"method": m, "eval_episodes": 1, "ppo": TINY_PPO})
-             for m in ("multi", "cluster_obs")]
+    specs = [
+        spec_from_dict("ch4_policy", {"method": m, "eval_episodes": 1, "ppo": TINY_PPO})
+        for m in ("multi", "cluster_obs")
+    ]
     with store.session() as s:
         for spec in specs:
             repo.register_run(s, run_id(spec), spec.kind, canonical_json(spec))
-    outcome = run_tasks(store, [Task(run_id(sp), sp) for sp in specs], tmp_path / "runs", jobs=1, nthread=1,
-                        progress=False)
+    outcome = run_tasks(
+        store, [Task(run_id(sp), sp) for sp in specs], tmp_path / "runs", jobs=1, nthread=1, progress=False
+    )
     with store.session() as s:
         for spec in specs:
             assert repo.get_run(s, run_id(spec)).status == "done", outcome
@@ -253,9 +281,25 @@ def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, mon
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_tables_render_in_every_format(table_id, fmt):
     row = "Medium" if table_id == "4.3" else "Curriculum learning"
-    results = pd.DataFrame([{"row": row, "run_id": "r", "method": "multi", "clustering": "k12", "eval_episodes": 20,
-                             "t_delta_m": 0.1379, "ts": 0.72, "s_delta_m": 0.34, "s_delta_std": 0.18,
-                             "f_delta_m": -0.37, "f_delta_std": None, "poses": 625}], columns=list(RESULT_COLUMNS))
+    results = pd.DataFrame(
+        [
+            {
+                "row": row,
+                "run_id": "r",
+                "method": "multi",
+                "clustering": "k12",
+                "eval_episodes": 20,
+                "t_delta_m": 0.1379,
+                "ts": 0.72,
+                "s_delta_m": 0.34,
+                "s_delta_std": 0.18,
+                "f_delta_m": -0.37,
+                "f_delta_std": None,
+                "poses": 625,
+            }
+        ],
+        columns=list(RESULT_COLUMNS),
+    )
     for paper in (False, True):
         title, frame, notes = ch4_table(table_id, results, paper=paper, sweep_hint="sweeps/ch4.toml")
         text = render(frame, fmt, title, notes)
@@ -279,7 +323,7 @@ def _printed_rows(table_id: str) -> dict[str, tuple[float | None, ...]]:
     lines = THESIS.read_text(encoding="utf-8").splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(f"Table {table_id}:"))
     rows: dict[str, tuple[float | None, ...]] = {}
-    for line in lines[start + 3:]:
+    for line in lines[start + 3 :]:
         if "\t" not in line:
             if rows:
                 break
@@ -308,8 +352,15 @@ def test_transcribed_ch4_tables_match_the_thesis_text(table_id):
 
 
 def test_curriculum_job_records_its_stages(tmp_path: Path):
-    spec = spec_from_dict("ch4_policy", {"method": "curriculum", "eval_episodes": 1, "curriculum_max_episodes": 1,
-                                         "ppo": {**TINY_PPO, "total_steps": 16 * 8 * 7}})
+    spec = spec_from_dict(
+        "ch4_policy",
+        {
+            "method": "curriculum",
+            "eval_episodes": 1,
+            "curriculum_max_episodes": 1,
+            "ppo": {**TINY_PPO, "total_steps": 16 * 8 * 7},
+        },
+    )
     rows = run_ch4(spec, tmp_path / "run", nthread=1, clustering=record({p: 0 for p in SPREAD[:2]}, 1)).metrics
     values = {(k, step): v for k, step, v in rows}
     assert values[("curriculum/final_stage", 0)] >= 2

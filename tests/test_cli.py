@@ -93,9 +93,13 @@ def test_sweep_tour(runner, tmp_path):
 def test_report_numbers_come_from_the_database(runner, tmp_path):
     invoke(runner, "sweep", "tiny.toml", "--no-progress")
     con = sqlite3.connect(tmp_path / "results.sqlite")
-    fz = sorted(v for (v,) in con.execute(
-        "SELECT e.max_fz FROM freefall_episodes e JOIN runs r ON r.id = e.run_id "
-        "WHERE r.spec_json LIKE '%\"arms\":\"along\"%'"))
+    fz = sorted(
+        v
+        for (v,) in con.execute(
+            "SELECT e.max_fz FROM freefall_episodes e JOIN runs r ON r.id = e.run_id "
+            'WHERE r.spec_json LIKE \'%"arms":"along"%\''
+        )
+    )
     con.close()
     csv = invoke(runner, "report", "--table", "freefall", "--format", "csv").output
     along = next(line for line in csv.splitlines() if line.startswith("along,"))
@@ -103,18 +107,21 @@ def test_report_numbers_come_from_the_database(runner, tmp_path):
     assert f"{min(fz):.2e}".replace("e+0", "e") + " N" in along
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["sweep", "missing.toml"], "does not exist"),
-    (["freefall", "--arms", "alng"], "did you mean 'along'"),
-    (["freefall", "--episodes", "0"], "episodes must be at least 1"),
-    (["freefall", "--physics-hz", "-5"], "physics.hz must be in"),
-    (["report", "--table", "3.55"], "unknown table"),
-    (["report", "--format", "pdf"], "--format 'pdf'"),
-    (["runs", "--status", "finished"], "--status 'finished'"),
-    (["runs"], "does not exist"),
-    (["show", "abc"], "does not exist"),
-    (["freefall", "--db", "mysql+nodriver://x/y"], "mysql+nodriver://x/y"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["sweep", "missing.toml"], "does not exist"),
+        (["freefall", "--arms", "alng"], "did you mean 'along'"),
+        (["freefall", "--episodes", "0"], "episodes must be at least 1"),
+        (["freefall", "--physics-hz", "-5"], "physics.hz must be in"),
+        (["report", "--table", "3.55"], "unknown table"),
+        (["report", "--format", "pdf"], "--format 'pdf'"),
+        (["runs", "--status", "finished"], "--status 'finished'"),
+        (["runs"], "does not exist"),
+        (["show", "abc"], "does not exist"),
+        (["freefall", "--db", "mysql+nodriver://x/y"], "mysql+nodriver://x/y"),
+    ],
+)
 def test_bad_input_exits_2_with_a_message(runner, args, needle):
     result = runner.invoke(app, args)
     assert result.exit_code == 2, result.output
@@ -154,15 +161,44 @@ def test_newer_schema_is_refused_and_nothing_is_written(runner, tmp_path):
 
 
 def test_every_command_has_help_with_an_example(runner):
-    for command in (["sweep"], ["freefall"], ["train"], ["evaluate"], ["render"], ["cluster"], ["runs"], ["show"], ["status"],
-                    ["report"], ["db", "info"], ["db", "upgrade"], ["bench", "freefall"], ["bench", "train"],
-                    ["bench", "executors"]):
+    for command in (
+        ["sweep"],
+        ["freefall"],
+        ["train"],
+        ["evaluate"],
+        ["render"],
+        ["cluster"],
+        ["runs"],
+        ["show"],
+        ["status"],
+        ["report"],
+        ["db", "info"],
+        ["db", "upgrade"],
+        ["bench", "freefall"],
+        ["bench", "train"],
+        ["bench", "executors"],
+    ):
         result = invoke(runner, *command, "--help")
         assert result.exit_code == 0, command
         assert "Example: ballbot-lab" in result.output, command
     readme = (REPO / "README.md").read_text()
-    for name in ("sweep", "freefall", "train", "evaluate", "render", "cluster", "runs", "show", "status", "report", "db info",
-                 "db upgrade", "bench freefall", "bench train", "bench executors"):
+    for name in (
+        "sweep",
+        "freefall",
+        "train",
+        "evaluate",
+        "render",
+        "cluster",
+        "runs",
+        "show",
+        "status",
+        "report",
+        "db info",
+        "db upgrade",
+        "bench freefall",
+        "bench train",
+        "bench executors",
+    ):
         assert f"ballbot-lab {name}" in readme, name
 
 
@@ -187,8 +223,7 @@ def test_force_reruns_done_runs_and_retry_failed_leaves_done_ones(runner):
 
 
 def test_bench_train_prints_the_ratio_and_the_split(runner):
-    result = invoke(runner, "bench", "train", "--num-envs", "8", "--horizon", "4", "--steps", "2",
-                    "--iterations", "1")
+    result = invoke(runner, "bench", "train", "--num-envs", "8", "--horizon", "4", "--steps", "2", "--iterations", "1")
     assert result.exit_code == 0, result.output
     assert "ratio" in result.output and "simulation" in result.output and "learning" in result.output
     assert runner.invoke(app, ["bench", "train", "--control-hz", "30"]).exit_code == 2

@@ -119,8 +119,11 @@ def test_pose_dataset_spec_round_trips_and_validates():
     assert spec_from_json(canonical_json(spec)) == spec
     assert run_id(spec) == run_id(spec_from_dict("pose_dataset", {"episodes_per_pose": 2, "poses": [1, 5]}))
     assert PoseDatasetSpec().episodes_per_pose == 20 and len(dataset_poses(PoseDatasetSpec())) == 625
-    for bad, needle in (({"poses": [625]}, "625"), ({"episodes_per_pose": 0}, "episodes_per_pose"),
-                        ({"pose": [1]}, "poses")):
+    for bad, needle in (
+        ({"poses": [625]}, "625"),
+        ({"episodes_per_pose": 0}, "episodes_per_pose"),
+        ({"pose": [1]}, "poses"),
+    ):
         with pytest.raises(UserError, match=needle):
             spec_from_dict("pose_dataset", bad)
 
@@ -186,9 +189,20 @@ def synthetic_dataset(store: Store) -> str:
     rows = []
     for p in pose_grid():
         t, b, f = centres[p.id % 4] + rng.normal(0, [0.03, 1.0, 150.0])
-        rows.append(repo.PoseFeatureRow(pose_id=p.id, values=p.values, episodes=20, flagged=0, time_mean=t,
-                                        time_median=t, body_mean=b, body_median=b, force_mean=f * 0.9,
-                                        force_p95=f))
+        rows.append(
+            repo.PoseFeatureRow(
+                pose_id=p.id,
+                values=p.values,
+                episodes=20,
+                flagged=0,
+                time_mean=t,
+                time_median=t,
+                body_mean=b,
+                body_median=b,
+                force_mean=f * 0.9,
+                force_p95=f,
+            )
+        )
     with store.session() as s:
         repo.upsert_pose_dataset(s, did, canonical_json(spec))
         repo.add_pose_features(s, did, rows)
@@ -250,8 +264,10 @@ def test_figures_from_the_store(store: Store):
             ch4_figure(s, "clusters-k5")
         with pytest.raises(UserError, match="silhouette or clusters-kK"):
             ch4_figure(s, "clusters")
-    for fig in figures + [silhouette_figure([repo.ScanRow(2, 0.3, 0)]),
-                          cluster_scatter_figure(np.random.default_rng(0).random((40, 3)), np.arange(40) % 30, 30)]:
+    for fig in figures + [
+        silhouette_figure([repo.ScanRow(2, 0.3, 0)]),
+        cluster_scatter_figure(np.random.default_rng(0).random((40, 3)), np.arange(40) % 30, 30),
+    ]:
         assert isinstance(fig, Figure) and fig.axes
         fig.canvas.draw()
     assert sum(len(c.get_offsets()) for c in figures[1].axes[0].collections) == 625
@@ -287,17 +303,20 @@ def test_cli_cluster_show_and_scan_on_a_tiny_dataset(tmp_path: Path):
         con.close()
 
 
-@pytest.mark.parametrize("args, needle", [
-    (("--k", "1"), "2 <= k <= 624"),
-    (("--k", "625"), "2 <= k <= 624"),
-    ((), "--k K"),
-    (("--k", "4", "--scan"), "--scan"),
-    (("--show",), "--show needs --k"),
-    (("--k", "5", "--show"), "no clustering k5"),
-    (("--k", "30", "--poses", "0-9", "--episodes", "1"), "2 <= k <= 9"),
-    (("--k", "3", "--poses", "0-700"), "pose ids are 0..624"),
-    (("--k", "3", "--format", "html"), "--format"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("--k", "1"), "2 <= k <= 624"),
+        (("--k", "625"), "2 <= k <= 624"),
+        ((), "--k K"),
+        (("--k", "4", "--scan"), "--scan"),
+        (("--show",), "--show needs --k"),
+        (("--k", "5", "--show"), "no clustering k5"),
+        (("--k", "30", "--poses", "0-9", "--episodes", "1"), "2 <= k <= 9"),
+        (("--k", "3", "--poses", "0-700"), "pose ids are 0..624"),
+        (("--k", "3", "--format", "html"), "--format"),
+    ],
+)
 def test_cli_bad_input_exits_2_naming_the_problem(tmp_path: Path, args, needle):
     db = tmp_path / "bad.sqlite"
     open_store(str(db)).close()
@@ -330,8 +349,10 @@ def test_a_version_1_database_is_upgraded_to_2(tmp_path: Path):
         command.upgrade(config, "0001")
     engine.dispose()
     con = sqlite3.connect(path)
-    con.execute("INSERT INTO runs (id, kind, spec_json, status, attempts, created_at) "
-                "VALUES ('r1', 'freefall', '{}', 'done', 1, '2025-01-01 00:00:00')")
+    con.execute(
+        "INSERT INTO runs (id, kind, spec_json, status, attempts, created_at) "
+        "VALUES ('r1', 'freefall', '{}', 'done', 1, '2025-01-01 00:00:00')"
+    )
     con.commit()
     assert con.execute("SELECT version FROM schema_info").fetchall() == [(1,)]
     con.close()

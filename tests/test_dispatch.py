@@ -35,9 +35,15 @@ arms = ["along", "both_bent"]
 
 
 def cli(*args: str, cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ballbot_lab", *args, "--no-progress"]
-                            if args[0] == "sweep" else [sys.executable, "-m", "ballbot_lab", *args],
-                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "ballbot_lab", *args, "--no-progress"]
+        if args[0] == "sweep"
+        else [sys.executable, "-m", "ballbot_lab", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def statuses(db: Path) -> dict[str, tuple[str, int, str | None, str | None]]:

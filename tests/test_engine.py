@@ -78,8 +78,12 @@ def test_contact_sensor_equals_contact_force_sum_on_a_sample_state():
         if non_ball:
             body = max(non_ball, key=lambda b: np.linalg.norm(manual[b]))
             if best is None or np.linalg.norm(manual[body]) > best[0]:
-                best = (np.linalg.norm(manual[body]), body, manual[body].copy(),
-                        -d.sensordata[fm.force_slice].reshape(fm.nbody, 3)[list(fm.body_ids).index(body)].copy())
+                best = (
+                    np.linalg.norm(manual[body]),
+                    body,
+                    manual[body].copy(),
+                    -d.sensordata[fm.force_slice].reshape(fm.nbody, 3)[list(fm.body_ids).index(body)].copy(),
+                )
     assert best is not None, "the robot never touched the floor with anything but the ball"
     norm, _, manual, sensed = best
     assert norm > 100.0

@@ -62,8 +62,9 @@ def results(store: Store) -> dict[str, tuple[str, int, list[tuple[str, int, floa
 
 
 def cli(*args: str, cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ballbot_lab", *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "ballbot_lab", *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def wait_for(predicate, timeout: float = 120.0) -> None:
@@ -93,8 +94,9 @@ def test_every_executor_stores_the_same_numbers(sweeps: Path, ray_cluster) -> No
             elif name == "ray":
                 out = run_tasks_ray(store, tasks, root / "runs", RayOptions(), progress=False)
             else:
-                out = run_tasks_slurm(store, tasks, root / "runs", SlurmOptions(local=True, array_parallelism=2),
-                                      progress=False)
+                out = run_tasks_slurm(
+                    store, tasks, root / "runs", SlurmOptions(local=True, array_parallelism=2), progress=False
+                )
             assert (out.done, out.failed, out.skipped) == (4, 0, 0), name
             stored[name] = results(store)
             with store.session() as s:
@@ -198,8 +200,9 @@ def test_a_running_run_keeps_sending_heartbeats(sweeps: Path, executor: str, req
             pytest.importorskip("submitit")
             from ballbot_lab.dispatch.slurm_exec import SlurmOptions, run_tasks_slurm
 
-            out = run_tasks_slurm(store, tasks, root, SlurmOptions(local=True), progress=False, job=watching,
-                                  heartbeat_s=0.3)
+            out = run_tasks_slurm(
+                store, tasks, root, SlurmOptions(local=True), progress=False, job=watching, heartbeat_s=0.3
+            )
         assert out.done == 1
     beats = (root / f"{tasks[0].run_id}.beats").read_text().splitlines()
     assert beats == sorted(beats) and len(set(beats)) == 3  # a new heartbeat every second
@@ -229,8 +232,7 @@ def test_coordinator_killed_on_postgresql_restarts_with_nothing_lost_or_run_twic
             return {r.id: r for r in repo.list_runs(s)}
 
     proc = cli("sweep", "slow.toml", "--db", pg_url, "--no-progress", cwd=sweeps)
-    wait_for(lambda: proc.poll() is None and _safe(runs) and
-             {"done", "running"} <= {r.status for r in runs().values()})
+    wait_for(lambda: proc.poll() is None and _safe(runs) and {"done", "running"} <= {r.status for r in runs().values()})
     proc.send_signal(signal.SIGKILL)
     proc.wait(30)
     before = runs()
@@ -267,8 +269,9 @@ def test_status_shows_stale_runs_and_retry_stale_reruns_them_fencing_the_late_wo
         with store.session() as s:
             attempt = repo.claim_run(s, victim.run_id, host="lost-node", pid=1)
             # Its node went silent a minute ago.
-            s.execute(update(Run).where(Run.id == victim.run_id)
-                      .values(heartbeat_at=datetime.now(UTC) - timedelta(minutes=1)))
+            s.execute(
+                update(Run).where(Run.id == victim.run_id).values(heartbeat_at=datetime.now(UTC) - timedelta(minutes=1))
+            )
     runner = CliRunner()
     shown = runner.invoke(app, ["status", "--db", db_url], catch_exceptions=False)
     assert shown.exit_code == 0
@@ -276,11 +279,15 @@ def test_status_shows_stale_runs_and_retry_stale_reruns_them_fencing_the_late_wo
     row = next(line for line in shown.output.splitlines() if "fast" in line)
     # sweep, queued, running (live ones only), done, failed, interrupted, stale
     assert [c.strip() for c in row.split("│")[1:-1]] == ["fast", "3", "0", "0", "0", "0", "1"]
-    plain = runner.invoke(app, ["sweep", str(sweeps / "fast.toml"), "--db", db_url, "--no-progress"],
-                          catch_exceptions=False)
+    plain = runner.invoke(
+        app, ["sweep", str(sweeps / "fast.toml"), "--db", db_url, "--no-progress"], catch_exceptions=False
+    )
     assert plain.exit_code == 0 and "3 to run" in plain.output  # stale is not retried unasked
-    again = runner.invoke(app, ["sweep", str(sweeps / "fast.toml"), "--db", db_url, "--retry-stale", "--no-progress"],
-                          catch_exceptions=False)
+    again = runner.invoke(
+        app,
+        ["sweep", str(sweeps / "fast.toml"), "--db", db_url, "--retry-stale", "--no-progress"],
+        catch_exceptions=False,
+    )
     assert again.exit_code == 0 and "1 to run" in again.output
     with open_store(db_url, create=False) as store:
         final = results(store)
@@ -295,15 +302,26 @@ def test_status_shows_stale_runs_and_retry_stale_reruns_them_fencing_the_late_wo
 # --------------------------------------------------------------------------- bad input
 
 
-@pytest.mark.parametrize(("args", "hidden", "needle"), [
-    (["--executor", "rai"], None, "unknown executor 'rai': choose one of local, ray, slurm, slurm-local"),
-    (["--executor", "ray"], "ray", "pip install 'ballbot-lab[ray]'"),
-    (["--executor", "slurm-local"], "submitit", "pip install 'ballbot-lab[slurm]'"),
-    (["--executor", "local", "--ray-address", "auto"], None, "--ray-address is for --executor ray"),
-    (["--executor", "ray", "--ray-address", "127.0.0.1:9"], None, "--ray-address 127.0.0.1:9: no Ray cluster answers there"),
-    (["--db", "postgresql+psycopg://me@localhost/lab"], "psycopg", "pip install 'ballbot-lab[postgres]'"),
-    (["--db", "postgresql+psycopg://me@127.0.0.1:9/lab"], None, "cannot open database postgresql+psycopg://me@127.0.0.1:9/lab"),
-])
+@pytest.mark.parametrize(
+    ("args", "hidden", "needle"),
+    [
+        (["--executor", "rai"], None, "unknown executor 'rai': choose one of local, ray, slurm, slurm-local"),
+        (["--executor", "ray"], "ray", "pip install 'ballbot-lab[ray]'"),
+        (["--executor", "slurm-local"], "submitit", "pip install 'ballbot-lab[slurm]'"),
+        (["--executor", "local", "--ray-address", "auto"], None, "--ray-address is for --executor ray"),
+        (
+            ["--executor", "ray", "--ray-address", "127.0.0.1:9"],
+            None,
+            "--ray-address 127.0.0.1:9: no Ray cluster answers there",
+        ),
+        (["--db", "postgresql+psycopg://me@localhost/lab"], "psycopg", "pip install 'ballbot-lab[postgres]'"),
+        (
+            ["--db", "postgresql+psycopg://me@127.0.0.1:9/lab"],
+            None,
+            "cannot open database postgresql+psycopg://me@127.0.0.1:9/lab",
+        ),
+    ],
+)
 def test_bad_executor_or_database_exits_2_before_any_work(sweeps: Path, monkeypatch, args, hidden, needle) -> None:
     if hidden:
         monkeypatch.setitem(sys.modules, hidden, None)  # as if not installed
@@ -322,8 +340,9 @@ def test_slurm_without_sbatch_is_refused(sweeps: Path, monkeypatch) -> None:
     pytest.importorskip("submitit")
     monkeypatch.setenv("PATH", str(sweeps))  # no sbatch there
     monkeypatch.chdir(sweeps)
-    result = CliRunner().invoke(app, ["sweep", "fast.toml", "--executor", "slurm", "--slurm-partition", "gpu"],
-                                catch_exceptions=False)
+    result = CliRunner().invoke(
+        app, ["sweep", "fast.toml", "--executor", "slurm", "--slurm-partition", "gpu"], catch_exceptions=False
+    )
     assert result.exit_code == 2 and "sbatch on PATH" in result.output
 
 

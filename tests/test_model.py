@@ -235,8 +235,7 @@ def test_contact_filtering(model: mujoco.MjModel) -> None:
 
     def collide(a: int, b: int) -> bool:
         return bool(
-            (model.geom_contype[a] & model.geom_conaffinity[b])
-            or (model.geom_contype[b] & model.geom_conaffinity[a])
+            (model.geom_contype[a] & model.geom_conaffinity[b]) or (model.geom_contype[b] & model.geom_conaffinity[a])
         )
 
     robot = _robot_geoms(model)

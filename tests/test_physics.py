@@ -17,8 +17,18 @@ from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, target_schedule
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.freefall import simulate
 from ballbot_lab.jobs.policy import free_fall, rollout, eval_starts
-from ballbot_lab.spec import (FallInit, FreeFallSpec, PhysicsSpec, PolicySpec, SimSpec, physics_id, run_id,
-                              spec_from_dict, spec_to_dict, stored_spec)
+from ballbot_lab.spec import (
+    FallInit,
+    FreeFallSpec,
+    PhysicsSpec,
+    PolicySpec,
+    SimSpec,
+    physics_id,
+    run_id,
+    spec_from_dict,
+    spec_to_dict,
+    stored_spec,
+)
 from ballbot_lab.store import open_store
 from ballbot_lab.store.calibrations import CalibrationRecord, get_calibration, list_calibrations, now, save_calibration
 
@@ -118,8 +128,16 @@ def test_calibration_recovers_a_known_contact_time_constant():
     truth = PhysicsSpec(contact_timeconst=0.012)
     init = FallInit()
     target, _ = cal.measure(truth, init, falls=4, seed=3, configurations=("along",))
-    result = cal.calibrate(target, physics=PhysicsSpec(contact_timeconst=0.025), init=init,
-                           fit=["contact_timeconst"], trials=14, falls=4, final_falls=4, seed=3)
+    result = cal.calibrate(
+        target,
+        physics=PhysicsSpec(contact_timeconst=0.025),
+        init=init,
+        fit=["contact_timeconst"],
+        trials=14,
+        falls=4,
+        final_falls=4,
+        seed=3,
+    )
     assert result.physics.contact_timeconst == pytest.approx(0.012, rel=0.10)
     assert result.objective < 0.01
     assert {(r.configuration, r.metric) for r in result.residuals} == set(target)
@@ -129,15 +147,22 @@ def test_objective_is_zero_on_the_target_and_symmetric_in_log():
     target = {("along", "mean_max_fz"): 100.0}
     assert cal.objective(target, target) == 0.0
     assert cal.objective({("along", "mean_max_fz"): 200.0}, target) == pytest.approx(
-        cal.objective({("along", "mean_max_fz"): 50.0}, target))
+        cal.objective({("along", "mean_max_fz"): 50.0}, target)
+    )
 
 
 def test_a_calibration_round_trips_through_the_store(tmp_path):
     store = open_store(f"sqlite:///{tmp_path / 'r.sqlite'}")
-    record = CalibrationRecord(name="t", target="thesis", objective=0.5, params={"contact_timeconst": 0.01},
-                               residuals=[{"configuration": "along", "metric": "mean_max_fz", "target": 7260.0,
-                                           "ours": 7000.0}],
-                               settings={"trials": 1}, versions={"git_commit": None}, created_at=now())
+    record = CalibrationRecord(
+        name="t",
+        target="thesis",
+        objective=0.5,
+        params={"contact_timeconst": 0.01},
+        residuals=[{"configuration": "along", "metric": "mean_max_fz", "target": 7260.0, "ours": 7000.0}],
+        settings={"trials": 1},
+        versions={"git_commit": None},
+        created_at=now(),
+    )
     with store.session() as s:
         save_calibration(s, record)
         save_calibration(s, dataclasses.replace(record, objective=0.25))
@@ -150,9 +175,27 @@ def test_calibrate_command_stores_and_reports_sixteen_cells(tmp_path):
     db = f"sqlite:///{tmp_path / 'r.sqlite'}"
     out = tmp_path / "calibration.toml"
     runner = CliRunner()
-    result = runner.invoke(app, ["calibrate", "--to", "thesis", "--fit", "contact_timeconst", "--trials", "2",
-                                 "--falls", "1", "--final-falls", "1", "--out", str(out), "--no-progress",
-                                 "--db", db])
+    result = runner.invoke(
+        app,
+        [
+            "calibrate",
+            "--to",
+            "thesis",
+            "--fit",
+            "contact_timeconst",
+            "--trials",
+            "2",
+            "--falls",
+            "1",
+            "--final-falls",
+            "1",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--db",
+            db,
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert 'name = "thesis"' in out.read_text()
     table = runner.invoke(app, ["report", "--table", "calibration", "--format", "csv", "--db", db])

@@ -72,7 +72,7 @@ def test_frames_show_the_fall(fall, frames):
 def test_film_strip_width(frames, tmp_path):
     strip = render.film_strip(frames, n=8)
     assert strip.shape == (H, 8 * W + 7 * render.SEPARATOR_PX, 3)
-    assert (strip[:, W:W + render.SEPARATOR_PX] == render.SEPARATOR_VALUE).all()
+    assert (strip[:, W : W + render.SEPARATOR_PX] == render.SEPARATOR_VALUE).all()
     assert np.array_equal(strip[:, :W], frames[0]) and np.array_equal(strip[:, -W:], frames[-1])
     assert render.film_strip(frames[:3], n=8).shape[1] == 3 * W + 2 * render.SEPARATOR_PX
     path = render.write_png(strip, tmp_path / "strip.png")

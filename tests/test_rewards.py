@@ -21,8 +21,7 @@ def fold_trace(forces: list[list[float]], joint: list[list[float]], acc: list[li
         sensed[0, 0, :, 2] = -np.array(f)  # the sensor reports minus the force on the body
         accel = np.zeros((1, 1, 2, 3))
         accel[0, 0, :, 2] = ac
-        a.update(np.array([0]), np.array([t]), sensed, np.array(df, float)[None, None, :], accel,
-                 np.ones((1, 1), bool))
+        a.update(np.array([0]), np.array([t]), sensed, np.array(df, float)[None, None, :], accel, np.ones((1, 1), bool))
     return a
 
 
@@ -50,12 +49,21 @@ def test_accumulator_statistics_by_hand():
     assert a.impact_step[0] == 1
 
 
-@pytest.mark.parametrize("variant, expected", [
-    ("baseline", {"r_eb": W_B * 160000, "r_ej": W_J * 20, "r_em": 0.0}),
-    ("momentum", {"r_eb": W_B * 160000, "r_ej": W_J * 20, "r_em": W_M * 1600}),
-    ("mean", {"r_eb": W_B * np.mean([160000, 90000, 40000, 10000, 2500]),
-              "r_ej": W_J * np.mean([20, 9, 4, 1, 0]), "r_em": 0.0}),
-])
+@pytest.mark.parametrize(
+    "variant, expected",
+    [
+        ("baseline", {"r_eb": W_B * 160000, "r_ej": W_J * 20, "r_em": 0.0}),
+        ("momentum", {"r_eb": W_B * 160000, "r_ej": W_J * 20, "r_em": W_M * 1600}),
+        (
+            "mean",
+            {
+                "r_eb": W_B * np.mean([160000, 90000, 40000, 10000, 2500]),
+                "r_ej": W_J * np.mean([20, 9, 4, 1, 0]),
+                "r_em": 0.0,
+            },
+        ),
+    ],
+)
 def test_end_rewards_by_hand(variant, expected):
     a = fold_trace(FORCES, JOINT, ACC)
     speed = np.array([2.0])

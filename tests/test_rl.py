@@ -24,15 +24,23 @@ from ballbot_lab.spec import PolicySpec, PPOSpec, SimSpec
 
 TINY = PPOSpec(num_envs=16, horizon=8, minibatch_size=32, hidden=(32, 32), total_steps=16 * 8 * 3, save_interval=2)
 SPEC = PolicySpec(sim=SimSpec(sim_hz=200.0, control_hz=12.5), ppo=TINY)
-PER_ITERATION = ["reward/mean", *(f"reward/{t}" for t in TERMS), "episode/count", "time/collection_s",
-                 "time/learning_s", "learning_rate", "loss/value", "loss/surrogate", "loss/entropy",
-                 "policy/action_std"]
+PER_ITERATION = [
+    "reward/mean",
+    *(f"reward/{t}" for t in TERMS),
+    "episode/count",
+    "time/collection_s",
+    "time/learning_s",
+    "learning_rate",
+    "loss/value",
+    "loss/surrogate",
+    "loss/entropy",
+    "policy/action_std",
+]
 
 
 def with_iterations(spec: PolicySpec, iterations: int, **ppo) -> PolicySpec:
     p = spec.ppo
-    return dataclasses.replace(spec, ppo=dataclasses.replace(p, total_steps=p.num_envs * p.horizon * iterations,
-                                                             **ppo))
+    return dataclasses.replace(spec, ppo=dataclasses.replace(p, total_steps=p.num_envs * p.horizon * iterations, **ppo))
 
 
 def actor_weights(path: Path) -> dict[str, torch.Tensor]:
@@ -159,8 +167,9 @@ def test_same_seed_same_weights(trained, tmp_path):
     again = train(SPEC, tmp_path, nthread=1)
     a, b = actor_weights(first.checkpoint), actor_weights(again.checkpoint)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert [r for r in first.curves if not r[0].startswith("time/")] == \
-        [r for r in again.curves if not r[0].startswith("time/")]
+    assert [r for r in first.curves if not r[0].startswith("time/")] == [
+        r for r in again.curves if not r[0].startswith("time/")
+    ]
 
 
 def test_exports_match_the_runners_inference_policy(trained):
@@ -190,7 +199,7 @@ def test_interrupted_training_resumes_from_the_last_checkpoint(tmp_path):
     seen: list[int] = []
     second = train(longer, tmp_path, nthread=1, on_iteration=lambda it, v: seen.append(it))
     assert seen == [2, 3] and second.iterations == 4
-    assert second.curves[:len(first.curves)] == first.curves
+    assert second.curves[: len(first.curves)] == first.curves
     assert sorted({it for _, it, _ in second.curves}) == [0, 1, 2, 3]
     assert torch.load(second.checkpoint, weights_only=False)["iter"] == 4
     assert second.sim_s > first.sim_s

@@ -28,8 +28,10 @@ def no_warnings():
 
 def test_a_constant_sample_gives_that_constant():
     free, policy = np.full(20, 8000.0), np.full(20, 6000.0)
-    for result in (paired_intervals(free, free, policy, policy),
-                   seed_intervals(free, free, np.stack([policy] * 3), np.stack([policy] * 3))):
+    for result in (
+        paired_intervals(free, free, policy, policy),
+        seed_intervals(free, free, np.stack([policy] * 3), np.stack([policy] * 3)),
+    ):
         for m in METRICS:
             assert (result[m].value.value, result[m].value.lo, result[m].value.hi) == (6000.0,) * 3
             assert (result[m].reduction.value, result[m].reduction.lo, result[m].reduction.hi) == (25.0,) * 3
@@ -96,8 +98,10 @@ def test_one_fall_or_a_zero_free_fall_gives_no_interval():
     assert single.reduction.value == 50.0 and np.isnan(single.reduction.lo) and np.isnan(single.reduction.hi)
     zero = np.zeros(10)
     policy = np.linspace(100.0, 200.0, 10)
-    for result in (paired_intervals(zero, zero, policy, policy), seed_intervals(zero, zero, np.stack([policy] * 2),
-                                                                                  np.stack([policy] * 2))):
+    for result in (
+        paired_intervals(zero, zero, policy, policy),
+        seed_intervals(zero, zero, np.stack([policy] * 2), np.stack([policy] * 2)),
+    ):
         red = result["mean_max_fz"].reduction
         assert np.isnan(red.value) and np.isnan(red.lo) and np.isnan(red.hi)
         assert result["mean_max_fz"].value.value == pytest.approx(150.0)

@@ -74,10 +74,23 @@ def one_run(store: Store, run_id: str = "r1", kind: str = "freefall") -> str:
 
 def episode(n: int, **kw: object) -> EpisodeRow:
     values: dict[str, object] = dict(
-        episode=n, seed=100 + n, arms="down", duration=1.5, on_ground=True, flagged=False,
-        flag_reason=None, max_force_norm=900.0 + n, max_fz=800.0 + n, max_fz_body="torso",
-        max_fz_body_id=3, max_fz_time=0.42, max_joint_yank=12.5, max_momentum_change=3.25,
-        ball_max_fz=450.0, impact_time=0.4, body_max_fz={"torso": 800.0 + n, "ball": 450.0},
+        episode=n,
+        seed=100 + n,
+        arms="down",
+        duration=1.5,
+        on_ground=True,
+        flagged=False,
+        flag_reason=None,
+        max_force_norm=900.0 + n,
+        max_fz=800.0 + n,
+        max_fz_body="torso",
+        max_fz_body_id=3,
+        max_fz_time=0.42,
+        max_joint_yank=12.5,
+        max_momentum_change=3.25,
+        ball_max_fz=450.0,
+        impact_time=0.4,
+        body_max_fz={"torso": 800.0 + n, "ball": 450.0},
     )
     values.update(kw)
     return EpisodeRow(**values)  # type: ignore[arg-type]
@@ -264,8 +277,7 @@ def test_sweeps_and_runs_round_trip(store: Store) -> None:
 
         r2 = get_run(s, "r2")
         assert r2 is not None
-        assert (r2.kind, r2.spec, r2.status, r2.attempts, r2.sweeps) == (
-            "freefall", {"n": 2}, "queued", 0, ("a", "b"))
+        assert (r2.kind, r2.spec, r2.status, r2.attempts, r2.sweeps) == ("freefall", {"n": 2}, "queued", 0, ("a", "b"))
         assert r2.created_at.tzinfo == UTC and r2.versions is None
         assert get_run(s, "missing") is None
 
@@ -367,16 +379,14 @@ def test_fail_interrupt_and_requeue(store: Store) -> None:
         assert finish_run(s, "d", versions={}, run_dir=None)
         assert fail_run(s, "q", "bad spec")  # queued runs can fail too
     with store.session() as s:
-        assert {r.id: r.status for r in list_runs(s)} == {
-            "q": "failed", "f": "failed", "i": "interrupted", "d": "done"}
+        assert {r.id: r.status for r in list_runs(s)} == {"q": "failed", "f": "failed", "i": "interrupted", "d": "done"}
         failed = get_run(s, "f")
         assert failed is not None and failed.error == "Traceback: boom" and failed.ended_at
     with store.session() as s:
         assert claim_run(s, "i", host="h2", pid=2)  # interrupted runs are claimable
         assert get_run(s, "i").attempts == 2  # type: ignore[union-attr]
         assert requeue(s, ["q", "f", "i", "d", "nope"]) == 3  # running "i" is left alone
-        assert status_counts(s) == {
-            "queued": 3, "running": 1, "done": 0, "failed": 0, "interrupted": 0}
+        assert status_counts(s) == {"queued": 3, "running": 1, "done": 0, "failed": 0, "interrupted": 0}
         f = get_run(s, "f")
         assert f is not None and f.error is None and f.attempts == 1
 
@@ -526,15 +536,25 @@ def test_info_counts(store: Store) -> None:
     facts = info(store)
     assert facts.dialect == store.engine.dialect.name and facts.schema_version == SCHEMA_VERSION
     assert facts.counts == {
-        "sweeps": 1, "runs": 2, "sweep_runs": 2, "metrics": 5, "artifacts": 1,
-        "freefall_episodes": 1, "episode_body_forces": 2,
+        "sweeps": 1,
+        "runs": 2,
+        "sweep_runs": 2,
+        "metrics": 5,
+        "artifacts": 1,
+        "freefall_episodes": 1,
+        "episode_body_forces": 2,
         # chapter 4 tables: every table of the schema is counted
-        "pose_datasets": 0, "pose_features": 0, "clusterings": 0, "cluster_labels": 0, "silhouette_scans": 0,
+        "pose_datasets": 0,
+        "pose_features": 0,
+        "clusterings": 0,
+        "cluster_labels": 0,
+        "silhouette_scans": 0,
         "calibrations": 0,
     }
-    assert facts.runs_by_status == {
-        "queued": 1, "running": 0, "done": 1, "failed": 0, "interrupted": 0}
-    assert (facts.file_size is not None and facts.file_size > 0) if facts.dialect == "sqlite" else facts.file_size is None
+    assert facts.runs_by_status == {"queued": 1, "running": 0, "done": 1, "failed": 0, "interrupted": 0}
+    assert (
+        (facts.file_size is not None and facts.file_size > 0) if facts.dialect == "sqlite" else facts.file_size is None
+    )
     assert facts.url == store.url
 
 

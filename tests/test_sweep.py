@@ -20,7 +20,9 @@ def write(tmp_path: Path, text: str) -> Path:
 
 
 def test_grid_times_cases_times_seeds(tmp_path):
-    path = write(tmp_path, """
+    path = write(
+        tmp_path,
+        """
 kind = "freefall"
 seeds = [0, 1, 2]
 [base]
@@ -32,7 +34,8 @@ physics.contact_timeconst = [0.02, 0.03]
 init = { tilt_max_deg = 4.0 }
 [[cases]]
 init = { tilt_max_deg = 6.0 }
-""")
+""",
+    )
     sweep = load_sweep(path)
     assert len(sweep.runs) == 2 * 2 * 2 * 3
     specs = [r.spec for r in sweep.runs]
@@ -46,16 +49,25 @@ init = { tilt_max_deg = 6.0 }
 
 
 def test_seed_count_and_cases_only(tmp_path):
-    sweep = load_sweep(write(tmp_path, """
+    sweep = load_sweep(
+        write(
+            tmp_path,
+            """
 seeds = 2
 [[cases]]
 arms = "along"
 [[cases]]
 arms = "left_bent"
 episodes = 3
-"""))
+""",
+        )
+    )
     assert [(r.spec.arms, r.spec.seed, r.spec.episodes) for r in sweep.runs] == [
-        ("along", 0, 10), ("along", 1, 10), ("left_bent", 0, 3), ("left_bent", 1, 3)]
+        ("along", 0, 10),
+        ("along", 1, 10),
+        ("left_bent", 0, 3),
+        ("left_bent", 1, 3),
+    ]
 
 
 def test_run_id_ignores_key_order_and_int_vs_float():
@@ -79,19 +91,22 @@ def test_shipped_freefall_sweep_expands():
     assert {r.spec.arms for r in sweep.runs} == {"along", "left_bent", "right_bent", "both_bent"}
 
 
-@pytest.mark.parametrize("text, needle", [
-    ("[grid]\narm = ['along']\n", "unknown key grid.arm (did you mean 'arms'?)"),
-    ("[base]\nepisodes = 0\n", "episodes must be at least 1"),
-    ("[base]\nepisodes = 'ten'\n", "episodes must be an integer, got a string"),
-    ("[base]\nsim = { sim_hz = 200.0, control_hz = 30.0 }\n", "does not divide"),
-    ("[base]\narms = 'alongside'\n", "did you mean 'along'"),
-    ("sedes = 3\n", "unknown key 'sedes' (did you mean 'seeds'?)"),
-    ("[grid]\narms = []\n", "non-empty list"),
-    ("[base]\ncount_ball = 1\n", "must be true or false"),
-    ("[base\n", "not valid TOML"),
-    ("seeds = 2\n[base]\nseed = 1\n", "seed is set both"),
-    ("[base]\ninit = { tilt_min_deg = 6.0, tilt_max_deg = 2.0 }\n", "tilt_min_deg <= tilt_max_deg"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("[grid]\narm = ['along']\n", "unknown key grid.arm (did you mean 'arms'?)"),
+        ("[base]\nepisodes = 0\n", "episodes must be at least 1"),
+        ("[base]\nepisodes = 'ten'\n", "episodes must be an integer, got a string"),
+        ("[base]\nsim = { sim_hz = 200.0, control_hz = 30.0 }\n", "does not divide"),
+        ("[base]\narms = 'alongside'\n", "did you mean 'along'"),
+        ("sedes = 3\n", "unknown key 'sedes' (did you mean 'seeds'?)"),
+        ("[grid]\narms = []\n", "non-empty list"),
+        ("[base]\ncount_ball = 1\n", "must be true or false"),
+        ("[base\n", "not valid TOML"),
+        ("seeds = 2\n[base]\nseed = 1\n", "seed is set both"),
+        ("[base]\ninit = { tilt_min_deg = 6.0, tilt_max_deg = 2.0 }\n", "tilt_min_deg <= tilt_max_deg"),
+    ],
+)
 def test_bad_sweep_files_name_the_problem(tmp_path, text, needle):
     with pytest.raises(UserError) as err:
         load_sweep(write(tmp_path, text))

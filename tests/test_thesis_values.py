@@ -18,8 +18,10 @@ from ballbot_lab.report.metrics import METRICS
 THESIS = Path(__file__).resolve().parents[2] / "shared" / "seeds" / "000_db02c05c04cbd4fd.txt"
 
 # A printed cell: "$5.62 \cdot 10^3 N$ 30.06%" (the reduction is absent in Free Fall rows).
-CELL = re.compile(r"\$\s*(?P<mant>-?\d+(?:\.\d+)?)\s*\\cdot\s*10\^\{?(?P<exp>-?\d+)\}?\s*N\s*\$"
-                  r"(?:\s*(?P<red>-?\d+(?:\.\d+)?)\s*%)?")
+CELL = re.compile(
+    r"\$\s*(?P<mant>-?\d+(?:\.\d+)?)\s*\\cdot\s*10\^\{?(?P<exp>-?\d+)\}?\s*N\s*\$"
+    r"(?:\s*(?P<red>-?\d+(?:\.\d+)?)\s*%)?"
+)
 CAPTION = re.compile(r"^Table (3\.(?:[5-9]|1[0-2])): (.+)$")
 FIGURE = re.compile(r"^Figure (A\.[1-8]): (.+)$")
 
@@ -106,16 +108,18 @@ def test_every_cell_matches_the_text(parsed):
             assert len(ours["values"]) == len(METRICS)
             for j, (mant, exp, red) in enumerate(cells):
                 where = f"Table {table_id}, {label}, {METRICS[j]}"
-                assert math.isclose(ours["values"][j], _value(mant, exp), rel_tol=1e-12), \
+                assert math.isclose(ours["values"][j], _value(mant, exp), rel_tol=1e-12), (
                     f"{where}: value {ours['values'][j]} vs thesis {mant}e{exp}"
+                )
                 checked += 1
                 if label == "Free Fall":
                     assert red is None, f"{where}: the thesis prints a reduction for Free Fall"
                     continue
                 assert red is not None, f"{where}: no reduction printed"
                 assert ours["reductions"] is not None and len(ours["reductions"]) == len(METRICS)
-                assert ours["reductions"][j] == pytest.approx(float(red), abs=1e-9), \
+                assert ours["reductions"][j] == pytest.approx(float(red), abs=1e-9), (
                     f"{where}: reduction {ours['reductions'][j]} vs thesis {red}%"
+                )
                 checked += 1
             if label == "Free Fall":
                 assert ours["reductions"] is None
@@ -176,8 +180,9 @@ def test_reductions_are_consistent_with_the_printed_values(parsed):
                     inconsistent[(table_id, label, j)] = f"printed {red}%, values allow [{lo:.2f}, {hi:.2f}]"
     unexplained = {k: v for k, v in inconsistent.items() if k not in INCONSISTENT}
     stale = set(INCONSISTENT) - set(inconsistent)
-    assert not unexplained, \
+    assert not unexplained, (
         f"reductions the printed values cannot give (add to INCONSISTENT with a reason): {unexplained}"
+    )
     assert not stale, f"INCONSISTENT lists cells that are consistent: {stale}"
 
 

@@ -83,9 +83,7 @@ def _extension() -> ModuleType:
     try:
         return importlib.import_module("ballbot_lab.balance._aniso")
     except ImportError as err:
-        raise RuntimeError(
-            f"the compiled module ballbot_lab.balance._aniso is missing ({err}); {_REINSTALL}"
-        ) from err
+        raise RuntimeError(f"the compiled module ballbot_lab.balance._aniso is missing ({err}); {_REINSTALL}") from err
 
 
 @functools.cache

@@ -91,12 +91,21 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, paradigm: str = "aniso_capsules", episode_s: float = 40.0, tilt_max_deg: float = 3.0,
-                 rate_max_deg_s: float = 5.0, render_mode: str | None = None):
+    def __init__(
+        self,
+        paradigm: str = "aniso_capsules",
+        episode_s: float = 40.0,
+        tilt_max_deg: float = 3.0,
+        rate_max_deg_s: float = 5.0,
+        render_mode: str | None = None,
+    ):
         if render_mode is not None:
             raise ValueError(f"{ENV_ID} does not render (render_mode={render_mode!r})")
-        self.balance_spec = BalanceSpec(paradigm=paradigm, sim=BalanceSimSpec(episode_s=float(episode_s)),
-                                        init=BalanceInit(float(tilt_max_deg), float(rate_max_deg_s)))
+        self.balance_spec = BalanceSpec(
+            paradigm=paradigm,
+            sim=BalanceSimSpec(episode_s=float(episode_s)),
+            init=BalanceInit(float(tilt_max_deg), float(rate_max_deg_s)),
+        )
         self.balance_spec.validate("BallbotBalanceEnv")
         self.task = BalanceTask(self.balance_spec, 1, nthread=1)
         self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
@@ -104,8 +113,9 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.render_mode = None
         self._running = False
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         task = self.task
         task.reset_to(np.array([0]), [task.draw_state(self.np_random)])
@@ -120,8 +130,12 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         done, time_out = bool(result.done[0]), bool(result.time_out[0])
         self._running = not done
         info: dict[str, Any] = {name: float(result.terms[name][0]) for name in TERMS}
-        info.update(tilt_deg=float(task.tilt_deg()[0]), fell=bool(result.fell[0]),
-                    saturated=bool(result.saturated[0]), flagged=bool(result.flagged[0]))
+        info.update(
+            tilt_deg=float(task.tilt_deg()[0]),
+            fell=bool(result.fell[0]),
+            saturated=bool(result.saturated[0]),
+            flagged=bool(result.flagged[0]),
+        )
         return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
 
 

@@ -47,8 +47,21 @@ from ballbot_lab.balance.model import BalanceModel, ball_rate_to_actions, load_b
 from ballbot_lab.balance.spec import BalanceSimSpec
 from ballbot_lab.balance.task import BalanceTask
 
-STATE = ("tilt_x", "tilt_y", "yaw", "ball_x", "ball_y", "rate_x", "rate_y", "rate_z", "ball_vx", "ball_vy",
-         "w_x", "w_y", "w_z")
+STATE = (
+    "tilt_x",
+    "tilt_y",
+    "yaw",
+    "ball_x",
+    "ball_y",
+    "rate_x",
+    "rate_y",
+    "rate_z",
+    "ball_vx",
+    "ball_vy",
+    "w_x",
+    "w_y",
+    "w_z",
+)
 STATE_SCALE = (0.02, 0.02, 0.2, 0.3, 0.3, 0.3, 0.3, 1.0, 0.3, 0.3, 10.0, 10.0, 10.0)
 """Bryson's rule, Q = diag(1 / scale^2): the deviation of each state that costs as much as one
 unit of input deviation `INPUT_SCALE` (1.1 deg of tilt, 11 deg of yaw, 0.3 m of drift, 0.3 rad/s
@@ -76,8 +89,14 @@ class LQRDesign:
     """max |C A_c - A C| / max |C A_c|: how much the 13 coordinates miss of the planar dynamics."""
 
 
-def state_vector(rot: np.ndarray, yaw_error: np.ndarray, ball_error: np.ndarray, omega_trunk: np.ndarray,
-                 v_ball: np.ndarray, drive_rate: np.ndarray) -> np.ndarray:
+def state_vector(
+    rot: np.ndarray,
+    yaw_error: np.ndarray,
+    ball_error: np.ndarray,
+    omega_trunk: np.ndarray,
+    v_ball: np.ndarray,
+    drive_rate: np.ndarray,
+) -> np.ndarray:
     """(n, 13) LQR state (`STATE`) from the trunk rotation (n, 3, 3), yaw minus its reference (n,),
     ball centre minus its reference (n, 2, world), trunk angular velocity (n, 3, world), ball
     centre velocity (n, 3, world) and the drive's relative ball rate (n, 3, trunk frame)."""
@@ -88,9 +107,17 @@ def state_vector(rot: np.ndarray, yaw_error: np.ndarray, ball_error: np.ndarray,
         return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
 
     z = heading(rot[:, :2, 2])
-    return np.concatenate([np.stack([-z[:, 1], z[:, 0], yaw_error], axis=1), heading(ball_error),
-                           heading(omega_trunk[:, :2]), omega_trunk[:, 2:3], heading(v_ball[:, :2]), drive_rate],
-                          axis=1)
+    return np.concatenate(
+        [
+            np.stack([-z[:, 1], z[:, 0], yaw_error], axis=1),
+            heading(ball_error),
+            heading(omega_trunk[:, :2]),
+            omega_trunk[:, 2:3],
+            heading(v_ball[:, :2]),
+            drive_rate,
+        ],
+        axis=1,
+    )
 
 
 def drive_rate(bm: BalanceModel, actuator_velocity: np.ndarray) -> np.ndarray:
@@ -105,8 +132,14 @@ def task_state(task: BalanceTask) -> np.ndarray:
     omega_t, _ = task.trunk_velocity()
     _, v_b = task.ball_velocity()
     yaw_error = (task.yaw() - task.yaw_start + np.pi) % (2 * np.pi) - np.pi
-    return state_vector(task.trunk_rotation(), yaw_error, task.ball_position()[:, :2] - task.ball_start,
-                        omega_t, v_b, drive_rate(task.bm, task.actuator_velocity()))
+    return state_vector(
+        task.trunk_rotation(),
+        yaw_error,
+        task.ball_position()[:, :2] - task.ball_start,
+        omega_t,
+        v_b,
+        drive_rate(task.bm, task.actuator_velocity()),
+    )
 
 
 def _data_state(bm: BalanceModel, m: mujoco.MjModel, d: mujoco.MjData, ball0: np.ndarray) -> np.ndarray:
@@ -120,8 +153,11 @@ def _data_state(bm: BalanceModel, m: mujoco.MjModel, d: mujoco.MjData, ball0: np
     return state_vector(rot, yaw, (d.xpos[bm.ball_body, :2] - ball0)[None], vt[None, :3], vb[None, 3:], rate)[0]
 
 
-def lqr_design(sim: BalanceSimSpec | None = None, state_scale: tuple[float, ...] = STATE_SCALE,
-               input_scale: tuple[float, ...] = INPUT_SCALE) -> LQRDesign:
+def lqr_design(
+    sim: BalanceSimSpec | None = None,
+    state_scale: tuple[float, ...] = STATE_SCALE,
+    input_scale: tuple[float, ...] = INPUT_SCALE,
+) -> LQRDesign:
     """Linearise the planar model at `sim`'s rates (the thesis' 200 / 50 Hz by default) and solve
     the discrete Riccati equation for Q = diag(1 / state_scale^2), R = diag(1 / input_scale^2)
     (cached: the episode length does not enter)."""
@@ -130,8 +166,9 @@ def lqr_design(sim: BalanceSimSpec | None = None, state_scale: tuple[float, ...]
 
 
 @lru_cache(maxsize=8)
-def _design(timestep: float, k: int, state_scale: tuple[float, ...], input_scale: tuple[float, ...],
-            eps: float = 1e-6) -> LQRDesign:
+def _design(
+    timestep: float, k: int, state_scale: tuple[float, ...], input_scale: tuple[float, ...], eps: float = 1e-6
+) -> LQRDesign:
     bm = load_balance_model("planar")
     m = copy.copy(bm.model)
     m.opt.timestep = timestep

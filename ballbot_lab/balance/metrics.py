@@ -15,8 +15,15 @@ ALLOWABLE_TILT_DEG = 10.0
 ENDINGS = ("time_out", "fell", "saturated", "flagged")
 
 
-def episode_metrics(t: np.ndarray, tilt_deg: np.ndarray, ball_xy: np.ndarray, actions: np.ndarray, length: int,
-                    control_dt: float, settle_s: float) -> dict[str, float]:
+def episode_metrics(
+    t: np.ndarray,
+    tilt_deg: np.ndarray,
+    ball_xy: np.ndarray,
+    actions: np.ndarray,
+    length: int,
+    control_dt: float,
+    settle_s: float,
+) -> dict[str, float]:
     """One episode's numbers; arrays hold its control steps 0 .. length (NaN beyond)."""
     n = length + 1  # states recorded: before the first action and after each of `length` steps
     tilt = tilt_deg[:n]
@@ -27,7 +34,7 @@ def episode_metrics(t: np.ndarray, tilt_deg: np.ndarray, ball_xy: np.ndarray, ac
     out = {
         "balanced_s": length * control_dt,
         "max_tilt_deg": float(np.nanmax(window)),
-        "rms_tilt_deg": float(np.sqrt(np.nanmean(window ** 2))),
+        "rms_tilt_deg": float(np.sqrt(np.nanmean(window**2))),
         "drift_m": float(np.linalg.norm(ball_xy[n - 1] - ball_xy[0])),
         "smoothness": float(np.mean(np.sum(np.diff(a, axis=0) ** 2, axis=1))) if len(a) > 1 else 0.0,
     }
@@ -36,8 +43,9 @@ def episode_metrics(t: np.ndarray, tilt_deg: np.ndarray, ball_xy: np.ndarray, ac
     return out
 
 
-def summary_rows(per_episode: list[dict[str, float]], ended: list[str], duration_s: float
-                 ) -> list[tuple[str, int, float]]:
+def summary_rows(
+    per_episode: list[dict[str, float]], ended: list[str], duration_s: float
+) -> list[tuple[str, int, float]]:
     """Metric rows of a test: `eval/<name>` means over the episodes (first_10deg_s over those that
     reached 10 deg), the fractions `eval/survived`, `eval/fell`, `eval/saturated`, `eval/flagged`,
     and per episode `eval/episode_<name>` (step = episode)."""

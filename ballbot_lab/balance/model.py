@@ -39,12 +39,14 @@ BALL_GEOM = "ball_geom"
 FLOOR_GEOM = "floor"
 WHEEL_BODIES = ("wheel_0", "wheel_1", "wheel_2")
 # Actuator names in action order (read-only mapping: paradigm -> names).
-ACTION_NAMES = MappingProxyType({
-    "planar": ("ball_roll", "ball_pitch", "ball_yaw"),
-    "sphere_rollers": WHEEL_BODIES,
-    "aniso_capsules": WHEEL_BODIES,
-    "ideal_omni": WHEEL_BODIES,
-})
+ACTION_NAMES = MappingProxyType(
+    {
+        "planar": ("ball_roll", "ball_pitch", "ball_yaw"),
+        "sphere_rollers": WHEEL_BODIES,
+        "aniso_capsules": WHEEL_BODIES,
+        "ideal_omni": WHEEL_BODIES,
+    }
+)
 # The upright rig's slide joints, replacing the trunk's free joint (trunk translates, never turns).
 RIG_JOINTS = ("trunk_x", "trunk_y", "trunk_z")
 
@@ -186,12 +188,12 @@ def _free_qpos_from_rig(m: mujoco.MjModel, rig: mujoco.MjModel, rig_qpos: np.nda
         adr = m.jnt_qposadr[j]
         if name == TRUNK_JOINT:
             slides = [rig_qpos[rig.jnt_qposadr[rig.joint(s).id]] for s in RIG_JOINTS]
-            qpos[adr:adr + 3] = m.body_pos[trunk] + np.array(slides)
-            qpos[adr + 3:adr + 7] = (1.0, 0.0, 0.0, 0.0)
+            qpos[adr : adr + 3] = m.body_pos[trunk] + np.array(slides)
+            qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
         else:
             rj = rig.joint(name)
             width = _QPOS_WIDTH.get(int(m.jnt_type[j]), 1)
-            qpos[adr:adr + width] = rig_qpos[rig.jnt_qposadr[rj.id]:rig.jnt_qposadr[rj.id] + width]
+            qpos[adr : adr + width] = rig_qpos[rig.jnt_qposadr[rj.id] : rig.jnt_qposadr[rj.id] + width]
     return qpos
 
 

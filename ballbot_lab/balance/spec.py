@@ -103,8 +103,10 @@ class BalancePPOSpec(PPOSpec):
     def validate(self, where: str) -> None:
         super().validate(where)
         if self.schedule not in SCHEDULES:
-            raise UserError(f"{where}.schedule = {self.schedule!r}: choose one of {', '.join(SCHEDULES)}"
-                            f"{closest(self.schedule, SCHEDULES)}")
+            raise UserError(
+                f"{where}.schedule = {self.schedule!r}: choose one of {', '.join(SCHEDULES)}"
+                f"{closest(self.schedule, SCHEDULES)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -122,8 +124,9 @@ class BalanceEvalSpec:
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
         if not self.duration_s > 0 or not 0 <= self.settle_s < self.duration_s:
-            raise UserError(f"{where}: need duration_s > 0 and 0 <= settle_s < duration_s, got "
-                            f"{self.duration_s}, {self.settle_s}")
+            raise UserError(
+                f"{where}: need duration_s > 0 and 0 <= settle_s < duration_s, got {self.duration_s}, {self.settle_s}"
+            )
 
 
 @dataclass(frozen=True)
@@ -149,11 +152,15 @@ class BalanceSpec:
 
     def validate(self, where: str = "spec") -> None:
         if self.paradigm not in PARADIGMS:
-            raise UserError(f"{where}.paradigm = {self.paradigm!r}: choose one of {', '.join(PARADIGMS)}"
-                            f"{closest(self.paradigm, PARADIGMS)}")
+            raise UserError(
+                f"{where}.paradigm = {self.paradigm!r}: choose one of {', '.join(PARADIGMS)}"
+                f"{closest(self.paradigm, PARADIGMS)}"
+            )
         if self.controller not in BALANCE_CONTROLLERS:
-            raise UserError(f"{where}.controller = {self.controller!r}: choose one of "
-                            f"{', '.join(BALANCE_CONTROLLERS)}{closest(self.controller, BALANCE_CONTROLLERS)}")
+            raise UserError(
+                f"{where}.controller = {self.controller!r}: choose one of "
+                f"{', '.join(BALANCE_CONTROLLERS)}{closest(self.controller, BALANCE_CONTROLLERS)}"
+            )
         if self.controller == "lqr" and self.paradigm not in LQR_PARADIGMS:
             raise UserError(f"{where}: the LQR baseline runs on {', '.join(LQR_PARADIGMS)}, not {self.paradigm}")
         if self.seed < 0:

@@ -58,8 +58,14 @@ from ballbot_lab.balance.spec import BalanceSpec
 OBS_DIM = 18
 ACT_DIM = 3
 TERMS = ("r_o", "r_a", "r_l", "r_vl", "r_va")
-OBS_SLICES = {"gravity": slice(0, 3), "actuator_velocity": slice(3, 6), "trunk_velocity": slice(6, 9),
-              "trunk_angular_velocity": slice(9, 12), "commands": slice(12, 15), "prev_action": slice(15, 18)}
+OBS_SLICES = {
+    "gravity": slice(0, 3),
+    "actuator_velocity": slice(3, 6),
+    "trunk_velocity": slice(6, 9),
+    "trunk_angular_velocity": slice(9, 12),
+    "commands": slice(12, 15),
+    "prev_action": slice(15, 18),
+}
 """Where each quantity sits in the observation (see the module docstring)."""
 
 _VEL = mujoco.mjtStage.mjSTAGE_VEL.value
@@ -86,13 +92,20 @@ class BalanceStep:
         return [next((e for e, f in zip(ENDINGS, flags) if f[i]), None) for i in range(len(self.ids))]
 
 
-def reward_terms(spec: BalanceSpec, gravity: np.ndarray, action: np.ndarray, prev_action: np.ndarray,
-                 v_xy: np.ndarray, yaw_rate: np.ndarray, commands: np.ndarray) -> dict[str, np.ndarray]:
+def reward_terms(
+    spec: BalanceSpec,
+    gravity: np.ndarray,
+    action: np.ndarray,
+    prev_action: np.ndarray,
+    v_xy: np.ndarray,
+    yaw_rate: np.ndarray,
+    commands: np.ndarray,
+) -> dict[str, np.ndarray]:
     """The five terms (thesis eqs. 5.1-5.5, exponents negative) for n robots; arrays (n, ...)."""
     r = spec.reward
     return {
         "r_o": -r.w_o * (gravity[:, 0] ** 2 + gravity[:, 1] ** 2) + r.c,
-        "r_a": r.w_a * np.sum(action ** 2, axis=1),
+        "r_a": r.w_a * np.sum(action**2, axis=1),
         "r_l": r.w_l * np.sum((prev_action - action) ** 2, axis=1),
         "r_vl": np.exp(-np.sum((commands[:, :2] - v_xy) ** 2, axis=1) / r.sigma_l),
         "r_va": np.exp(-((commands[:, 2] - yaw_rate) ** 2) / r.sigma_a),
@@ -136,7 +149,8 @@ class BalanceTask:
         self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
         self._qpos, self._qvel, self._ctrl = (self.batch.bind(f) for f in ("qpos", "qvel", "ctrl"))
         self._xmat, self._xpos, self._xipos, self._cvel, self._com, self._act_vel = (
-            self.batch.bind(f) for f in ("xmat", "xpos", "xipos", "cvel", "subtree_com", "actuator_velocity"))
+            self.batch.bind(f) for f in ("xmat", "xpos", "xipos", "cvel", "subtree_com", "actuator_velocity")
+        )
         self._reset_geometry()
         self.reset()
 
@@ -162,8 +176,9 @@ class BalanceTask:
         rate = rng.uniform(0.0, init.rate_max_deg_s)
         return self.tilted_state(tilt, heading, rate)
 
-    def tilted_state(self, tilt_deg: float, heading_deg: float = 0.0, rate_deg_s: float = 0.0
-                     ) -> tuple[np.ndarray, np.ndarray]:
+    def tilted_state(
+        self, tilt_deg: float, heading_deg: float = 0.0, rate_deg_s: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(qpos, qvel): the rest pose with the trunk's top tilted by `tilt_deg` towards world
         heading `heading_deg` (0 = +x, 90 = +y), rotating at `rate_deg_s` further that way.
 
@@ -185,14 +200,14 @@ class BalanceTask:
         qpos, qvel = np.array(self.bm.qpos0), np.zeros(self.model.nv)
         c, p = self._centre0, self._contact0
         for a, d in self._free:
-            qpos[a:a + 3] = c + rot @ (qpos[a:a + 3] - c)
+            qpos[a : a + 3] = c + rot @ (qpos[a : a + 3] - c)
             quat = np.zeros(4)
-            mujoco.mju_mulQuat(quat, rot_quat, qpos[a + 3:a + 7].copy())
-            qpos[a + 3:a + 7] = quat
+            mujoco.mju_mulQuat(quat, rot_quat, qpos[a + 3 : a + 7].copy())
+            qpos[a + 3 : a + 7] = quat
             mat = np.zeros(9)
             mujoco.mju_quat2Mat(mat, quat)
-            qvel[d:d + 3] = np.cross(omega, qpos[a:a + 3] - p)
-            qvel[d + 3:d + 6] = mat.reshape(3, 3).T @ omega  # a free joint's rotation is in its body frame
+            qvel[d : d + 3] = np.cross(omega, qpos[a : a + 3] - p)
+            qvel[d + 3 : d + 6] = mat.reshape(3, 3).T @ omega  # a free joint's rotation is in its body frame
         return qpos, qvel
 
     def reset(self, idx: np.ndarray | None = None) -> None:
@@ -240,8 +255,9 @@ class BalanceTask:
         rot = self.trunk_rotation(ids)
         return np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
 
-    def body_velocity(self, body: int, point: np.ndarray, ids: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+    def body_velocity(
+        self, body: int, point: np.ndarray, ids: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(angular, linear) world-frame velocity of `body` at world `point` (n, 3), each (n, 3)."""
         ids = self._all(ids)
         cvel = self._cvel[ids, body]
@@ -277,8 +293,17 @@ class BalanceTask:
         rot = self.trunk_rotation(ids)
         omega, v = self.trunk_velocity(ids)
         v_trunk, omega_trunk = (np.einsum("nji,nj->ni", rot, w) for w in (v, omega))  # rot.T @ w per robot
-        return np.concatenate([-rot[:, 2, :], self.actuator_velocity(ids) / self.action_limit, v_trunk, omega_trunk,
-                               self.commands[ids], self.prev_action[ids]], axis=1)
+        return np.concatenate(
+            [
+                -rot[:, 2, :],
+                self.actuator_velocity(ids) / self.action_limit,
+                v_trunk,
+                omega_trunk,
+                self.commands[ids],
+                self.prev_action[ids],
+            ],
+            axis=1,
+        )
 
     def probe(self, ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """What the evaluation traces at each control step: `tilt_deg` (n,), `speed_xy` (n,) m/s
@@ -287,9 +312,15 @@ class BalanceTask:
         (n, 2), `gravity` (n, 3) (projected, trunk frame)."""
         ids = self._all(ids)
         omega, v = self.trunk_velocity(ids)
-        return {"tilt_deg": self.tilt_deg(ids), "speed_xy": np.hypot(v[:, 0], v[:, 1]), "yaw_rate": omega[:, 2],
-                "commanded": self._ctrl[ids][:, self.actuators], "measured": self.actuator_velocity(ids),
-                "ball_xy": self.ball_position(ids)[:, :2], "gravity": self.gravity(ids)}
+        return {
+            "tilt_deg": self.tilt_deg(ids),
+            "speed_xy": np.hypot(v[:, 0], v[:, 1]),
+            "yaw_rate": omega[:, 2],
+            "commanded": self._ctrl[ids][:, self.actuators],
+            "measured": self.actuator_velocity(ids),
+            "ball_xy": self.ball_position(ids)[:, :2],
+            "gravity": self.gravity(ids),
+        }
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> BalanceStep:
@@ -320,21 +351,24 @@ class BalanceTask:
             delta = b.warning[sim, :, 1] - self._warnings0[sim]
             self.flag_reason[sim] = "; ".join(
                 (["non-finite values in the simulation"] if not finite[i] else [])
-                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)])
+                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)]
+            )
         saturated = (np.abs(action) >= spec.saturation).any(axis=1) & ~flagged
         fell = (np.nan_to_num(self.tilt_deg(ids), nan=180.0) >= spec.max_tilt_deg) & ~flagged & ~saturated
         time_out = (self.control_steps[ids] >= self.max_control_steps) & ~flagged & ~saturated & ~fell
         done = flagged | saturated | fell | time_out
 
         omega, v = self.trunk_velocity(ids)
-        terms = reward_terms(spec, self.gravity(ids), action, self.prev_action[ids], v[:, :2], omega[:, 2],
-                             self.commands[ids])
+        terms = reward_terms(
+            spec, self.gravity(ids), action, self.prev_action[ids], v[:, :2], omega[:, 2], self.commands[ids]
+        )
         for name in TERMS:
             terms[name] = np.where(flagged, 0.0, np.nan_to_num(terms[name]))
         self.prev_action[ids] = action
         reward = sum(terms[name] for name in TERMS)
-        return BalanceStep(ids, np.nan_to_num(self.observe(ids)), reward, terms, done, time_out, fell, saturated,
-                           flagged)
+        return BalanceStep(
+            ids, np.nan_to_num(self.observe(ids)), reward, terms, done, time_out, fell, saturated, flagged
+        )
 
     def _all(self, ids: np.ndarray | None) -> np.ndarray:
         return np.arange(self.n) if ids is None else np.asarray(ids, dtype=int)
@@ -376,8 +410,12 @@ class BalanceTraces:
 STATE_TRACES = ("tilt_deg", "speed_xy", "yaw_rate", "measured", "ball_xy", "gravity")
 
 
-def run_balance_episodes(task: BalanceTask, states: list[tuple[np.ndarray, np.ndarray]],
-                         controller: Callable[[np.ndarray], np.ndarray], max_control_steps: int) -> BalanceTraces:
+def run_balance_episodes(
+    task: BalanceTask,
+    states: list[tuple[np.ndarray, np.ndarray]],
+    controller: Callable[[np.ndarray], np.ndarray],
+    max_control_steps: int,
+) -> BalanceTraces:
     """Reset robot i of `task` to `states[i]` (len(states) <= task.n) and step the robots with
     `controller` (obs of every robot (task.n, 18) -> actions (task.n, 3)) until each episode ends
     or `max_control_steps` steps; no auto-reset."""
@@ -420,5 +458,13 @@ def run_balance_episodes(task: BalanceTask, states: list[tuple[np.ndarray, np.nd
             if how is not None:
                 ended[i] = how
         active = active[~result.done]
-    return BalanceTraces(t=np.arange(steps + 1) * task.control_dt, qpos=qpos, actions=actions, reward=reward,
-                         terms=terms, length=length, ended=tuple(ended), **traces)
+    return BalanceTraces(
+        t=np.arange(steps + 1) * task.control_dt,
+        qpos=qpos,
+        actions=actions,
+        reward=reward,
+        terms=terms,
+        length=length,
+        ended=tuple(ended),
+        **traces,
+    )

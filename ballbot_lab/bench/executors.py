@@ -36,16 +36,25 @@ class ExecutorTiming:
     """seconds / the local executor's seconds."""
 
 
-def bench_executors(sweep_path: Path, executors: tuple[str, ...] = ("local", "ray", "slurm-local"), *,
-                    jobs: int = 2, pg_server: str | None = None) -> list[ExecutorTiming]:
+def bench_executors(
+    sweep_path: Path,
+    executors: tuple[str, ...] = ("local", "ray", "slurm-local"),
+    *,
+    jobs: int = 2,
+    pg_server: str | None = None,
+) -> list[ExecutorTiming]:
     """Run the sweep under each executor (local first, the baseline); time, check and compare."""
     plan = load_sweep(sweep_path)
     order = ("local", *[e for e in executors if e != "local"])
     measured: list[tuple[str, float, int, dict]] = []
     with tempfile.TemporaryDirectory(prefix="ballbot-bench-") as tmp:
         for name in order:
-            choice = ExecutorChoice(name, jobs if name in ("local", "ray") else None,
-                                    ray=RayOptions(), slurm=SlurmOptions(array_parallelism=jobs))
+            choice = ExecutorChoice(
+                name,
+                jobs if name in ("local", "ray") else None,
+                ray=RayOptions(),
+                slurm=SlurmOptions(array_parallelism=jobs),
+            )
             if name == "ray":
                 import ray
 
@@ -66,8 +75,10 @@ def bench_executors(sweep_path: Path, executors: tuple[str, ...] = ("local", "ra
                     _drop(pg_server, url)
             measured.append((name, seconds, out.done, stored))
     base_s, base = measured[0][1], measured[0][3]
-    return [ExecutorTiming(name, seconds, done, len(plan.runs), stored == base, seconds / base_s)
-            for name, seconds, done, stored in measured]
+    return [
+        ExecutorTiming(name, seconds, done, len(plan.runs), stored == base, seconds / base_s)
+        for name, seconds, done, stored in measured
+    ]
 
 
 def _database(folder: Path, pg_server: str | None) -> str:

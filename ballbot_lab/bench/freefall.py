@@ -35,8 +35,9 @@ class BenchResult:
         return self.engine_steps_per_s / self.bare_steps_per_s
 
 
-def bench_freefall(nsim: int = 64, sim_hz: float = 200.0, seconds: float = 2.0, nthread: int = 0,
-                   repeats: int = 3) -> BenchResult:
+def bench_freefall(
+    nsim: int = 64, sim_hz: float = 200.0, seconds: float = 2.0, nthread: int = 0, repeats: int = 3
+) -> BenchResult:
     spec = FreeFallSpec(episodes=nsim, sim=SimSpec(sim_hz=sim_hz, control_hz=sim_hz, episode_s=seconds))
     spec = replace(spec, physics=replace(spec.physics, hz=sim_hz))
     fm = load_fall_model(spec.physics)

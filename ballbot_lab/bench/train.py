@@ -42,13 +42,21 @@ class TrainBench:
 
 
 def bench_spec(num_envs: int, horizon: int, control_hz: float) -> PolicySpec:
-    return PolicySpec(sim=SimSpec(sim_hz=200.0, control_hz=control_hz),
-                      ppo=PPOSpec(num_envs=num_envs, horizon=horizon, minibatch_size=num_envs * horizon // 4,
-                                  hidden=(256, 128, 64)))
+    return PolicySpec(
+        sim=SimSpec(sim_hz=200.0, control_hz=control_hz),
+        ppo=PPOSpec(num_envs=num_envs, horizon=horizon, minibatch_size=num_envs * horizon // 4, hidden=(256, 128, 64)),
+    )
 
 
-def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5, steps: int = 48,
-                iterations: int = 3, nthread: int = 0, repeats: int = 2) -> TrainBench:
+def bench_train(
+    num_envs: int = 512,
+    horizon: int = 24,
+    control_hz: float = 12.5,
+    steps: int = 48,
+    iterations: int = 3,
+    nthread: int = 0,
+    repeats: int = 2,
+) -> TrainBench:
     from ballbot_lab.rl.train import make_runner, train
     from ballbot_lab.rl.vecenv import FallVecEnv
 
@@ -86,5 +94,13 @@ def bench_train(num_envs: int = 512, horizon: int = 24, control_hz: float = 12.5
     run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
     with tempfile.TemporaryDirectory() as tmp:
         result = train(run, Path(tmp), nthread=nthread)
-    return TrainBench(num_envs, dec, spec.physics.hz, best_bare, best_policy, result.iterations,
-                      result.sim_s / result.iterations, result.learn_s / result.iterations)
+    return TrainBench(
+        num_envs,
+        dec,
+        spec.physics.hz,
+        best_bare,
+        best_policy,
+        result.iterations,
+        result.sim_s / result.iterations,
+        result.learn_s / result.iterations,
+    )

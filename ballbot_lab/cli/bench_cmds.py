@@ -39,7 +39,9 @@ def freefall(
 def train(
     num_envs: Annotated[int, typer.Option("--num-envs", min=4, help="Robots per PPO batch.")] = 512,
     horizon: Annotated[int, typer.Option(min=1, help="Control steps per robot per PPO iteration.")] = 24,
-    control_hz: Annotated[float, typer.Option("--control-hz", help="Controller rate (nominal simulator 200 Hz, physics at physics.hz).")] = 12.5,
+    control_hz: Annotated[
+        float, typer.Option("--control-hz", help="Controller rate (nominal simulator 200 Hz, physics at physics.hz).")
+    ] = 12.5,
     steps: Annotated[int, typer.Option(min=1, help="Env steps timed per repetition.")] = 48,
     iterations: Annotated[int, typer.Option(min=1, help="PPO iterations timed for the split.")] = 3,
     threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
@@ -53,24 +55,37 @@ def train(
 
     if abs(200.0 / control_hz - round(200.0 / control_hz)) > 1e-9:
         raise UserError(f"--control-hz {control_hz} does not divide the 200 Hz simulator rate")
-    r = bench_train(num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps,
-                    iterations=iterations, nthread=threads)
-    typer.echo(f"{r.num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz, physics {r.physics_hz:g} Hz "
-               f"({r.decimation} physics steps per env step)")
+    r = bench_train(
+        num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps, iterations=iterations, nthread=threads
+    )
+    typer.echo(
+        f"{r.num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz, physics {r.physics_hz:g} Hz "
+        f"({r.decimation} physics steps per env step)"
+    )
     typer.echo(f"bare batch engine  : {r.bare_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"policy in the loop : {r.policy_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.8)")
-    typer.echo(f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
-               f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s")
+    typer.echo(
+        f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
+        f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s"
+    )
 
 
 @bench_app.command("executors")
 @user_errors
 def executors(
     sweep: Annotated[str, typer.Argument(help="Sweep file to run under each executor.")] = "sweeps/freefall.toml",
-    executor: Annotated[list[str] | None, typer.Option("--executor", help="Executor to compare with local (repeatable; default ray and slurm-local).")] = None,
+    executor: Annotated[
+        list[str] | None,
+        typer.Option("--executor", help="Executor to compare with local (repeatable; default ray and slurm-local)."),
+    ] = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Runs at once, for every executor.")] = 2,
-    pg: Annotated[str | None, typer.Option("--pg", help="PostgreSQL server URL: each executor gets a new database there (default: SQLite files).")] = None,
+    pg: Annotated[
+        str | None,
+        typer.Option(
+            "--pg", help="PostgreSQL server URL: each executor gets a new database there (default: SQLite files)."
+        ),
+    ] = None,
 ) -> None:
     """Wall time of a whole sweep under each executor against the local one, and whether every
     executor stored the same numbers (each from scratch, into a temporary database).
@@ -84,5 +99,7 @@ def executors(
     rows = bench_executors(Path(sweep), ("local", *(executor or ("ray", "slurm-local"))), jobs=jobs, pg_server=pg)
     typer.echo(f"{sweep}: {rows[0].runs} runs, {jobs} at once, {'PostgreSQL' if pg else 'SQLite'}")
     for r in rows:
-        typer.echo(f"{r.executor:<12} {r.seconds:8.1f} s  ratio {r.ratio:5.2f}  done {r.done}/{r.runs}  "
-                   f"metrics {'identical to local' if r.identical else 'DIFFER from local'}")
+        typer.echo(
+            f"{r.executor:<12} {r.seconds:8.1f} s  ratio {r.ratio:5.2f}  done {r.done}/{r.runs}  "
+            f"metrics {'identical to local' if r.identical else 'DIFFER from local'}"
+        )

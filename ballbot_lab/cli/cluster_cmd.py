@@ -27,19 +27,49 @@ _TITLE = "Clusters of {}, highest contact force first"
 
 @user_errors
 def cluster(
-    k: Annotated[int | None, typer.Option("--k", help=f"Clusters (2..{N_POSES - 1}): build or resume the pose dataset, "
-                                          "run K-means and store the clustering as kK.")] = None,
-    scan: Annotated[bool, typer.Option("--scan", help="Silhouette score for k = 2, 4, ..., 68 on the pose dataset, "
-                                       "stored; names the best three k's.")] = False,
-    show: Annotated[bool, typer.Option("--show", help="With --k: show the stored clustering kK (sizes, mean features, "
-                                       "member poses); simulates nothing.")] = False,
-    rebuild: Annotated[bool, typer.Option("--rebuild", help="Simulate the pose dataset again, discarding its stored "
-                                          "features and the clusterings and scan made from them.")] = False,
+    k: Annotated[
+        int | None,
+        typer.Option(
+            "--k",
+            help=f"Clusters (2..{N_POSES - 1}): build or resume the pose dataset, "
+            "run K-means and store the clustering as kK.",
+        ),
+    ] = None,
+    scan: Annotated[
+        bool,
+        typer.Option(
+            "--scan",
+            help="Silhouette score for k = 2, 4, ..., 68 on the pose dataset, stored; names the best three k's.",
+        ),
+    ] = False,
+    show: Annotated[
+        bool,
+        typer.Option(
+            "--show",
+            help="With --k: show the stored clustering kK (sizes, mean features, member poses); simulates nothing.",
+        ),
+    ] = False,
+    rebuild: Annotated[
+        bool,
+        typer.Option(
+            "--rebuild",
+            help="Simulate the pose dataset again, discarding its stored "
+            "features and the clusterings and scan made from them.",
+        ),
+    ] = False,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of K-means (random_state).")] = 0,
-    dataset_seed: Annotated[int, typer.Option("--dataset-seed", min=0, help="Seed of the free falls of the dataset.")] = 0,
+    dataset_seed: Annotated[
+        int, typer.Option("--dataset-seed", min=0, help="Seed of the free falls of the dataset.")
+    ] = 0,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Free falls per pose (thesis: 20).")] = 20,
-    poses: Annotated[str, typer.Option("--poses", hidden=True, help="Only these pose ids, e.g. 0-99 or 3,7,12 "
-                                       "(tests and quick looks); default: all 625.")] = "",
+    poses: Annotated[
+        str,
+        typer.Option(
+            "--poses",
+            hidden=True,
+            help="Only these pose ids, e.g. 0-99 or 3,7,12 (tests and quick looks); default: all 625.",
+        ),
+    ] = "",
     fmt: Annotated[str, typer.Option("--format", help=f"Tables as: {', '.join(FORMATS)}.")] = "table",
     progress: ProgressOption = True,
     db: Db = DEFAULT_DB,
@@ -68,24 +98,30 @@ def cluster(
         _show(open_db(db, create=False), kmeans.clustering_name(k), fmt)
         return
 
-    spec = spec_from_dict("pose_dataset", {"episodes_per_pose": episodes, "seed": dataset_seed,
-                                           "poses": _parse_poses(poses)}, where="cluster")
+    spec = spec_from_dict(
+        "pose_dataset",
+        {"episodes_per_pose": episodes, "seed": dataset_seed, "poses": _parse_poses(poses)},
+        where="cluster",
+    )
     store = open_db(db, create=True)
     built = _build(store, spec, rebuild, progress)
     if k is not None:
         with store.session() as s:
             record = kmeans.cluster(s, built.dataset_id, k, seed)
             rows = repo.pose_features(s, built.dataset_id)
-        typer.echo(f"clustering {record.name}: k = {record.k}, seed {record.seed}, "
-                   f"silhouette {record.silhouette:.3f}, stored in {store.url}")
+        typer.echo(
+            f"clustering {record.name}: k = {record.k}, seed {record.seed}, "
+            f"silhouette {record.silhouette:.3f}, stored in {store.url}"
+        )
         typer.echo(render(_cluster_table(record, rows), fmt, _TITLE.format(record.name), []))
         return
     with store.session() as s:
         result = kmeans.scan(s, built.dataset_id, seed=seed)
-    frame = pd.DataFrame({"k": [r.k for r in result.rows],
-                          "silhouette": [f"{r.silhouette:.4f}" for r in result.rows]})
-    notes = [f"best k: {', '.join(map(str, result.best))} (silhouette "
-             f"{', '.join(f'{next(r.silhouette for r in result.rows if r.k == b):.3f}' for b in result.best)})"]
+    frame = pd.DataFrame({"k": [r.k for r in result.rows], "silhouette": [f"{r.silhouette:.4f}" for r in result.rows]})
+    notes = [
+        f"best k: {', '.join(map(str, result.best))} (silhouette "
+        f"{', '.join(f'{next(r.silhouette for r in result.rows if r.k == b):.3f}' for b in result.best)})"
+    ]
     if result.skipped:
         notes.append(f"skipped k = {', '.join(map(str, result.skipped))}: the dataset has {built.poses} poses")
     notes.append(f"dataset {built.dataset_id}, K-means seed {seed}; stored")
@@ -114,12 +150,17 @@ def _build(store: Store, spec: PoseDatasetSpec, rebuild: bool, progress: bool) -
         with _progress_bar(progress, spec.episodes_per_pose) as on_chunk:
             built = build_dataset(store, spec, rebuild=rebuild, on_chunk=on_chunk)
     except KeyboardInterrupt:
-        exit_interrupted("interrupted: finished chunks of the pose dataset are stored; "
-                         "run the same command to resume from the missing poses")
+        exit_interrupted(
+            "interrupted: finished chunks of the pose dataset are stored; "
+            "run the same command to resume from the missing poses"
+        )
         raise
     if built.simulated:
-        typer.echo(f"pose dataset {built.dataset_id}: simulated {built.simulated} of {built.poses} poses "
-                   f"({built.episodes} episodes, {built.sim_steps} simulator steps) in {built.wall_s:.1f} s", err=True)
+        typer.echo(
+            f"pose dataset {built.dataset_id}: simulated {built.simulated} of {built.poses} poses "
+            f"({built.episodes} episodes, {built.sim_steps} simulator steps) in {built.wall_s:.1f} s",
+            err=True,
+        )
     else:
         typer.echo(f"pose dataset {built.dataset_id}: all {built.poses} poses stored already", err=True)
     return built
@@ -130,8 +171,16 @@ def _progress_bar(enabled: bool, episodes: int) -> Iterator[ProgressCallback | N
     if not enabled:
         yield None
         return
-    bar = Progress(TextColumn("[bold]pose dataset"), BarColumn(), MofNCompleteColumn(), TextColumn("poses"),
-                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True))
+    bar = Progress(
+        TextColumn("[bold]pose dataset"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("poses"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+    )
     task = bar.add_task("poses", total=None)
 
     def on_chunk(stored: int, total: int) -> None:
@@ -147,22 +196,26 @@ def _cluster_table(record: repo.ClusteringRecord, rows: list[repo.PoseFeatureRow
     out = []
     for label in range(record.k):
         members = [by_pose[p] for p, lab in record.labels.items() if lab == label and p in by_pose]
-        out.append({
-            "cluster": label,
-            "poses": len(members),
-            "time of impact (median, s)": _mean(r.time_median for r in members),
-            "body of impact (median id)": _mean(r.body_median for r in members),
-            "max F_z p95 (N)": _mean(r.force_p95 for r in members),
-            "max F_z mean (N)": _mean(r.force_mean for r in members),
-        })
+        out.append(
+            {
+                "cluster": label,
+                "poses": len(members),
+                "time of impact (median, s)": _mean(r.time_median for r in members),
+                "body of impact (median id)": _mean(r.body_median for r in members),
+                "max F_z p95 (N)": _mean(r.force_p95 for r in members),
+                "max F_z mean (N)": _mean(r.force_mean for r in members),
+            }
+        )
     frame = pd.DataFrame(out)
     frame = frame.sort_values("max F_z p95 (N)", ascending=False, kind="stable")
-    return frame.assign(**{
-        "time of impact (median, s)": frame["time of impact (median, s)"].map("{:.3f}".format),
-        "body of impact (median id)": frame["body of impact (median id)"].map("{:.1f}".format),
-        "max F_z p95 (N)": frame["max F_z p95 (N)"].map("{:.0f}".format),
-        "max F_z mean (N)": frame["max F_z mean (N)"].map("{:.0f}".format),
-    })
+    return frame.assign(
+        **{
+            "time of impact (median, s)": frame["time of impact (median, s)"].map("{:.3f}".format),
+            "body of impact (median id)": frame["body of impact (median id)"].map("{:.1f}".format),
+            "max F_z p95 (N)": frame["max F_z p95 (N)"].map("{:.0f}".format),
+            "max F_z mean (N)": frame["max F_z mean (N)"].map("{:.0f}".format),
+        }
+    )
 
 
 def _show(store: Store, name: str, fmt: str) -> None:
@@ -171,11 +224,15 @@ def _show(store: Store, name: str, fmt: str) -> None:
         if record is None:
             names = [c.name for c in repo.list_clusterings(s)]
             stored = f"; stored: {', '.join(names)}" if names else ""
-            raise UserError(f"no clustering {name} in {store.url}{closest(name, names)}{stored}; "
-                            f"make it with `ballbot-lab cluster --k {name[1:]}`")
+            raise UserError(
+                f"no clustering {name} in {store.url}{closest(name, names)}{stored}; "
+                f"make it with `ballbot-lab cluster --k {name[1:]}`"
+            )
         rows = repo.pose_features(s, record.dataset_id)
-    typer.echo(f"clustering {record.name}: k = {record.k}, seed {record.seed}, silhouette {record.silhouette:.3f}, "
-               f"dataset {record.dataset_id} ({len(rows)} poses), made {record.created_at:%Y-%m-%d %H:%M} UTC")
+    typer.echo(
+        f"clustering {record.name}: k = {record.k}, seed {record.seed}, silhouette {record.silhouette:.3f}, "
+        f"dataset {record.dataset_id} ({len(rows)} poses), made {record.created_at:%Y-%m-%d %H:%M} UTC"
+    )
     typer.echo(render(_cluster_table(record, rows), fmt, _TITLE.format(record.name), []))
     values = np.degrees(grid_values())
     typer.echo("Members as id[abcd]: grid index a..d of " + ", ".join(GRID_SUFFIXES) + "; grid values in degrees:")

@@ -15,12 +15,22 @@ from ballbot_lab.store import Store, normalize_url, open_store
 
 DEFAULT_DB = "sqlite:///results.sqlite"
 
-Db = Annotated[str, typer.Option(
-    "--db", envvar="BALLBOT_LAB_DB",
-    help="Results database: any SQLAlchemy URL; a bare path means SQLite. Default: ./results.sqlite.")]
+Db = Annotated[
+    str,
+    typer.Option(
+        "--db",
+        envvar="BALLBOT_LAB_DB",
+        help="Results database: any SQLAlchemy URL; a bare path means SQLite. Default: ./results.sqlite.",
+    ),
+]
 Jobs = Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes running at once.")]
-RunRoot = Annotated[Path | None, typer.Option(
-    "--run-root", help="Folder of the run directories (artifacts). Default: runs/ beside a SQLite file, else ./runs.")]
+RunRoot = Annotated[
+    Path | None,
+    typer.Option(
+        "--run-root",
+        help="Folder of the run directories (artifacts). Default: runs/ beside a SQLite file, else ./runs.",
+    ),
+]
 Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
 
 

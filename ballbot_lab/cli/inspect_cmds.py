@@ -54,13 +54,26 @@ def runs(
     store = open_db(db, create=False)
     with store.session() as s:
         records = repo.list_runs(s, sweep=sweep, status=status, kind=kind)
-    rows = [{"id": r.id, "sweep": ",".join(r.sweeps), "kind": r.kind, "status": r.status, "attempts": r.attempts,
-             "started_at": _iso(r.started_at), "ended_at": _iso(r.ended_at), "host": r.host, "error": _first_line(r.error)}
-            for r in records]
+    rows = [
+        {
+            "id": r.id,
+            "sweep": ",".join(r.sweeps),
+            "kind": r.kind,
+            "status": r.status,
+            "attempts": r.attempts,
+            "started_at": _iso(r.started_at),
+            "ended_at": _iso(r.ended_at),
+            "host": r.host,
+            "error": _first_line(r.error),
+        }
+        for r in records
+    ]
     if fmt == "json":
         typer.echo(json.dumps(rows, indent=2))
         return
-    frame = pd.DataFrame(rows, columns=["id", "sweep", "kind", "status", "attempts", "started_at", "ended_at", "host", "error"])
+    frame = pd.DataFrame(
+        rows, columns=["id", "sweep", "kind", "status", "attempts", "started_at", "ended_at", "host", "error"]
+    )
     typer.echo(render(frame.fillna("-"), "csv" if fmt == "csv" else "table", f"{len(rows)} runs", []))
 
 
@@ -81,7 +94,9 @@ def show(
         episodes = repo.freefall_episodes(s, [record.id]).get(record.id, [])
     typer.echo(f"run {record.id}  kind {record.kind}  status {record.status}  attempts {record.attempts}")
     typer.echo(f"sweeps: {', '.join(record.sweeps) or '-'}   host: {record.host or '-'}   pid: {record.pid or '-'}")
-    typer.echo(f"started {_iso(record.started_at) or '-'}  ended {_iso(record.ended_at) or '-'}  dir {record.run_dir or '-'}")
+    typer.echo(
+        f"started {_iso(record.started_at) or '-'}  ended {_iso(record.ended_at) or '-'}  dir {record.run_dir or '-'}"
+    )
     if record.error:
         typer.echo(f"error:\n{record.error}")
     typer.echo("spec: " + json.dumps(record.spec["spec"], indent=2, sort_keys=True))
@@ -92,15 +107,24 @@ def show(
     for a in artifacts:
         typer.echo(f"  artifact {a.name}: {a.path} ({a.size} bytes, sha256 {a.sha256[:12]})")
     for e in episodes:
-        typer.echo(f"  episode {e.episode}: max F_z {e.max_fz:.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s, "
-                   f"max ||F|| {e.max_force_norm:.1f} N, yank {e.max_joint_yank:.3g}, momentum {e.max_momentum_change:.3g}, "
-                   f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}{', FLAGGED: ' + e.flag_reason if e.flagged else ''}")
+        typer.echo(
+            f"  episode {e.episode}: max F_z {e.max_fz:.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s, "
+            f"max ||F|| {e.max_force_norm:.1f} N, yank {e.max_joint_yank:.3g}, momentum {e.max_momentum_change:.3g}, "
+            f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}{', FLAGGED: ' + e.flag_reason if e.flagged else ''}"
+        )
 
 
 @user_errors
 def status(
     sweep: Annotated[str | None, typer.Option(help="Only this sweep.")] = None,
-    stale_after: Annotated[float, typer.Option("--stale-after", min=1, help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).")] = STALE_AFTER_S,
+    stale_after: Annotated[
+        float,
+        typer.Option(
+            "--stale-after",
+            min=1,
+            help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
+        ),
+    ] = STALE_AFTER_S,
     db: Db = DEFAULT_DB,
 ) -> None:
     """Runs per status for each sweep, across every machine writing the database: a running run
@@ -122,8 +146,12 @@ def status(
     columns = [*STATUSES, "stale"]
 
     def row(name: str, counts: dict[str, int], n_stale: int) -> dict[str, object]:
-        return {"sweep": name, **{st: counts.get(st, 0) for st in STATUSES},
-                "running": counts.get("running", 0) - n_stale, "stale": n_stale}
+        return {
+            "sweep": name,
+            **{st: counts.get(st, 0) for st in STATUSES},
+            "running": counts.get("running", 0) - n_stale,
+            "stale": n_stale,
+        }
 
     rows = [row(w.name, w.counts, stale_of[w.name]) for w in sweeps]
     if sweep is None:
@@ -132,22 +160,41 @@ def status(
     for r in failed:
         typer.echo(f"failed {r.id}: {_first_line(r.error)}")
     for r in stale:
-        typer.echo(f"stale {r.id}: on {r.host or '-'} (pid {r.pid or '-'}), attempt {r.attempts}, "
-                   f"last heartbeat {_iso(r.heartbeat_at)}; `ballbot-lab sweep SWEEP --retry-stale` runs it again")
+        typer.echo(
+            f"stale {r.id}: on {r.host or '-'} (pid {r.pid or '-'}), attempt {r.attempts}, "
+            f"last heartbeat {_iso(r.heartbeat_at)}; `ballbot-lab sweep SWEEP --retry-stale` runs it again"
+        )
 
 
 @user_errors
 def report(
     table: Annotated[str | None, typer.Option("--table", help=f"Table: {', '.join(TABLES)}.")] = None,
-    figure: Annotated[str | None, typer.Option("--figure", help=(
-        f"Figure: {SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, 5.5 ... 5.19, "
-        "balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."))] = None,
+    figure: Annotated[
+        str | None,
+        typer.Option(
+            "--figure",
+            help=(
+                f"Figure: {SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, 5.5 ... 5.19, "
+                "balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."
+            ),
+        ),
+    ] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
-    out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/figure_<id>.")
+    ] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
-    paper: Annotated[bool, typer.Option("--paper", help="Tables: add the thesis' published values beside ours.")] = False,
-    physics: Annotated[str | None, typer.Option("--physics", help="Tables 3.5-3.12 and 3.summary: the physics id "
-                                                "(ph-...) whose runs to show; default: the default specs'.")] = None,
+    paper: Annotated[
+        bool, typer.Option("--paper", help="Tables: add the thesis' published values beside ours.")
+    ] = False,
+    physics: Annotated[
+        str | None,
+        typer.Option(
+            "--physics",
+            help="Tables 3.5-3.12 and 3.summary: the physics id "
+            "(ph-...) whose runs to show; default: the default specs'.",
+        ),
+    ] = None,
     db: Db = DEFAULT_DB,
 ) -> None:
     """Print a thesis table, or draw a thesis figure, computed from the database only.
@@ -159,8 +206,9 @@ def report(
         raise UserError("give one of --table or --figure")
     if table is not None and table not in TABLES:
         build_table(None, table)  # raises the UserError naming the valid tables
-    chapter4 = figure is not None and (figure == "silhouette" or figure.startswith("clusters-k")
-                                       or figure in APPENDIX_B)
+    chapter4 = figure is not None and (
+        figure == "silhouette" or figure.startswith("clusters-k") or figure in APPENDIX_B
+    )
     chapter5 = figure is not None and is_ch5_figure(figure)
     if figure is not None and figure not in (SUMMARY_FIGURE, *FIGURE_IDS) and not chapter4 and not chapter5:
         choices = (SUMMARY_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)

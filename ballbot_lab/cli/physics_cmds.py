@@ -43,12 +43,20 @@ def physics_convergence(
     arms: Annotated[str, typer.Option(help="Arm configuration: along, left_bent, right_bent, both_bent.")] = "along",
     falls: Annotated[int, typer.Option(help=f"Free falls per cell (the claim needs >= {convergence.MIN_FALLS}).")] = 30,
     rates: Annotated[str, typer.Option(help="Physics rates, Hz, comma-separated.")] = ",".join(
-        f"{r:g}" for r in convergence.RATES_HZ),
-    timeconsts: Annotated[str | None, typer.Option(help="Contact time constants, s, comma-separated. Default: "
-                                                   "0.02 (MuJoCo's), 0.01 and the shipped calibration's.")] = None,
+        f"{r:g}" for r in convergence.RATES_HZ
+    ),
+    timeconsts: Annotated[
+        str | None,
+        typer.Option(
+            help="Contact time constants, s, comma-separated. Default: "
+            "0.02 (MuJoCo's), 0.01 and the shipped calibration's."
+        ),
+    ] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
-    out: Annotated[Path | None, typer.Option("--out", help="Figure file stem (PNG and PDF); default "
-                                             "figures/physics_convergence_<arms>.")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Figure file stem (PNG and PDF); default figures/physics_convergence_<arms>."),
+    ] = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Runs at once.")] = 1,
     run_root: RunRoot = None,
     progress: ProgressOption = True,
@@ -61,14 +69,19 @@ def physics_convergence(
     Example: ballbot-lab physics convergence --arms along
     """
     if arms not in ARM_CONFIGURATIONS:
-        raise UserError(f"--arms {arms!r}: choose one of {', '.join(ARM_CONFIGURATIONS)}{closest(arms, ARM_CONFIGURATIONS)}")
+        raise UserError(
+            f"--arms {arms!r}: choose one of {', '.join(ARM_CONFIGURATIONS)}{closest(arms, ARM_CONFIGURATIONS)}"
+        )
     if fmt not in FORMATS:
         raise UserError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
     if falls < 1:
         raise UserError(f"--falls must be at least 1, got {falls}")
     shipped = calibration_file.shipped().physics["contact_timeconst"]
-    tcs = _floats(timeconsts, "--timeconsts") if timeconsts else sorted(
-        {*convergence.TIMECONSTS_S, shipped}, reverse=True)
+    tcs = (
+        _floats(timeconsts, "--timeconsts")
+        if timeconsts
+        else sorted({*convergence.TIMECONSTS_S, shipped}, reverse=True)
+    )
     plan, skipped = convergence.convergence_sweep(arms, falls, _floats(rates, "--rates"), tcs)
     store = open_db(db, create=True)
     root = run_root_for(db, run_root)
@@ -83,8 +96,9 @@ def physics_convergence(
         results = convergence.convergence_results(s, arms)
     title, frame, notes = convergence.convergence_table(results, arms, skipped)
     typer.echo(render(frame, fmt, title, notes))
-    paths = save_figure(convergence.convergence_figure(results, arms),
-                        out or Path("figures") / f"physics_convergence_{arms}")
+    paths = save_figure(
+        convergence.convergence_figure(results, arms), out or Path("figures") / f"physics_convergence_{arms}"
+    )
     typer.echo("wrote " + ", ".join(str(p) for p in paths), err=True)
     if outcome.failed:
         raise typer.Exit(1)
@@ -92,19 +106,30 @@ def physics_convergence(
 
 @user_errors
 def calibrate(
-    to: Annotated[str, typer.Option("--to", help=f"What to fit: {', '.join(cal.TARGETS)} (the Free Fall rows of "
-                                    "Tables 3.5-3.8).")] = "thesis",
-    fit: Annotated[str, typer.Option(help="Parameters to fit, comma-separated: "
-                                     f"{', '.join(cal.PARAMETER_NAMES)}.")] = ",".join(cal.PARAMETER_NAMES),
+    to: Annotated[
+        str, typer.Option("--to", help=f"What to fit: {', '.join(cal.TARGETS)} (the Free Fall rows of Tables 3.5-3.8).")
+    ] = "thesis",
+    fit: Annotated[
+        str, typer.Option(help=f"Parameters to fit, comma-separated: {', '.join(cal.PARAMETER_NAMES)}.")
+    ] = ",".join(cal.PARAMETER_NAMES),
     trials: Annotated[int, typer.Option(min=1, max=100_000, help="Optuna trials.")] = 150,
     falls: Annotated[int, typer.Option(min=1, max=10_000, help="Falls per configuration in each trial.")] = 20,
-    final_falls: Annotated[int, typer.Option("--final-falls", min=1, max=100_000,
-                                             help="Falls per configuration measuring the best parameters.")] = 100,
+    final_falls: Annotated[
+        int,
+        typer.Option(
+            "--final-falls", min=1, max=100_000, help="Falls per configuration measuring the best parameters."
+        ),
+    ] = 100,
     hz: Annotated[float, typer.Option("--hz", help="Physics rate of the falls, Hz.")] = PhysicsSpec().hz,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the falls and of the sampler.")] = 0,
     name: Annotated[str, typer.Option(help="Name of the stored calibration.")] = "thesis",
-    out: Annotated[Path | None, typer.Option("--out", help="Calibration file to write (default: the one the "
-                                             "package ships, which the default specs read).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Calibration file to write (default: the one the package ships, which the default specs read).",
+        ),
+    ] = None,
     write: Annotated[bool, typer.Option("--write/--no-write", help="Write the calibration file.")] = True,
     progress: ProgressOption = True,
     db: Db = DEFAULT_DB,
@@ -120,7 +145,9 @@ def calibrate(
     names = [n.strip() for n in fit.split(",") if n.strip()]
     for n in names:
         if n not in cal.PARAMETER_NAMES:
-            raise UserError(f"--fit {n!r}: choose from {', '.join(cal.PARAMETER_NAMES)}{closest(n, cal.PARAMETER_NAMES)}")
+            raise UserError(
+                f"--fit {n!r}: choose from {', '.join(cal.PARAMETER_NAMES)}{closest(n, cal.PARAMETER_NAMES)}"
+            )
     if not name.strip() or len(name) > 100:
         raise UserError("--name must be 1 to 100 characters")
     physics = PhysicsSpec(hz=hz)
@@ -133,31 +160,62 @@ def calibrate(
     try:
         with bar if bar else nullcontext():
             task = bar.add_task(f"calibrate --to {to}", total=trials, best=float("nan")) if bar else None
-            result = cal.calibrate(cal.thesis_cells(), physics=physics, init=FallInit(), fit=names, trials=trials,
-                                   falls=falls, final_falls=final_falls, seed=seed,
-                                   on_trial=(lambda i, v, best: bar.update(task, completed=i + 1, best=best))
-                                   if bar else None)
+            result = cal.calibrate(
+                cal.thesis_cells(),
+                physics=physics,
+                init=FallInit(),
+                fit=names,
+                trials=trials,
+                falls=falls,
+                final_falls=final_falls,
+                seed=seed,
+                on_trial=(lambda i, v, best: bar.update(task, completed=i + 1, best=best)) if bar else None,
+            )
     except KeyboardInterrupt:
         exit_interrupted("interrupted: nothing was stored")
         return
     record = CalibrationRecord(
-        name=name, target=to, objective=result.objective, params=result.params,
-        residuals=[{"configuration": r.configuration, "metric": r.metric, "target": r.target, "ours": r.ours}
-                   for r in result.residuals],
-        settings={"fit": names, "trials": trials, "falls": falls, "final_falls": final_falls, "hz": hz, "seed": seed,
-                  "optimiser": "optuna TPESampler(multivariate)", "search_objective": result.search_objective},
-        versions=versions(), created_at=now())
+        name=name,
+        target=to,
+        objective=result.objective,
+        params=result.params,
+        residuals=[
+            {"configuration": r.configuration, "metric": r.metric, "target": r.target, "ours": r.ours}
+            for r in result.residuals
+        ],
+        settings={
+            "fit": names,
+            "trials": trials,
+            "falls": falls,
+            "final_falls": final_falls,
+            "hz": hz,
+            "seed": seed,
+            "optimiser": "optuna TPESampler(multivariate)",
+            "search_objective": result.search_objective,
+        },
+        versions=versions(),
+        created_at=now(),
+    )
     with store.session() as s:
         save_calibration(s, record)
     if write:
-        target.write_text(calibration_file.render(
-            name, to, {"contact_timeconst": result.physics.contact_timeconst,
-                       "contact_dampratio": result.physics.contact_dampratio},
-            {k: getattr(result.init, k) for k in calibration_file.INIT_KEYS},
-            header=[f"Written by `ballbot-lab calibrate --to {to}` ({trials} trials, {falls} falls per configuration,",
+        target.write_text(
+            calibration_file.render(
+                name,
+                to,
+                {
+                    "contact_timeconst": result.physics.contact_timeconst,
+                    "contact_dampratio": result.physics.contact_dampratio,
+                },
+                {k: getattr(result.init, k) for k in calibration_file.INIT_KEYS},
+                header=[
+                    f"Written by `ballbot-lab calibrate --to {to}` ({trials} trials, {falls} falls per configuration,",
                     f"{final_falls} to measure the best; physics {hz:g} Hz, seed {seed}). The default specs read it",
-                    "(ballbot_lab/calibration_file.py); docs/model.md explains the values."],
-            extra={"objective": result.objective}))
+                    "(ballbot_lab/calibration_file.py); docs/model.md explains the values.",
+                ],
+                extra={"objective": result.objective},
+            )
+        )
         typer.echo(f"wrote {target}", err=True)
     with store.session() as s:
         report = calibration_table(s, name=name)
@@ -167,6 +225,13 @@ def calibrate(
 def _bar(enabled: bool, total: int) -> Progress | None:
     if not enabled:
         return None
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("best objective {task.fields[best]:.4f}"), TimeElapsedColumn(), TextColumn("ETA"),
-                    TimeRemainingColumn(), console=Console(stderr=True))
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("best objective {task.fields[best]:.4f}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+    )

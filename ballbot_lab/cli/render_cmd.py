@@ -21,10 +21,18 @@ FPS = 30.0
 @user_errors
 def render(
     run: Annotated[str, typer.Argument(help="Id (or unique prefix) of a freefall, policy or balance run.")],
-    out: Annotated[Path, typer.Option("--out", help="MP4 to write; the film strip goes beside it as .png.")] = Path("fall.mp4"),
-    episode: Annotated[int, typer.Option(min=0, help="Which episode (test fall, or balancing test episode) of the run.")] = 0,
-    test_arms: Annotated[str | None, typer.Option("--test-arms", help="Policy runs: the test configuration (default: the first).")] = None,
-    free: Annotated[bool, typer.Option("--free", help="Policy runs: draw the free fall from the same state instead.")] = False,
+    out: Annotated[Path, typer.Option("--out", help="MP4 to write; the film strip goes beside it as .png.")] = Path(
+        "fall.mp4"
+    ),
+    episode: Annotated[
+        int, typer.Option(min=0, help="Which episode (test fall, or balancing test episode) of the run.")
+    ] = 0,
+    test_arms: Annotated[
+        str | None, typer.Option("--test-arms", help="Policy runs: the test configuration (default: the first).")
+    ] = None,
+    free: Annotated[
+        bool, typer.Option("--free", help="Policy runs: draw the free fall from the same state instead.")
+    ] = False,
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
 ) -> None:
@@ -79,7 +87,7 @@ def _balance_qpos(spec, trace: Path, episode: int) -> tuple[mujoco.MjModel, np.n
     if episode >= len(qpos):
         raise UserError(f"--episode {episode}: the run has test episodes 0..{len(qpos) - 1}")
     bm = load_balance_model(spec.paradigm)
-    return bm.model, qpos[episode, :int(length[episode]) + 1], bm.trunk_body
+    return bm.model, qpos[episode, : int(length[episode]) + 1], bm.trunk_body
 
 
 def _freefall_qpos(spec, episode: int) -> tuple[mujoco.MjModel, np.ndarray]:
@@ -99,8 +107,9 @@ def _freefall_qpos(spec, episode: int) -> tuple[mujoco.MjModel, np.ndarray]:
     return fm.model, np.array(frames)
 
 
-def _policy_qpos(spec, run_dir: Path, episode: int, test_arms: str | None, free: bool
-                 ) -> tuple[mujoco.MjModel, np.ndarray]:
+def _policy_qpos(
+    spec, run_dir: Path, episode: int, test_arms: str | None, free: bool
+) -> tuple[mujoco.MjModel, np.ndarray]:
     from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, run_episodes
     from ballbot_lab.jobs.policy import controller_for, eval_starts
 

@@ -9,7 +9,16 @@ from typing import Annotated, Any
 
 import typer
 
-from ballbot_lab.cli.common import DEFAULT_DB, Db, Progress, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import (
+    DEFAULT_DB,
+    Db,
+    Progress,
+    RunRoot,
+    exit_interrupted,
+    open_db,
+    run_root_for,
+    user_errors,
+)
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.local import Task, run_tasks
@@ -27,21 +36,75 @@ from ballbot_lab.sweep import load_spec_file, load_sweep
 @user_errors
 def sweep(
     path: Annotated[Path, typer.Argument(help="Sweep file (TOML): [grid], [[cases]], seeds, [base].")],
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the expanded runs and their stored status; run nothing.")] = False,
-    jobs: Annotated[int | None, typer.Option("--jobs", "-j", min=1, help="Runs at once: worker processes (local, default 1) or Ray tasks (default: what the cluster's CPUs hold).")] = None,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="List the expanded runs and their stored status; run nothing.")
+    ] = False,
+    jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--jobs",
+            "-j",
+            min=1,
+            help="Runs at once: worker processes (local, default 1) or Ray tasks (default: what the cluster's CPUs hold).",
+        ),
+    ] = None,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again.")] = False,
-    retry_stale: Annotated[bool, typer.Option("--retry-stale", help="Run stale runs again (running, but no heartbeat for --stale-after seconds).")] = False,
-    stale_after: Annotated[float, typer.Option("--stale-after", min=1, help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).")] = STALE_AFTER_S,
+    retry_stale: Annotated[
+        bool,
+        typer.Option(
+            "--retry-stale", help="Run stale runs again (running, but no heartbeat for --stale-after seconds)."
+        ),
+    ] = False,
+    stale_after: Annotated[
+        float,
+        typer.Option(
+            "--stale-after",
+            min=1,
+            help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
+        ),
+    ] = STALE_AFTER_S,
     force: Annotated[bool, typer.Option("--force", help="Run every run again, discarding stored results.")] = False,
-    executor: Annotated[str, typer.Option("--executor", help=f"Where runs execute: {', '.join(EXECUTORS)} (docs/cluster.md).")] = "local",
-    ray_address: Annotated[str | None, typer.Option("--ray-address", help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001. Default: a new local cluster.")] = None,
-    cpus_per_run: Annotated[int, typer.Option("--cpus-per-run", min=1, help="ray, slurm: CPUs reserved per run (its simulator threads).")] = 1,
+    executor: Annotated[
+        str, typer.Option("--executor", help=f"Where runs execute: {', '.join(EXECUTORS)} (docs/cluster.md).")
+    ] = "local",
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            "--ray-address",
+            help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001. Default: a new local cluster.",
+        ),
+    ] = None,
+    cpus_per_run: Annotated[
+        int, typer.Option("--cpus-per-run", min=1, help="ray, slurm: CPUs reserved per run (its simulator threads).")
+    ] = 1,
     gpus_per_run: Annotated[int, typer.Option("--gpus-per-run", min=0, help="ray, slurm: GPUs reserved per run.")] = 0,
-    max_retries: Annotated[int, typer.Option("--max-retries", min=0, help="ray: tries again of a run whose worker crashed; slurm: requeues after a time-out.")] = 2,
-    slurm_partition: Annotated[str | None, typer.Option("--slurm-partition", help="slurm: partition (default: the cluster's).")] = None,
-    slurm_time: Annotated[float, typer.Option("--slurm-time", min=0.05, help="slurm: time limit per job, minutes; a longer run is requeued and resumes.")] = 240.0,
-    slurm_array_parallelism: Annotated[int, typer.Option("--slurm-array-parallelism", min=1, help="slurm, slurm-local: array tasks (runs) running at once.")] = 16,
-    wait: Annotated[bool, typer.Option("--wait/--no-wait", help="slurm: follow the jobs until they end (--no-wait: submit and return).")] = True,
+    max_retries: Annotated[
+        int,
+        typer.Option(
+            "--max-retries",
+            min=0,
+            help="ray: tries again of a run whose worker crashed; slurm: requeues after a time-out.",
+        ),
+    ] = 2,
+    slurm_partition: Annotated[
+        str | None, typer.Option("--slurm-partition", help="slurm: partition (default: the cluster's).")
+    ] = None,
+    slurm_time: Annotated[
+        float,
+        typer.Option(
+            "--slurm-time", min=0.05, help="slurm: time limit per job, minutes; a longer run is requeued and resumes."
+        ),
+    ] = 240.0,
+    slurm_array_parallelism: Annotated[
+        int,
+        typer.Option(
+            "--slurm-array-parallelism", min=1, help="slurm, slurm-local: array tasks (runs) running at once."
+        ),
+    ] = 16,
+    wait: Annotated[
+        bool,
+        typer.Option("--wait/--no-wait", help="slurm: follow the jobs until they end (--no-wait: submit and return)."),
+    ] = True,
     run_root: RunRoot = None,
     progress: Progress = True,
     db: Db = DEFAULT_DB,
@@ -52,8 +115,18 @@ def sweep(
     ballbot-lab sweep sweeps/ch3.toml --executor ray --ray-address auto --db postgresql+psycopg://me@dbhost/ballbot
     """
     plan = load_sweep(path)
-    choice = _executor_choice(executor, jobs, ray_address, cpus_per_run, gpus_per_run, max_retries,
-                              slurm_partition, slurm_time, slurm_array_parallelism, wait)
+    choice = _executor_choice(
+        executor,
+        jobs,
+        ray_address,
+        cpus_per_run,
+        gpus_per_run,
+        max_retries,
+        slurm_partition,
+        slurm_time,
+        slurm_array_parallelism,
+        wait,
+    )
     if dry_run:
         store = open_db(db, create=False) if _exists(db) else None
         rows = preview(store, plan) if store else None
@@ -61,23 +134,39 @@ def sweep(
         for i, r in enumerate(plan.runs):
             status = rows[i].status if rows else "new"
             method = getattr(r.spec, "method", None)
-            budget = (f"  [{r.spec.ppo.num_envs} envs x {r.spec.ppo.horizon} steps x {r.spec.ppo.iterations} it "
-                      f"= {r.spec.ppo.num_envs * r.spec.ppo.horizon * r.spec.ppo.iterations:.3g} steps]"
-                      if method and r.spec.controller == "ppo" else "")
+            budget = (
+                f"  [{r.spec.ppo.num_envs} envs x {r.spec.ppo.horizon} steps x {r.spec.ppo.iterations} it "
+                f"= {r.spec.ppo.num_envs * r.spec.ppo.horizon * r.spec.ppo.iterations:.3g} steps]"
+                if method and r.spec.controller == "ppo"
+                else ""
+            )
             typer.echo(f"  {r.id}  {status:<11}  {(method or '') + '  ' if method else ''}{_summary(r.spec)}{budget}")
         return
     prepare(choice)
     store = open_db(db, create=True)
     if executor == "slurm" and store.engine.dialect.name == "sqlite":
-        typer.echo("warning: Slurm jobs write the database themselves, from their nodes; SQLite on a shared "
-                   "filesystem is not safe for that: use PostgreSQL (docs/cluster.md)", err=True)
+        typer.echo(
+            "warning: Slurm jobs write the database themselves, from their nodes; SQLite on a shared "
+            "filesystem is not safe for that: use PostgreSQL (docs/cluster.md)",
+            err=True,
+        )
     _check_inputs(store, plan)
     root = run_root_for(db, run_root)
-    tasks = tasks_to_run(store, plan, retry_failed=retry_failed, force=force, retry_stale=retry_stale,
-                         stale_after_s=stale_after, run_root=root)
+    tasks = tasks_to_run(
+        store,
+        plan,
+        retry_failed=retry_failed,
+        force=force,
+        retry_stale=retry_stale,
+        stale_after_s=stale_after,
+        run_root=root,
+    )
     already = len(plan.runs) - len(tasks)
-    typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run"
-               + (f" ({executor})" if executor != "local" else ""), err=True)
+    typer.echo(
+        f"sweep {plan.name}: {len(plan.runs)} runs, {already} already stored, {len(tasks)} to run"
+        + (f" ({executor})" if executor != "local" else ""),
+        err=True,
+    )
     try:
         out = run_executor(choice, store, tasks, root, progress=progress, label=plan.name)
     except KeyboardInterrupt:
@@ -97,9 +186,13 @@ def freefall(
     arms: Annotated[str, typer.Option(help="Arm configuration: along, left_bent, right_bent, both_bent.")] = "along",
     episodes: Annotated[int, typer.Option(help="Number of falls.")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of the fall initiation.")] = 0,
-    physics_hz: Annotated[float | None, typer.Option("--physics-hz", help="Physics rate, Hz (default: the specs' "
-                                                     "converged rate, docs/fall.md).")] = None,
-    count_ball: Annotated[bool, typer.Option("--count-ball/--no-count-ball", help="Count the ball's floor contact in the metrics.")] = False,
+    physics_hz: Annotated[
+        float | None,
+        typer.Option("--physics-hz", help="Physics rate, Hz (default: the specs' converged rate, docs/fall.md)."),
+    ] = None,
+    count_ball: Annotated[
+        bool, typer.Option("--count-ball/--no-count-ball", help="Count the ball's floor contact in the metrics.")
+    ] = False,
     fmt: Annotated[str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")] = "table",
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
@@ -135,8 +228,10 @@ def freefall(
         episodes_rows = repo.freefall_episodes(s, [rid])[rid]
     typer.echo(f"run {rid}: {len(episodes_rows)} episodes stored in {store.url}")
     for e in episodes_rows:
-        typer.echo(f"  episode {e.episode}: max F_z {e.max_fz:8.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s"
-                   f"{'  FLAGGED: ' + e.flag_reason if e.flagged else ''}")
+        typer.echo(
+            f"  episode {e.episode}: max F_z {e.max_fz:8.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s"
+            f"{'  FLAGGED: ' + e.flag_reason if e.flagged else ''}"
+        )
     with store.session() as s:
         report = freefall_table(s)
     mine = report.frame[report.frame["Arms"] == arms]
@@ -145,7 +240,12 @@ def freefall(
 
 @user_errors
 def train(
-    path: Annotated[Path, typer.Argument(help="A run's spec (TOML): a policy run (arms, controller, [sim], [reward], [ppo], [eval]) or, with kind = \"balance\", a balancing run (paradigm, controller, ...).")],
+    path: Annotated[
+        Path,
+        typer.Argument(
+            help='A run\'s spec (TOML): a policy run (arms, controller, [sim], [reward], [ppo], [eval]) or, with kind = "balance", a balancing run (paradigm, controller, ...).'
+        ),
+    ],
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
 ) -> None:
@@ -182,8 +282,12 @@ def train(
 @user_errors
 def evaluate(
     run: Annotated[str, typer.Argument(help="Id (or unique prefix) of a policy run.")],
-    episodes: Annotated[int | None, typer.Option(min=1, help="Test episodes per configuration (default: the run's spec).")] = None,
-    test_arms: Annotated[list[str] | None, typer.Option("--test-arms", help="Test configuration (repeatable; default: the run's).")] = None,
+    episodes: Annotated[
+        int | None, typer.Option(min=1, help="Test episodes per configuration (default: the run's spec).")
+    ] = None,
+    test_arms: Annotated[
+        list[str] | None, typer.Option("--test-arms", help="Test configuration (repeatable; default: the run's).")
+    ] = None,
     run_root: RunRoot = None,
     db: Db = DEFAULT_DB,
 ) -> None:
@@ -241,9 +345,17 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
     lines = [f"run {rid}:"]
     balance = {key: value for key, step, value in metrics if key.startswith("eval/") and key.count("/") == 1}
     if "eval/balanced_s" in balance:
-        for name, unit in (("balanced_s", "s"), ("survived", ""), ("fell", ""), ("saturated", ""),
-                           ("first_10deg_s", "s"), ("max_tilt_deg", "deg"), ("rms_tilt_deg", "deg"),
-                           ("drift_m", "m"), ("smoothness", "")):
+        for name, unit in (
+            ("balanced_s", "s"),
+            ("survived", ""),
+            ("fell", ""),
+            ("saturated", ""),
+            ("first_10deg_s", "s"),
+            ("max_tilt_deg", "deg"),
+            ("rms_tilt_deg", "deg"),
+            ("drift_m", "m"),
+            ("smoothness", ""),
+        ):
             if f"eval/{name}" in balance:
                 lines.append(f"  {name:<14} {balance[f'eval/{name}']:9.3f} {unit}")
         return "\n".join(lines)
@@ -256,9 +368,18 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
     return "\n".join(lines)
 
 
-def _executor_choice(name: str, jobs: int | None, ray_address: str | None, cpus_per_run: int, gpus_per_run: int,
-                     max_retries: int, slurm_partition: str | None, slurm_time: float,
-                     array_parallelism: int, wait: bool) -> ExecutorChoice:
+def _executor_choice(
+    name: str,
+    jobs: int | None,
+    ray_address: str | None,
+    cpus_per_run: int,
+    gpus_per_run: int,
+    max_retries: int,
+    slurm_partition: str | None,
+    slurm_time: float,
+    array_parallelism: int,
+    wait: bool,
+) -> ExecutorChoice:
     """The sweep's executor options, checked against the executor they belong to."""
     if name not in EXECUTORS:
         prepare(ExecutorChoice(name))  # raises the UserError naming the valid executors
@@ -269,11 +390,20 @@ def _executor_choice(name: str, jobs: int | None, ray_address: str | None, cpus_
     if jobs is not None and name in ("slurm", "slurm-local"):
         raise UserError(f"--jobs is for the local and ray executors; {name} runs --slurm-array-parallelism at once")
     return ExecutorChoice(
-        name, jobs,
-        ray=RayOptions(address=ray_address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, max_retries=max_retries),
-        slurm=SlurmOptions(partition=slurm_partition, time_min=slurm_time, array_parallelism=array_parallelism,
-                           cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, max_retries=max_retries,
-                           wait=wait),
+        name,
+        jobs,
+        ray=RayOptions(
+            address=ray_address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, max_retries=max_retries
+        ),
+        slurm=SlurmOptions(
+            partition=slurm_partition,
+            time_min=slurm_time,
+            array_parallelism=array_parallelism,
+            cpus_per_run=cpus_per_run,
+            gpus_per_run=gpus_per_run,
+            max_retries=max_retries,
+            wait=wait,
+        ),
     )
 
 
@@ -284,8 +414,10 @@ def _check_inputs(store, plan) -> None:
         missing = [n for n in names if repo.get_clustering(s, n) is None]
     if missing:
         commands = "; ".join(f"ballbot-lab cluster --k {n.removeprefix('k')}" for n in missing)
-        raise UserError(f"sweep {plan.name} needs the clustering(s) {', '.join(missing)}, not stored in "
-                        f"{store.url}: run `{commands}` first")
+        raise UserError(
+            f"sweep {plan.name} needs the clustering(s) {', '.join(missing)}, not stored in "
+            f"{store.url}: run `{commands}` first"
+        )
 
 
 def _fail(record: repo.RunRecord) -> int:
@@ -295,7 +427,10 @@ def _fail(record: repo.RunRecord) -> int:
 
 def _summary(spec: object) -> str:
     """The fields that differ from the kind's defaults, dotted: what tells the runs apart."""
-    ours, defaults = _flat(json.loads(canonical_json(spec))["spec"]), _flat(json.loads(canonical_json(type(spec)()))["spec"])
+    ours, defaults = (
+        _flat(json.loads(canonical_json(spec))["spec"]),
+        _flat(json.loads(canonical_json(type(spec)()))["spec"]),
+    )
     changed = {k: v for k, v in ours.items() if defaults.get(k) != v or k in ("arms", "seed")}
     return " ".join(f"{k}={v}" for k, v in changed.items())
 
@@ -312,4 +447,3 @@ def _exists(db: str) -> bool:
 
     url = normalize_url(db)
     return not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists()
-

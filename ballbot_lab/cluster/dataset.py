@@ -103,8 +103,14 @@ def initial_states(spec: PoseDatasetSpec, pose_ids: Sequence[int]) -> tuple[np.n
 def simulate_poses(spec: PoseDatasetSpec, pose_ids: Sequence[int], nthread: int = 0) -> tuple[EpisodeImpacts, int]:
     """Every episode of `pose_ids` in one batch; (impacts pose-major, simulator steps run)."""
     fm = load_fall_model(spec.physics)
-    falls = free_falls(fm, *initial_states(spec, pose_ids), spec.physics.max_steps(spec.sim), spec.ground,
-                       count_ball=spec.count_ball, nthread=nthread)
+    falls = free_falls(
+        fm,
+        *initial_states(spec, pose_ids),
+        spec.physics.max_steps(spec.sim),
+        spec.ground,
+        count_ball=spec.count_ball,
+        nthread=nthread,
+    )
     a = falls.acc
     impacts = EpisodeImpacts(
         time=a.max_fz_step * fm.model.opt.timestep,
@@ -137,20 +143,32 @@ def summarise(pose_id: int, impacts: EpisodeImpacts) -> PoseFeatureRow:
     )
 
 
-def features_of_poses(spec: PoseDatasetSpec, pose_ids: Sequence[int], nthread: int = 0) -> tuple[list[PoseFeatureRow], int]:
+def features_of_poses(
+    spec: PoseDatasetSpec, pose_ids: Sequence[int], nthread: int = 0
+) -> tuple[list[PoseFeatureRow], int]:
     """Simulate `pose_ids` in one batch and summarise each; (rows, simulator steps)."""
     impacts, steps = simulate_poses(spec, pose_ids, nthread)
     e = spec.episodes_per_pose
     rows = []
     for j, p in enumerate(pose_ids):
         part = slice(j * e, (j + 1) * e)
-        rows.append(summarise(p, EpisodeImpacts(impacts.time[part], impacts.body[part], impacts.force[part],
-                                                impacts.flagged[part])))
+        rows.append(
+            summarise(
+                p, EpisodeImpacts(impacts.time[part], impacts.body[part], impacts.force[part], impacts.flagged[part])
+            )
+        )
     return rows, steps
 
 
-def build_dataset(store: Store, spec: PoseDatasetSpec, *, rebuild: bool = False, nthread: int = 0,
-                  on_chunk: ProgressCallback | None = None, chunk_poses: int = CHUNK_POSES) -> BuildResult:
+def build_dataset(
+    store: Store,
+    spec: PoseDatasetSpec,
+    *,
+    rebuild: bool = False,
+    nthread: int = 0,
+    on_chunk: ProgressCallback | None = None,
+    chunk_poses: int = CHUNK_POSES,
+) -> BuildResult:
     """Make the dataset of `spec` complete in `store`, simulating only the poses not stored yet.
 
     `rebuild` first deletes the stored features and everything computed from them (clusterings
@@ -171,7 +189,7 @@ def build_dataset(store: Store, spec: PoseDatasetSpec, *, rebuild: bool = False,
         on_chunk(done, len(wanted))
     steps = 0
     for start in range(0, len(missing), chunk_poses):
-        chunk = missing[start:start + chunk_poses]
+        chunk = missing[start : start + chunk_poses]
         rows, n = features_of_poses(spec, chunk, nthread)
         steps += n
         with store.session() as s:
@@ -181,6 +199,11 @@ def build_dataset(store: Store, spec: PoseDatasetSpec, *, rebuild: bool = False,
             on_chunk(done, len(wanted))
     with store.session() as s:
         repo.set_pose_dataset_complete(s, did, True)
-    return BuildResult(dataset_id=did, poses=len(wanted), simulated=len(missing),
-                       episodes=len(missing) * spec.episodes_per_pose, sim_steps=steps,
-                       wall_s=time.perf_counter() - t0)
+    return BuildResult(
+        dataset_id=did,
+        poses=len(wanted),
+        simulated=len(missing),
+        episodes=len(missing) * spec.episodes_per_pose,
+        sim_steps=steps,
+        wall_s=time.perf_counter() - t0,
+    )

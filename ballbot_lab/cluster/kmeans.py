@@ -80,8 +80,10 @@ def feature_matrix(rows: Sequence[PoseFeatureRow]) -> tuple[np.ndarray, np.ndarr
     x = np.array([[getattr(r, f) for f in FEATURES] for r in rows], float).reshape(len(rows), len(FEATURES))
     bad = ids[~np.isfinite(x).all(axis=1)]
     if len(bad):
-        raise UserError(f"poses {', '.join(map(str, bad[:10]))} have no features (every episode flagged); "
-                        "rebuild the dataset with `ballbot-lab cluster --rebuild`")
+        raise UserError(
+            f"poses {', '.join(map(str, bad[:10]))} have no features (every episode flagged); "
+            "rebuild the dataset with `ballbot-lab cluster --rebuild`"
+        )
     return ids, x
 
 
@@ -96,8 +98,10 @@ def standardise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def check_k(k: int, n_poses: int) -> None:
     """UserError unless 2 <= k <= n_poses - 1 (the silhouette needs two clusters and one pose more)."""
     if k < 2 or k > n_poses - 1:
-        raise UserError(f"--k {k}: choose 2 <= k <= {n_poses - 1} (the dataset has {n_poses} poses; "
-                        "the silhouette needs at least 2 clusters and fewer clusters than poses)")
+        raise UserError(
+            f"--k {k}: choose 2 <= k <= {n_poses - 1} (the dataset has {n_poses} poses; "
+            "the silhouette needs at least 2 clusters and fewer clusters than poses)"
+        )
 
 
 def fit(rows: Sequence[PoseFeatureRow], k: int, seed: int = 0) -> ClusterFit:
@@ -111,8 +115,16 @@ def fit(rows: Sequence[PoseFeatureRow], k: int, seed: int = 0) -> ClusterFit:
     labels = km.labels_.astype(int)
     distinct = len(np.unique(labels))
     score = float(silhouette_score(z, labels)) if 2 <= distinct <= len(ids) - 1 else math.nan
-    return ClusterFit(k=k, seed=seed, pose_ids=ids, labels=labels, centroids=km.cluster_centers_,
-                      scaler_mean=mean, scaler_std=std, silhouette=score)
+    return ClusterFit(
+        k=k,
+        seed=seed,
+        pose_ids=ids,
+        labels=labels,
+        centroids=km.cluster_centers_,
+        scaler_mean=mean,
+        scaler_std=std,
+        silhouette=score,
+    )
 
 
 def cluster(session: Session, dataset_id: str, k: int, seed: int = 0, name: str | None = None) -> ClusteringRecord:
@@ -122,8 +134,15 @@ def cluster(session: Session, dataset_id: str, k: int, seed: int = 0, name: str 
     result = fit(rows, k, seed)
     name = name or clustering_name(k)
     repo.save_clustering(
-        session, name, dataset_id=dataset_id, k=k, seed=seed, silhouette=result.silhouette,
-        features=FEATURES, scaler_mean=result.scaler_mean.tolist(), scaler_std=result.scaler_std.tolist(),
+        session,
+        name,
+        dataset_id=dataset_id,
+        k=k,
+        seed=seed,
+        silhouette=result.silhouette,
+        features=FEATURES,
+        scaler_mean=result.scaler_mean.tolist(),
+        scaler_std=result.scaler_std.tolist(),
         centroids=result.centroids.tolist(),
         labels={int(p): int(lab) for p, lab in zip(result.pose_ids, result.labels, strict=True)},
     )
@@ -148,8 +167,9 @@ def scan(session: Session, dataset_id: str, ks: Iterable[int] = SCAN_KS, seed: i
         raise UserError(f"no k of {ks} fits a dataset of {len(rows)} poses (need 2 <= k <= {len(rows) - 1})")
     scan_rows = [ScanRow(k=k, silhouette=fit(rows, k, seed).silhouette, seed=seed) for k in usable]
     repo.save_silhouette_scan(session, dataset_id, scan_rows)
-    return ScanResult(dataset_id=dataset_id, rows=scan_rows, best=best_ks(scan_rows),
-                      skipped=[k for k in ks if k not in usable])
+    return ScanResult(
+        dataset_id=dataset_id, rows=scan_rows, best=best_ks(scan_rows), skipped=[k for k in ks if k not in usable]
+    )
 
 
 def cluster_of(clustering: ClusteringRecord, angles14: np.ndarray) -> int | np.ndarray:
@@ -165,8 +185,10 @@ def cluster_of(clustering: ClusteringRecord, angles14: np.ndarray) -> int | np.n
     labels = table[ids]
     if np.any(labels < 0):
         missing = np.unique(np.asarray(ids)[np.asarray(labels) < 0])
-        raise UserError(f"clustering {clustering.name} has no label for grid poses "
-                        f"{', '.join(map(str, missing[:10]))} (its dataset covers {len(clustering.labels)} poses)")
+        raise UserError(
+            f"clustering {clustering.name} has no label for grid poses "
+            f"{', '.join(map(str, missing[:10]))} (its dataset covers {len(clustering.labels)} poses)"
+        )
     return int(labels) if np.ndim(labels) == 0 else labels
 
 
@@ -175,6 +197,8 @@ def _complete_rows(session: Session, dataset_id: str) -> list[PoseFeatureRow]:
     if record is None:
         raise UserError(f"no pose dataset {dataset_id} stored; build it with `ballbot-lab cluster --k K`")
     if not record.complete:
-        raise UserError(f"pose dataset {dataset_id} is incomplete ({record.poses_stored} poses stored); "
-                        "run `ballbot-lab cluster --k K` to finish it")
+        raise UserError(
+            f"pose dataset {dataset_id} is incomplete ({record.poses_stored} poses stored); "
+            "run `ballbot-lab cluster --k K` to finish it"
+        )
     return repo.pose_features(session, dataset_id)

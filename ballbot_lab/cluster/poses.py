@@ -86,9 +86,14 @@ def pose_id(indices: tuple[int, ...] | np.ndarray) -> int | np.ndarray:
 def pose_grid() -> list[Pose]:
     """The 625 poses, by id."""
     v = grid_values()
-    return [Pose(id=i, indices=tuple(int(k) for k in ks),  # type: ignore[arg-type]
-                 values=tuple(float(v[j, k]) for j, k in enumerate(ks)))  # type: ignore[arg-type]
-            for i, ks in enumerate(itertools.product(range(GRID_VALUES), repeat=len(GRID_SUFFIXES)))]
+    return [
+        Pose(
+            id=i,
+            indices=tuple(int(k) for k in ks),  # type: ignore[arg-type]
+            values=tuple(float(v[j, k]) for j, k in enumerate(ks)),
+        )  # type: ignore[arg-type]
+        for i, ks in enumerate(itertools.product(range(GRID_VALUES), repeat=len(GRID_SUFFIXES)))
+    ]
 
 
 def get_pose(pose: Pose | int) -> Pose:
@@ -99,8 +104,11 @@ def get_pose(pose: Pose | int) -> Pose:
         raise UserError(f"pose id {pose} is not a grid pose: ids are 0..{N_POSES - 1}")
     idx = np.unravel_index(int(pose), (GRID_VALUES,) * len(GRID_SUFFIXES))
     v = grid_values()
-    return Pose(id=int(pose), indices=tuple(int(k) for k in idx),  # type: ignore[arg-type]
-                values=tuple(float(v[j, k]) for j, k in enumerate(idx)))  # type: ignore[arg-type]
+    return Pose(
+        id=int(pose),
+        indices=tuple(int(k) for k in idx),  # type: ignore[arg-type]
+        values=tuple(float(v[j, k]) for j, k in enumerate(idx)),
+    )  # type: ignore[arg-type]
 
 
 def sample_poses(rng: np.random.Generator, pose_ids: np.ndarray) -> np.ndarray:
@@ -135,8 +143,9 @@ def pose_of(angles14: np.ndarray) -> int | np.ndarray:
         raise ValueError(f"expected {len(C.ARM_JOINTS)} arm angles in the last axis, got shape {a.shape}")
     low, _ = interval_bounds()
     left = a[..., _SLOTS]
-    idx = np.stack([np.searchsorted(low[j, 1:], left[..., j], side="right") for j in range(len(GRID_SUFFIXES))],
-                   axis=-1)
+    idx = np.stack(
+        [np.searchsorted(low[j, 1:], left[..., j], side="right") for j in range(len(GRID_SUFFIXES))], axis=-1
+    )
     return pose_id(idx)
 
 

@@ -37,8 +37,9 @@ def prepare(choice: ExecutorChoice) -> None:
     """Refuse an unknown executor, a missing package or an unreachable cluster (UserError),
     and connect to the Ray cluster; nothing is run."""
     if choice.name not in EXECUTORS:
-        raise UserError(f"unknown executor {choice.name!r}: choose one of {', '.join(EXECUTORS)}"
-                        + closest(choice.name, EXECUTORS))
+        raise UserError(
+            f"unknown executor {choice.name!r}: choose one of {', '.join(EXECUTORS)}" + closest(choice.name, EXECUTORS)
+        )
     if choice.name == "ray":
         from ballbot_lab.dispatch.ray_exec import connect
 
@@ -49,8 +50,15 @@ def prepare(choice: ExecutorChoice) -> None:
         check(_slurm(choice))
 
 
-def run(choice: ExecutorChoice, store: Store, tasks: Sequence[Task], run_root: Path, *,
-        progress: bool = True, label: str = "runs") -> Outcome:
+def run(
+    choice: ExecutorChoice,
+    store: Store,
+    tasks: Sequence[Task],
+    run_root: Path,
+    *,
+    progress: bool = True,
+    label: str = "runs",
+) -> Outcome:
     """Execute `tasks` (registered and queued) with the chosen executor; see each executor."""
     if choice.name == "ray":
         from ballbot_lab.dispatch.ray_exec import run_tasks_ray

@@ -70,13 +70,24 @@ def recover_orphans(store: Store) -> int:
     """Runs left `running` by a coordinator of this host that no longer exists become `interrupted`."""
     host = socket.gethostname()
     with store.session() as s:
-        stale = [r.id for r in repo.list_runs(s, status="running")
-                 if r.host == host and r.pid is not None and not _alive(r.pid)]
+        stale = [
+            r.id
+            for r in repo.list_runs(s, status="running")
+            if r.host == host and r.pid is not None and not _alive(r.pid)
+        ]
         return repo.interrupt_runs(s, stale) if stale else 0
 
 
-def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int = 1,
-              nthread: int | None = None, progress: bool = True, label: str = "runs") -> Outcome:
+def run_tasks(
+    store: Store,
+    tasks: Sequence[Task],
+    run_root: Path,
+    *,
+    jobs: int = 1,
+    nthread: int | None = None,
+    progress: bool = True,
+    label: str = "runs",
+) -> Outcome:
     """Run `tasks` (already registered and queued) on `jobs` worker processes; store each result.
 
     Raises KeyboardInterrupt after recording the interruption when Ctrl-C or SIGTERM arrives.
@@ -102,8 +113,9 @@ def run_tasks(store: Store, tasks: Sequence[Task], run_root: Path, *, jobs: int 
                     if loop.stop:
                         continue
                     break
-                ready = wait([w.process.sentinel for w in workers.values()] + [w.conn for w in workers.values()],
-                             timeout=POLL_S)
+                ready = wait(
+                    [w.process.sentinel for w in workers.values()] + [w.conn for w in workers.values()], timeout=POLL_S
+                )
                 for w in list(workers.values()):
                     if w.conn in ready and w.message is None:
                         w.message = _receive(w.conn)
@@ -134,8 +146,12 @@ def _worker_context() -> Any:
 
 def _start(ctx: Any, task: Task, attempt: int, run_root: Path, nthread: int, db_url: str) -> _Worker:
     reader, writer = ctx.Pipe(duplex=False)
-    process = ctx.Process(target=_child, args=(writer, task.spec, run_root / task.run_id, nthread, db_url),
-                          name=f"ballbot-run-{task.run_id}", daemon=True)
+    process = ctx.Process(
+        target=_child,
+        args=(writer, task.spec, run_root / task.run_id, nthread, db_url),
+        name=f"ballbot-run-{task.run_id}",
+        daemon=True,
+    )
     process.start()
     writer.close()
     return _Worker(task, attempt, process, reader)
@@ -183,8 +199,11 @@ def _record(store: Store, w: _Worker, run_root: Path) -> bool:
     run_id = w.task.run_id
     if w.message is None:
         code = w.process.exitcode
-        cause = (f"worker process killed by signal {signal.Signals(-code).name}" if code is not None and code < 0
-                 else f"worker process exited with code {code} without a result")
+        cause = (
+            f"worker process killed by signal {signal.Signals(-code).name}"
+            if code is not None and code < 0
+            else f"worker process exited with code {code} without a result"
+        )
         with store.session() as s:
             repo.fail_run(s, run_id, cause, attempt=w.attempt)
         return False
@@ -204,8 +223,7 @@ def beat(store: Store, claims: dict[str, int]) -> None:
             repo.heartbeat(s, [run_id], attempt=attempt)
 
 
-def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *,
-                 attempt: int | None = None) -> bool:
+def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *, attempt: int | None = None) -> bool:
     """One transaction: the run's metrics, episodes and artifacts, and its `done` status; False
     (nothing written) when the run is no longer running under this claim.
 
@@ -293,8 +311,10 @@ class Coordination:
 
     def __enter__(self) -> Coordination:
         if self._signals:
-            self._handlers = {sig: signal.signal(sig, lambda signum, _frame: self.stop.append(signum))
-                              for sig in (signal.SIGINT, signal.SIGTERM)}
+            self._handlers = {
+                sig: signal.signal(sig, lambda signum, _frame: self.stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)
+            }
         if self.bar:
             self.bar.start()
         return self

@@ -49,9 +49,16 @@ def preview(store: Store, sweep: Sweep) -> list[PlanRow]:
     return rows
 
 
-def tasks_to_run(store: Store, sweep: Sweep, *, retry_failed: bool = False, force: bool = False,
-                 retry_stale: bool = False, stale_after_s: float = STALE_AFTER_S,
-                 run_root: Path | None = None) -> list[Task]:
+def tasks_to_run(
+    store: Store,
+    sweep: Sweep,
+    *,
+    retry_failed: bool = False,
+    force: bool = False,
+    retry_stale: bool = False,
+    stale_after_s: float = STALE_AFTER_S,
+    run_root: Path | None = None,
+) -> list[Task]:
     """Register the sweep, then pick its runs to execute: queued and interrupted ones, plus failed
     ones with `retry_failed` (a training resumes from its last checkpoint), plus stale ones with
     `retry_stale` (running, but silent for `stale_after_s`: requeued, and their silent worker can
@@ -66,8 +73,9 @@ def tasks_to_run(store: Store, sweep: Sweep, *, retry_failed: bool = False, forc
             repo.requeue_stale(s, stale, silent_since(stale_after_s))
     with store.session() as s:
         status = {r.id: r.status for r in repo.list_runs(s, sweep=sweep.name)}
-        again = [i for i in ids if (force and status[i] in ("done", "failed"))
-                 or (retry_failed and status[i] == "failed")]
+        again = [
+            i for i in ids if (force and status[i] in ("done", "failed")) or (retry_failed and status[i] == "failed")
+        ]
         if again:
             repo.requeue(s, again)
             status.update({i: "queued" for i in again})

@@ -66,11 +66,11 @@ def connect(options: RayOptions) -> None:
     where = options.address or "a new local cluster"
     try:
         # Workers' output would break the progress bar; a job's failure comes back as its traceback.
-        ray.init(address=options.address, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False)
+        ray.init(address=options.address, include_dashboard=False, log_to_driver=False, configure_logging=False)
     except Exception as exc:  # noqa: BLE001 - any failure to connect is the user's address or cluster
-        raise UserError(f"--ray-address {options.address or '(none)'}: cannot connect to {where}: "
-                        f"{type(exc).__name__}: {exc}") from None
+        raise UserError(
+            f"--ray-address {options.address or '(none)'}: cannot connect to {where}: {type(exc).__name__}: {exc}"
+        ) from None
 
 
 def _probe(address: str | None) -> None:
@@ -87,9 +87,17 @@ def _probe(address: str | None) -> None:
         raise UserError(f"--ray-address {address}: no Ray cluster answers there ({exc.strerror or exc})") from None
 
 
-def run_tasks_ray(store: Store, tasks: Sequence[Task], run_root: Path, options: RayOptions, *,
-                  jobs: int | None = None, progress: bool = True, label: str = "runs",
-                  job: Job | None = None) -> Outcome:
+def run_tasks_ray(
+    store: Store,
+    tasks: Sequence[Task],
+    run_root: Path,
+    options: RayOptions,
+    *,
+    jobs: int | None = None,
+    progress: bool = True,
+    label: str = "runs",
+    job: Job | None = None,
+) -> Outcome:
     """Run `tasks` (registered and queued) as Ray tasks, at most `jobs` at once (default: as many as
     the cluster's CPUs allow); store each result. `job` replaces the run's job (tests).
 
@@ -101,8 +109,12 @@ def run_tasks_ray(store: Store, tasks: Sequence[Task], run_root: Path, options: 
     run_root.mkdir(parents=True, exist_ok=True)
     limit = jobs or _capacity(ray, options)
     remote = ray.remote(_ray_task)
-    resources = {"num_cpus": options.cpus_per_run, "num_gpus": options.gpus_per_run,
-                 "max_retries": options.max_retries, "retry_exceptions": False}
+    resources = {
+        "num_cpus": options.cpus_per_run,
+        "num_gpus": options.gpus_per_run,
+        "max_retries": options.max_retries,
+        "retry_exceptions": False,
+    }
     outcome = Outcome()
     pending = list(tasks)
     inflight: dict[Any, tuple[Task, int]] = {}
@@ -118,7 +130,8 @@ def run_tasks_ray(store: Store, tasks: Sequence[Task], run_root: Path, options: 
                         outcome.skipped += 1
                         continue
                     ref = remote.options(name=f"ballbot-run-{task.run_id}", **resources).remote(
-                        job or execute, task.spec, str(run_root / task.run_id), options.cpus_per_run, store.url)
+                        job or execute, task.spec, str(run_root / task.run_id), options.cpus_per_run, store.url
+                    )
                     inflight[ref] = (task, attempt)
                 if not inflight:
                     break
@@ -154,14 +167,12 @@ def _capacity(ray: Any, options: RayOptions) -> int:
     return max(fits, 1)
 
 
-def _record(ray: Any, store: Store, ref: Any, task: Task, attempt: int, run_root: Path,
-            options: RayOptions) -> bool:
+def _record(ray: Any, store: Store, ref: Any, task: Task, attempt: int, run_root: Path, options: RayOptions) -> bool:
     """Store a finished task's result (done) or its cause (failed)."""
     try:
         status, payload = ray.get(ref)
     except ray.exceptions.RayError as exc:
-        cause = (f"Ray worker died {options.max_retries + 1} time(s) running this run "
-                 f"({type(exc).__name__}): {exc}")
+        cause = f"Ray worker died {options.max_retries + 1} time(s) running this run ({type(exc).__name__}): {exc}"
         with store.session() as s:
             repo.fail_run(s, task.run_id, cause, attempt=attempt)
         return False
@@ -172,8 +183,9 @@ def _record(ray: Any, store: Store, ref: Any, task: Task, attempt: int, run_root
     return store_result(store, task.run_id, payload, run_root, attempt=attempt)
 
 
-def _interrupt(ray: Any, store: Store, inflight: dict[Any, tuple[Task, int]], run_root: Path,
-               options: RayOptions, outcome: Outcome) -> int:
+def _interrupt(
+    ray: Any, store: Store, inflight: dict[Any, tuple[Task, int]], run_root: Path, options: RayOptions, outcome: Outcome
+) -> int:
     """Keep what already finished, cancel the rest and mark it `interrupted`."""
     if not inflight:
         return 0

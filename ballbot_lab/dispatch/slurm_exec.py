@@ -30,7 +30,16 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Coordination, Outcome, Task, beat, recover_orphans, store_result
+from ballbot_lab.dispatch.local import (
+    HEARTBEAT_S,
+    POLL_S,
+    Coordination,
+    Outcome,
+    Task,
+    beat,
+    recover_orphans,
+    store_result,
+)
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, open_store, repo
@@ -70,8 +79,9 @@ def import_submitit() -> Any:
     try:
         import submitit
     except ImportError:
-        raise UserError("--executor slurm needs submitit, which is not installed: "
-                        "pip install 'ballbot-lab[slurm]'") from None
+        raise UserError(
+            "--executor slurm needs submitit, which is not installed: pip install 'ballbot-lab[slurm]'"
+        ) from None
     return submitit
 
 
@@ -79,8 +89,10 @@ def check(options: SlurmOptions) -> None:
     """Refuse, before any work, what cannot submit: submitit missing, no Slurm on this machine."""
     import_submitit()
     if not options.local and shutil.which("sbatch") is None:
-        raise UserError("--executor slurm needs Slurm's sbatch on PATH (run from a login node of the cluster); "
-                        "--executor slurm-local runs the same jobs on this machine")
+        raise UserError(
+            "--executor slurm needs Slurm's sbatch on PATH (run from a login node of the cluster); "
+            "--executor slurm-local runs the same jobs on this machine"
+        )
 
 
 class RunJob:
@@ -89,8 +101,9 @@ class RunJob:
     Picklable (submitit sends it to the job); `job` replaces the run's job (tests).
     """
 
-    def __init__(self, db_url: str, run_root: str, nthread: int, job: Job | None = None,
-                 heartbeat_s: float = HEARTBEAT_S) -> None:
+    def __init__(
+        self, db_url: str, run_root: str, nthread: int, job: Job | None = None, heartbeat_s: float = HEARTBEAT_S
+    ) -> None:
         self.db_url = db_url
         self.run_root = run_root
         self.nthread = nthread
@@ -159,9 +172,17 @@ def _heartbeats(store: Store, run_id: str, attempt: int, interval_s: float) -> I
         thread.join(timeout=5)
 
 
-def run_tasks_slurm(store: Store, tasks: Sequence[Task], run_root: Path, options: SlurmOptions, *,
-                    progress: bool = True, label: str = "runs", job: Job | None = None,
-                    heartbeat_s: float = HEARTBEAT_S) -> Outcome:
+def run_tasks_slurm(
+    store: Store,
+    tasks: Sequence[Task],
+    run_root: Path,
+    options: SlurmOptions,
+    *,
+    progress: bool = True,
+    label: str = "runs",
+    job: Job | None = None,
+    heartbeat_s: float = HEARTBEAT_S,
+) -> Outcome:
     """Submit `tasks` (registered and queued) as Slurm jobs (or local ones) and, with
     `options.wait`, follow them until they end; counts come from what the jobs stored.
     `job` and `heartbeat_s` replace the run's job and the heartbeat interval (tests).
@@ -177,28 +198,42 @@ def run_tasks_slurm(store: Store, tasks: Sequence[Task], run_root: Path, options
         return Outcome()
     if options.local:
         executor = submitit.LocalExecutor(folder=folder, max_num_timeout=options.max_retries)
-        executor.update_parameters(timeout_min=options.time_min, signal_delay_s=options.signal_delay_s,
-                                   gpus_per_node=options.gpus_per_run)
+        executor.update_parameters(
+            timeout_min=options.time_min, signal_delay_s=options.signal_delay_s, gpus_per_node=options.gpus_per_run
+        )
         return _follow_local(store, executor, runner, tasks, options, progress, label)
     executor = submitit.SlurmExecutor(folder=folder, max_num_timeout=options.max_retries)
-    params: dict[str, Any] = {"time": max(1, round(options.time_min)), "cpus_per_task": options.cpus_per_run,
-                              "array_parallelism": options.array_parallelism, "job_name": f"ballbot-{label}",
-                              "signal_delay_s": options.signal_delay_s}
+    params: dict[str, Any] = {
+        "time": max(1, round(options.time_min)),
+        "cpus_per_task": options.cpus_per_run,
+        "array_parallelism": options.array_parallelism,
+        "job_name": f"ballbot-{label}",
+        "signal_delay_s": options.signal_delay_s,
+    }
     if options.partition:
         params["partition"] = options.partition
     if options.gpus_per_run:
         params["gpus_per_node"] = options.gpus_per_run
     executor.update_parameters(**params)
     submitted = executor.map_array(runner, list(tasks))
-    print(f"submitted Slurm job array {submitted[0].job_id.split('_')[0]} ({len(submitted)} runs); "
-          f"logs in {folder}", flush=True)
+    print(
+        f"submitted Slurm job array {submitted[0].job_id.split('_')[0]} ({len(submitted)} runs); logs in {folder}",
+        flush=True,
+    )
     if not options.wait:
         return Outcome()
     return _follow(store, submitted, tasks, progress, label, SLURM_POLL_S, cancel_on_stop=False)
 
 
-def _follow_local(store: Store, executor: Any, runner: RunJob, tasks: Sequence[Task], options: SlurmOptions,
-                  progress: bool, label: str) -> Outcome:
+def _follow_local(
+    store: Store,
+    executor: Any,
+    runner: RunJob,
+    tasks: Sequence[Task],
+    options: SlurmOptions,
+    progress: bool,
+    label: str,
+) -> Outcome:
     """Submit local jobs one by one, at most `array_parallelism` running, and follow them."""
     pending = list(tasks)
     running: list[tuple[Any, Task]] = []
@@ -229,8 +264,16 @@ def _follow_local(store: Store, executor: Any, runner: RunJob, tasks: Sequence[T
     return _tally(store, finished)
 
 
-def _follow(store: Store, submitted: Sequence[Any], tasks: Sequence[Task], progress: bool, label: str,
-            poll_s: float, *, cancel_on_stop: bool) -> Outcome:
+def _follow(
+    store: Store,
+    submitted: Sequence[Any],
+    tasks: Sequence[Task],
+    progress: bool,
+    label: str,
+    poll_s: float,
+    *,
+    cancel_on_stop: bool,
+) -> Outcome:
     """Wait for submitted jobs to end, showing what they stored."""
     pairs = list(zip(submitted, tasks))
     with Coordination(progress, label, len(tasks), signals=False) as loop:

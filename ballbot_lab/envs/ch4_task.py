@@ -121,8 +121,17 @@ class Ch4FallTask(FallTask):
     labels: the clustering's {grid pose id: cluster}; k its number of clusters (the one-hot width).
     """
 
-    def __init__(self, spec: Ch4PolicySpec, num_envs: int, *, labels: dict[int, int], k: int, nthread: int = 0,
-                 seed: int | None = None, trace_steps: int | None = None):
+    def __init__(
+        self,
+        spec: Ch4PolicySpec,
+        num_envs: int,
+        *,
+        labels: dict[int, int],
+        k: int,
+        nthread: int = 0,
+        seed: int | None = None,
+        trace_steps: int | None = None,
+    ):
         self.labels, self.k = dict(labels), k
         self.poses = scope_poses(self.labels, spec.clusters)
         if not self.poses:
@@ -131,8 +140,11 @@ class Ch4FallTask(FallTask):
         for p, lab in self.labels.items():
             self._table[p] = lab
         self.with_cluster = spec.method == "cluster_obs"
-        self.curriculum = (Curriculum(spec.curriculum_threshold, spec.curriculum_max_episodes * num_envs,
-                                      num_envs) if spec.method == "curriculum" else None)
+        self.curriculum = (
+            Curriculum(spec.curriculum_threshold, spec.curriculum_max_episodes * num_envs, num_envs)
+            if spec.method == "curriculum"
+            else None
+        )
         self.cluster_id = np.zeros(num_envs, int)
         super().__init__(spec, num_envs, nthread=nthread, seed=seed, trace_steps=trace_steps)
 

@@ -52,8 +52,15 @@ class StepResult:
 class FallTask:
     """`num_envs` falling robots whose arms a controller moves."""
 
-    def __init__(self, spec: PolicySpec, num_envs: int, *, nthread: int = 0, seed: int | None = None,
-                 trace_steps: int | None = None):
+    def __init__(
+        self,
+        spec: PolicySpec,
+        num_envs: int,
+        *,
+        nthread: int = 0,
+        seed: int | None = None,
+        trace_steps: int | None = None,
+    ):
         self.spec, self.n = spec, num_envs
         self.fm: FallModel = load_fall_model(spec.physics)
         fm = self.fm
@@ -94,8 +101,9 @@ class FallTask:
         qpos[self.fm.arm_qpos_adr] = arm_targets(arms, self.spec.init)
         return qpos, qvel, arms
 
-    def reset(self, ids: np.ndarray | None = None, states: list[tuple[np.ndarray, np.ndarray, str]] | None = None
-              ) -> None:
+    def reset(
+        self, ids: np.ndarray | None = None, states: list[tuple[np.ndarray, np.ndarray, str]] | None = None
+    ) -> None:
         """Start new episodes in `ids` (all by default): from `states`, else drawn from the task's rng."""
         ids = np.arange(self.n) if ids is None else np.asarray(ids)
         if states is None:
@@ -127,8 +135,16 @@ class FallTask:
         ids = np.arange(self.n) if ids is None else ids
         qpos, qvel = self._qpos[ids], self._qvel[ids]
         a, d = fm.root_qpos_adr, fm.root_dof_adr
-        return np.concatenate([qpos[:, fm.arm_qpos_adr], qvel[:, fm.arm_dof_adr], qpos[:, a + 3:a + 7],
-                               qvel[:, d:d + 6], self.prev_action[ids]], axis=1)
+        return np.concatenate(
+            [
+                qpos[:, fm.arm_qpos_adr],
+                qvel[:, fm.arm_dof_adr],
+                qpos[:, a + 3 : a + 7],
+                qvel[:, d : d + 6],
+                self.prev_action[ids],
+            ],
+            axis=1,
+        )
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> StepResult:
@@ -147,8 +163,17 @@ class FallTask:
         self.target[ids] = goal
         self.prev_action[ids] = action
 
-        chunk = fold_chunk(fm, self.acc, ids, self.sim_steps[ids], rec, self.settled, self.settle_needed,
-                           self.spec.ground, self.max_steps)
+        chunk = fold_chunk(
+            fm,
+            self.acc,
+            ids,
+            self.sim_steps[ids],
+            rec,
+            self.settled,
+            self.settle_needed,
+            self.spec.ground,
+            self.max_steps,
+        )
         landed, finite = chunk.landed, chunk.finite
         self.sim_steps[ids] += chunk.valid.sum(axis=1)
         self.control_steps[ids] += 1
@@ -161,14 +186,23 @@ class FallTask:
             delta = b.warning[sim, :, 1] - self._warnings0[sim]
             self.flag_reason[sim] = "; ".join(
                 (["non-finite values in the simulation"] if not finite[i] else [])
-                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)])
+                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)]
+            )
         time_out = (self.sim_steps[ids] >= self.max_steps) & ~landed & ~flagged
         done = landed | flagged | time_out
 
         joint_speed = np.linalg.norm(np.nan_to_num(self._qvel[ids][:, fm.arm_dof_adr]), axis=1)
         a = self.acc
-        terms = reward_terms(self.spec.reward, joint_speed=joint_speed, done=done, max_sc=a.max_sc[ids],
-                             max_sy=a.max_sy[ids], max_sm=a.max_sm[ids], top_sc=a.top_sc[ids], top_sy=a.top_sy[ids])
+        terms = reward_terms(
+            self.spec.reward,
+            joint_speed=joint_speed,
+            done=done,
+            max_sc=a.max_sc[ids],
+            max_sy=a.max_sy[ids],
+            max_sm=a.max_sm[ids],
+            top_sc=a.top_sc[ids],
+            top_sy=a.top_sy[ids],
+        )
         for name in terms:
             terms[name] = np.where(flagged, 0.0, terms[name])
         obs = np.nan_to_num(self.observe(ids))

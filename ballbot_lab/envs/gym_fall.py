@@ -105,13 +105,22 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, arms: str = "along", reward_variant: str = "baseline", sim_hz: float = 50.0,
-                 control_hz: float = 50.0, episode_s: float = 5.0, render_mode: str | None = None):
+    def __init__(
+        self,
+        arms: str = "along",
+        reward_variant: str = "baseline",
+        sim_hz: float = 50.0,
+        control_hz: float = 50.0,
+        episode_s: float = 5.0,
+        render_mode: str | None = None,
+    ):
         if render_mode is not None:
             raise ValueError(f"{ENV_ID} does not render (render_mode={render_mode!r})")
-        self.policy_spec = PolicySpec(arms=arms, sim=SimSpec(sim_hz=float(sim_hz), control_hz=float(control_hz),
-                                                       episode_s=float(episode_s)),
-                                reward=RewardSpec(variant=reward_variant))
+        self.policy_spec = PolicySpec(
+            arms=arms,
+            sim=SimSpec(sim_hz=float(sim_hz), control_hz=float(control_hz), episode_s=float(episode_s)),
+            reward=RewardSpec(variant=reward_variant),
+        )
         self.policy_spec.validate("BallbotFallEnv")
         self.task = FallTask(self.policy_spec, 1, nthread=1)
         self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
@@ -119,8 +128,9 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.render_mode = None
         self._running = False
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         task = self.task
         task.reset(states=[task.draw_state(self.np_random, self.policy_spec.arms)])
@@ -135,8 +145,11 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         done, time_out = bool(result.done[0]), bool(result.time_out[0])
         self._running = not done
         info: dict[str, Any] = {name: float(result.terms[name][0]) for name in TERMS}
-        info.update(max_fz=float(task.acc.max_fz[0]), max_force_norm=float(task.acc.max_norm[0]),
-                    flagged=bool(result.flagged[0]))
+        info.update(
+            max_fz=float(task.acc.max_fz[0]),
+            max_force_norm=float(task.acc.max_norm[0]),
+            flagged=bool(result.flagged[0]),
+        )
         return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
 
 

@@ -20,9 +20,17 @@ from ballbot_lab.spec import RewardSpec
 TERMS = ("r_m", "r_eb", "r_ej", "r_em")
 
 
-def reward_terms(spec: RewardSpec, *, joint_speed: np.ndarray, done: np.ndarray, max_sc: np.ndarray,
-                 max_sy: np.ndarray, max_sm: np.ndarray, top_sc: np.ndarray, top_sy: np.ndarray
-                 ) -> dict[str, np.ndarray]:
+def reward_terms(
+    spec: RewardSpec,
+    *,
+    joint_speed: np.ndarray,
+    done: np.ndarray,
+    max_sc: np.ndarray,
+    max_sy: np.ndarray,
+    max_sm: np.ndarray,
+    top_sc: np.ndarray,
+    top_sy: np.ndarray,
+) -> dict[str, np.ndarray]:
     """Each term for a batch of robots at one control step.
 
     joint_speed: ||qdot|| of the 14 arm joints at the end of the step; done: whether the episode

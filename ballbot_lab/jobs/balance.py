@@ -32,8 +32,9 @@ from ballbot_lab.jobs.policy import artifact_of, training_rows
 TRACE = "eval_trace"
 
 
-def run_balance(spec: BalanceSpec, run_dir: Path, nthread: int = 0, *, train: bool = True,
-                evaluate: bool = True) -> JobResult:
+def run_balance(
+    spec: BalanceSpec, run_dir: Path, nthread: int = 0, *, train: bool = True, evaluate: bool = True
+) -> JobResult:
     """Train (controller "ppo") and test; returns the rows and files to store."""
     metrics: list[tuple[str, int, float]] = []
     artifacts: list[Artifact] = []
@@ -69,8 +70,7 @@ def test_task(spec: BalanceSpec, nthread: int = 0):
 
 def test_states(task, spec: BalanceSpec) -> list[tuple[np.ndarray, np.ndarray]]:
     """The seeded starts of the test episodes: episode e draws from (eval.seed, e)."""
-    return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, e)))
-            for e in range(spec.eval.episodes)]
+    return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, e))) for e in range(spec.eval.episodes)]
 
 
 def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[object], Callable[[np.ndarray], np.ndarray]]:
@@ -85,8 +85,9 @@ def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[object], Calla
     return lambda task: policy
 
 
-def evaluate_balance(spec: BalanceSpec, run_dir: Path, nthread: int = 0
-                     ) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
+def evaluate_balance(
+    spec: BalanceSpec, run_dir: Path, nthread: int = 0
+) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
     from ballbot_lab.balance.task import run_balance_episodes
 
     start = time.perf_counter()
@@ -94,16 +95,38 @@ def evaluate_balance(spec: BalanceSpec, run_dir: Path, nthread: int = 0
     steps = math.ceil(spec.eval.duration_s * spec.sim.control_hz - 1e-9)
     traces = run_balance_episodes(task, test_states(task, spec), controller_for(spec, run_dir)(task), steps)
     control_dt = 1.0 / spec.sim.control_hz
-    per_episode = [episode_metrics(traces.t, traces.tilt_deg[e], traces.ball_xy[e], traces.actions[e],
-                                   int(traces.length[e]), control_dt, spec.eval.settle_s)
-                   for e in range(spec.eval.episodes)]
+    per_episode = [
+        episode_metrics(
+            traces.t,
+            traces.tilt_deg[e],
+            traces.ball_xy[e],
+            traces.actions[e],
+            int(traces.length[e]),
+            control_dt,
+            spec.eval.settle_s,
+        )
+        for e in range(spec.eval.episodes)
+    ]
     rows = summary_rows(per_episode, list(traces.ended), spec.eval.duration_s)
     path = run_dir / f"{TRACE}.npz"
-    np.savez_compressed(path, t=traces.t, tilt_deg=traces.tilt_deg, speed_xy=traces.speed_xy,
-                        yaw_rate=traces.yaw_rate, actions=traces.actions, commanded=traces.commanded,
-                        measured=traces.measured, ball_xy=traces.ball_xy, gravity=traces.gravity,
-                        qpos=traces.qpos, reward=traces.reward, length=traces.length,
-                        ended=np.array(traces.ended), action_names=np.array(task.bm.action_names),
-                        paradigm=np.array(spec.paradigm), control_dt=control_dt)
+    np.savez_compressed(
+        path,
+        t=traces.t,
+        tilt_deg=traces.tilt_deg,
+        speed_xy=traces.speed_xy,
+        yaw_rate=traces.yaw_rate,
+        actions=traces.actions,
+        commanded=traces.commanded,
+        measured=traces.measured,
+        ball_xy=traces.ball_xy,
+        gravity=traces.gravity,
+        qpos=traces.qpos,
+        reward=traces.reward,
+        length=traces.length,
+        ended=np.array(traces.ended),
+        action_names=np.array(task.bm.action_names),
+        paradigm=np.array(spec.paradigm),
+        control_dt=control_dt,
+    )
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
     return rows, [artifact_of(TRACE, path)]

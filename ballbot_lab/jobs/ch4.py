@@ -78,7 +78,7 @@ def chosen_clusters(spec: Ch4PolicySpec, clustering: ClusteringRecord) -> tuple[
     if "force_p95" not in clustering.features:
         raise UserError(f"clustering {clustering.name} has no force_p95 feature to rank its clusters by")
     force = np.array(clustering.centroids)[:, clustering.features.index("force_p95")]
-    return tuple(sorted(int(c) for c in np.argsort(-force, kind="stable")[:spec.top_clusters]))
+    return tuple(sorted(int(c) for c in np.argsort(-force, kind="stable")[: spec.top_clusters]))
 
 
 def members(spec: Ch4PolicySpec, clustering: ClusteringRecord) -> list[int]:
@@ -86,8 +86,14 @@ def members(spec: Ch4PolicySpec, clustering: ClusteringRecord) -> list[int]:
     return list(spec.clusters) if spec.clusters else sorted(set(clustering.labels.values()))
 
 
-def run_ch4(spec: Ch4PolicySpec, run_dir: Path, nthread: int = 0, *, clustering: ClusteringRecord | None = None,
-            train: bool = True) -> JobResult:
+def run_ch4(
+    spec: Ch4PolicySpec,
+    run_dir: Path,
+    nthread: int = 0,
+    *,
+    clustering: ClusteringRecord | None = None,
+    train: bool = True,
+) -> JobResult:
     """Train `spec`'s method (unless `train` is false: use the policies in run_dir) and evaluate it
     on every pose in scope; returns the rows and files to store. `clustering`: the record itself
     (tests, callers holding a session), else read by name from the database (`load_clustering`)."""
@@ -104,8 +110,11 @@ def run_ch4(spec: Ch4PolicySpec, run_dir: Path, nthread: int = 0, *, clustering:
     metrics: list[tuple[str, int, float]] = []
     artifacts: list[Artifact] = []
 
-    jobs = ([(f"cluster_{c}", dataclasses.replace(base, clusters=(c,)), c) for c in members(spec, clustering)]
-            if spec.method == "multi" else [("train", base, None)])
+    jobs = (
+        [(f"cluster_{c}", dataclasses.replace(base, clusters=(c,)), c) for c in members(spec, clustering)]
+        if spec.method == "multi"
+        else [("train", base, None)]
+    )
     policies: dict[int | None, Policy] = {}
     for folder, member, cluster in jobs:
         prefix = "train" if cluster is None else f"train/{folder}"
@@ -113,17 +122,21 @@ def run_ch4(spec: Ch4PolicySpec, run_dir: Path, nthread: int = 0, *, clustering:
             tasks: list[Ch4FallTask] = []
             result = train_ppo(member, run_dir / folder, nthread=nthread, task_factory=_factory(labels, k, tasks))
             metrics += [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
-            metrics += [(f"{prefix}/iterations", 0, float(result.iterations)),
-                        (f"{prefix}/wall_s", 0, result.wall_s)]
+            metrics += [(f"{prefix}/iterations", 0, float(result.iterations)), (f"{prefix}/wall_s", 0, result.wall_s)]
             art = "" if cluster is None else f"{folder}/"
-            for name, path in (("checkpoint", result.checkpoint), ("policy_torchscript", result.torchscript),
-                               ("policy_onnx", result.onnx)):
+            for name, path in (
+                ("checkpoint", result.checkpoint),
+                ("policy_torchscript", result.torchscript),
+                ("policy_onnx", result.onnx),
+            ):
                 artifacts.append(artifact_of(f"{art}{name}", path))
             curriculum = tasks[-1].curriculum if tasks else None
             if curriculum is not None:
                 for stage, episodes, reason in curriculum.advances:
-                    metrics += [("curriculum/advance", stage, float(episodes)),
-                                ("curriculum/by_threshold", stage, float(reason == "threshold"))]
+                    metrics += [
+                        ("curriculum/advance", stage, float(episodes)),
+                        ("curriculum/by_threshold", stage, float(reason == "threshold")),
+                    ]
                 metrics.append(("curriculum/final_stage", 0, float(curriculum.stage)))
         if cluster is not None:
             metrics.append((f"policy/cluster_{cluster}", 0, float(cluster)))
@@ -135,8 +148,14 @@ def run_ch4(spec: Ch4PolicySpec, run_dir: Path, nthread: int = 0, *, clustering:
     return JobResult(metrics=metrics, artifacts=artifacts)
 
 
-def evaluate(spec: Ch4PolicySpec, scope: list[int], labels: dict[int, int], k: int,
-             policies: dict[int | None, Policy], nthread: int = 0) -> list[tuple[str, int, float]]:
+def evaluate(
+    spec: Ch4PolicySpec,
+    scope: list[int],
+    labels: dict[int, int],
+    k: int,
+    policies: dict[int | None, Policy],
+    nthread: int = 0,
+) -> list[tuple[str, int, float]]:
     """Per-pose and summary rows of policy against free fall on the poses `scope`. `policies` maps
     a cluster to its policy (multi) or holds one policy under None."""
     base = training_spec(spec)
@@ -151,7 +170,7 @@ def evaluate(spec: Ch4PolicySpec, scope: list[int], labels: dict[int, int], k: i
             raise UserError(f"no policy for cluster {cluster}")
         pairs = [(p, ep) for p in poses for ep in range(e)]
         for lo in range(0, len(pairs), EVAL_BATCH):
-            chunk = pairs[lo:lo + EVAL_BATCH]
+            chunk = pairs[lo : lo + EVAL_BATCH]
             n = len(chunk)
             if n not in tasks:
                 tasks[n] = Ch4FallTask(base, n, labels=labels, k=k, nthread=nthread)
@@ -175,8 +194,12 @@ def evaluate(spec: Ch4PolicySpec, scope: list[int], labels: dict[int, int], k: i
         d = (f - m) / f
         deltas.append(d)
         success.append(m < f)
-        rows += [(f"pose/{p}/mcf", 0, m), (f"pose/{p}/free_mcf", 0, f), (f"pose/{p}/delta", 0, d),
-                 (f"pose/{p}/success", 0, float(m < f))]
+        rows += [
+            (f"pose/{p}/mcf", 0, m),
+            (f"pose/{p}/free_mcf", 0, f),
+            (f"pose/{p}/delta", 0, d),
+            (f"pose/{p}/success", 0, float(m < f)),
+        ]
     rows += summary_rows(np.array(deltas), np.array(success, bool))
     return rows
 
@@ -189,8 +212,10 @@ def summary_rows(deltas: np.ndarray, success: np.ndarray) -> list[tuple[str, int
     rows += [("summary/t_delta_m", 0, float(deltas.mean())), ("summary/ts", 0, float(success.mean()))]
     for name, part in (("s", deltas[success]), ("f", deltas[~success])):
         if len(part):
-            rows += [(f"summary/{name}_delta_m", 0, float(part.mean())),
-                     (f"summary/{name}_delta_std", 0, float(part.std()))]
+            rows += [
+                (f"summary/{name}_delta_m", 0, float(part.mean())),
+                (f"summary/{name}_delta_std", 0, float(part.std())),
+            ]
     return rows
 
 

@@ -69,32 +69,41 @@ def simulate(spec: FreeFallSpec, nthread: int = 0) -> tuple[list[EpisodeRow], np
     worst_trace, worst_fz, steps = np.zeros((0, fm.nbody)), -np.inf, 0
     for start in range(0, spec.episodes, BATCH_SIMS):
         eps = range(start, min(spec.episodes, start + BATCH_SIMS))
-        falls = free_falls(fm, *initial_states(spec, eps), max_steps, spec.ground, count_ball=spec.count_ball,
-                           nthread=nthread, trace_steps=max_steps)
+        falls = free_falls(
+            fm,
+            *initial_states(spec, eps),
+            max_steps,
+            spec.ground,
+            count_ball=spec.count_ball,
+            nthread=nthread,
+            trace_steps=max_steps,
+        )
         steps += falls.sim_steps
         a = falls.acc
         for i, (ep, out) in enumerate(zip(eps, falls.outcomes)):
-            rows.append(EpisodeRow(
-                episode=ep,
-                seed=episode_seed(spec.seed, ep),
-                arms=spec.arms,
-                duration=out.steps * dt,
-                on_ground=out.on_ground,
-                flagged=out.flagged,
-                flag_reason=out.flag_reason,
-                max_force_norm=float(a.max_norm[i]),
-                max_fz=float(a.max_fz[i]),
-                max_fz_body=fm.body_names[a.max_fz_body[i]],
-                max_fz_body_id=int(fm.body_ids[a.max_fz_body[i]]),
-                max_fz_time=float(a.max_fz_step[i] * dt),
-                max_joint_yank=float(a.max_sy[i]),
-                max_momentum_change=float(a.max_sm[i]),
-                ball_max_fz=float(a.body_max_fz[i, fm.ball_index]),
-                impact_time=float(a.impact_step[i] * dt) if a.impact_step[i] >= 0 else None,
-                body_max_fz={b: float(v) for b, v in zip(fm.body_names, a.body_max_fz[i])},
-            ))
+            rows.append(
+                EpisodeRow(
+                    episode=ep,
+                    seed=episode_seed(spec.seed, ep),
+                    arms=spec.arms,
+                    duration=out.steps * dt,
+                    on_ground=out.on_ground,
+                    flagged=out.flagged,
+                    flag_reason=out.flag_reason,
+                    max_force_norm=float(a.max_norm[i]),
+                    max_fz=float(a.max_fz[i]),
+                    max_fz_body=fm.body_names[a.max_fz_body[i]],
+                    max_fz_body_id=int(fm.body_ids[a.max_fz_body[i]]),
+                    max_fz_time=float(a.max_fz_step[i] * dt),
+                    max_joint_yank=float(a.max_sy[i]),
+                    max_momentum_change=float(a.max_sm[i]),
+                    ball_max_fz=float(a.body_max_fz[i, fm.ball_index]),
+                    impact_time=float(a.impact_step[i] * dt) if a.impact_step[i] >= 0 else None,
+                    body_max_fz={b: float(v) for b, v in zip(fm.body_names, a.body_max_fz[i])},
+                )
+            )
             if not out.flagged and a.max_fz[i] > worst_fz:
-                worst_fz, worst_trace = a.max_fz[i], a.trace[i, :out.steps].copy()
+                worst_fz, worst_trace = a.max_fz[i], a.trace[i, : out.steps].copy()
     return rows, worst_trace, steps
 
 
@@ -108,8 +117,9 @@ def run_freefall(spec: FreeFallSpec, run_dir: Path, nthread: int = 0) -> JobResu
     if good:
         worst = max(good, key=lambda r: r.max_fz)
         path = run_dir / "worst_episode_fz.npz"
-        np.savez_compressed(path, fz=trace, bodies=np.array(fm.body_names), dt=fm.model.opt.timestep,
-                            episode=worst.episode)
+        np.savez_compressed(
+            path, fz=trace, bodies=np.array(fm.body_names), dt=fm.model.opt.timestep, episode=worst.episode
+        )
         data = path.read_bytes()
         artifacts.append(Artifact("worst_episode_fz", path, hashlib.sha256(data).hexdigest(), len(data)))
     return JobResult(metrics=summary_metrics(rows), episodes=rows, artifacts=artifacts, sim_steps=steps)

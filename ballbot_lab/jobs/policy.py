@@ -41,8 +41,9 @@ class Rollouts:
     worst_trace: np.ndarray
 
 
-def run_policy(spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool = True,
-               evaluate: bool = True) -> JobResult:
+def run_policy(
+    spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool = True, evaluate: bool = True
+) -> JobResult:
     """Train (for `controller = "ppo"`) and evaluate; returns the rows and files to store."""
     metrics: list[tuple[str, int, float]] = []
     artifacts: list[Artifact] = []
@@ -63,26 +64,36 @@ def run_policy(spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool
 def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
     """A finished training's curves (`train/<key>`, step = iteration), totals and exported files."""
     rows = [(f"train/{key}", step, value) for key, step, value in result.curves]
-    rows += [("train/iterations", 0, float(result.iterations)), ("train/wall_s", 0, result.wall_s),
-             ("train/sim_s", 0, result.sim_s), ("train/learn_s", 0, result.learn_s)]
-    files = [artifact_of(name, path) for name, path in (("checkpoint", result.checkpoint),
-                                                        ("policy_torchscript", result.torchscript),
-                                                        ("policy_onnx", result.onnx))]
+    rows += [
+        ("train/iterations", 0, float(result.iterations)),
+        ("train/wall_s", 0, result.wall_s),
+        ("train/sim_s", 0, result.sim_s),
+        ("train/learn_s", 0, result.learn_s),
+    ]
+    files = [
+        artifact_of(name, path)
+        for name, path in (
+            ("checkpoint", result.checkpoint),
+            ("policy_torchscript", result.torchscript),
+            ("policy_onnx", result.onnx),
+        )
+    ]
     return rows, files
 
 
 def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Policy]:
     """The deterministic controller of a run, bound to a task (the reflex needs its time step)."""
     if spec.controller == "reflex":
-        return lambda task: (lambda obs: scripted_reflex(task, obs, spec.reflex_shoulder))
+        return lambda task: lambda obs: scripted_reflex(task, obs, spec.reflex_shoulder)
     from ballbot_lab.rl.train import load_policy
 
     policy = load_policy(run_dir / "train")
     return lambda task: policy
 
 
-def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
-                        ) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
+def evaluate_controller(
+    spec: PolicySpec, run_dir: Path, nthread: int = 0
+) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
     """Policy and free fall on the same seeded test falls, for every test configuration."""
     make_policy = controller_for(spec, run_dir)
     rows: list[tuple[str, int, float]] = []
@@ -98,17 +109,28 @@ def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
             rows.append((f"{prefix}/{test}/episodes", 0, float(good.sum())))
             rows.append((f"{prefix}/{test}/flagged", 0, float(r.flagged.sum())))
             rows += [(f"{prefix}/{test}/episode_max_fz", i, float(v)) for i, v in enumerate(r.max_fz) if good[i]]
-            rows += [(f"{prefix}/{test}/episode_max_force_norm", i, float(v))
-                     for i, v in enumerate(r.max_force_norm) if good[i]]
+            rows += [
+                (f"{prefix}/{test}/episode_max_force_norm", i, float(v))
+                for i, v in enumerate(r.max_force_norm)
+                if good[i]
+            ]
         if (~policy.flagged).any() and (~free.flagged).any():
             ours = five_metrics(policy.max_force_norm[~policy.flagged], policy.max_fz[~policy.flagged])
             base = five_metrics(free.max_force_norm[~free.flagged], free.max_fz[~free.flagged])
             for m in METRICS:
-                rows += [(f"eval/{test}/{m}", 0, ours[m]), (f"free/{test}/{m}", 0, base[m]),
-                         (f"reduction/{test}/{m}", 0, reduction(base[m], ours[m]))]
+                rows += [
+                    (f"eval/{test}/{m}", 0, ours[m]),
+                    (f"free/{test}/{m}", 0, base[m]),
+                    (f"reduction/{test}/{m}", 0, reduction(base[m], ours[m])),
+                ]
         path = run_dir / f"eval_{test}.npz"
-        np.savez_compressed(path, policy_fz=policy.worst_trace, free_fz=free.worst_trace,
-                            bodies=np.array(task.fm.body_names), dt=task.fm.model.opt.timestep)
+        np.savez_compressed(
+            path,
+            policy_fz=policy.worst_trace,
+            free_fz=free.worst_trace,
+            bodies=np.array(task.fm.body_names),
+            dt=task.fm.model.opt.timestep,
+        )
         files.append(artifact_of(f"eval_traces/{test}", path))
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
     return rows, files
@@ -116,8 +138,9 @@ def evaluate_controller(spec: PolicySpec, run_dir: Path, nthread: int = 0
 
 def eval_starts(task: FallTask, spec: PolicySpec, test: str) -> list[tuple[np.ndarray, np.ndarray, str]]:
     """The seeded test falls of one configuration: episode i draws from (eval.seed, i)."""
-    return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, i)), test)
-            for i in range(spec.eval.episodes)]
+    return [
+        task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, i)), test) for i in range(spec.eval.episodes)
+    ]
 
 
 def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
@@ -126,8 +149,7 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
     a = task.acc
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged,
-                    a.trace[worst, :task.sim_steps[worst]].copy())
+    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace[worst, : task.sim_steps[worst]].copy())
 
 
 def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
@@ -138,14 +160,22 @@ def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
     qvel = np.array([v for _, v, _ in states])
     ctrl = np.zeros((len(states), fm.model.nu))
     ctrl[:, fm.arm_actuator_ids] = qpos[:, fm.arm_qpos_adr]
-    falls = free_falls(fm, qpos, qvel, ctrl, task.max_steps, task.spec.ground, count_ball=task.spec.count_ball,
-                       nthread=nthread, trace_steps=task.max_steps)
+    falls = free_falls(
+        fm,
+        qpos,
+        qvel,
+        ctrl,
+        task.max_steps,
+        task.spec.ground,
+        count_ball=task.spec.count_ball,
+        nthread=nthread,
+        trace_steps=task.max_steps,
+    )
     a = falls.acc
     flagged = np.array([o.flagged for o in falls.outcomes], bool)
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged,
-                    a.trace[worst, :falls.outcomes[worst].steps].copy())
+    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace[worst, : falls.outcomes[worst].steps].copy())
 
 
 def artifact_of(name: str, path: Path) -> Artifact:

@@ -56,8 +56,10 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     spec = stored_spec("ch4_policy", record.spec["spec"]) if record else Ch4PolicySpec(method="single")
     clustering = repo.get_clustering(s, spec.clustering)
     if clustering is None:
-        raise UserError(f"no clustering {spec.clustering!r} stored; run `ballbot-lab cluster --k "
-                        f"{spec.clustering.removeprefix('k')}` first")
+        raise UserError(
+            f"no clustering {spec.clustering!r} stored; run `ballbot-lab cluster --k "
+            f"{spec.clustering.removeprefix('k')}` first"
+        )
     arms = arms_outstretched()
     cluster = clustering.labels.get(int(pose_of(arms)), 0)
     train_spec = training_spec(dataclasses.replace(spec, clusters=()))
@@ -82,15 +84,21 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     ax.imshow(strip)
     ax.set_axis_off()
     source = f"run {record.id}" if record else "no policy"
-    ax.set_title(f"Figure {figure_id}: the ballbot falling from both arms outstretched, {CAPTIONS[figure_id]} "
-                 f"({len(trajectory) * dt:.2f} s, {FRAMES} frames; {source})", fontsize=10)
+    ax.set_title(
+        f"Figure {figure_id}: the ballbot falling from both arms outstretched, {CAPTIONS[figure_id]} "
+        f"({len(trajectory) * dt:.2f} s, {FRAMES} frames; {source})",
+        fontsize=10,
+    )
     fig.tight_layout()
     return fig
 
 
 def _latest_run(s: Session, method: str | None, sweep: str | None) -> repo.RunRecord | None:
-    runs = [r for r in repo.list_runs(s, sweep=sweep, status="done", kind="ch4_policy")
-            if method is None or r.spec["spec"]["method"] == method]
+    runs = [
+        r
+        for r in repo.list_runs(s, sweep=sweep, status="done", kind="ch4_policy")
+        if method is None or r.spec["spec"]["method"] == method
+    ]
     if not runs:
         if method is None:
             return None

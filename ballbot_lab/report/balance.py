@@ -37,21 +37,61 @@ CONTROLLER_LABELS = {"ppo": "PPO", "lqr": "LQR (planar design)"}
 ROWS = (*((p, "ppo") for p in PARADIGMS), *((p, "lqr") for p in LQR_PARADIGMS))
 """(paradigm, controller) of every table row, in order: the PPO rows, then the LQR baselines."""
 
-SCALARS = ("balanced_s", "survived", "fell", "saturated", "flagged", "max_tilt_deg", "rms_tilt_deg", "drift_m",
-           "smoothness", "first_10deg_s", "episodes")
+SCALARS = (
+    "balanced_s",
+    "survived",
+    "fell",
+    "saturated",
+    "flagged",
+    "max_tilt_deg",
+    "rms_tilt_deg",
+    "drift_m",
+    "smoothness",
+    "first_10deg_s",
+    "episodes",
+)
 """The per-run `eval/<name>` metrics (step 0) the table reads."""
-RESULT_COLUMNS = ("run_id", "paradigm", "controller", "seed", "duration_s", "settle_s", *SCALARS,
-                  "train_wall_s", "finished")
+RESULT_COLUMNS = (
+    "run_id",
+    "paradigm",
+    "controller",
+    "seed",
+    "duration_s",
+    "settle_s",
+    *SCALARS,
+    "train_wall_s",
+    "finished",
+)
 """The columns of `balance_results`; `first_10deg_s` is NaN where the tilt never reached 10 deg."""
 
 # Column keys of the table, and their headers (the max-tilt header names the runs' settle_s). Units in
 # parentheses: the terminal renderer (rich) would read "[s]" as markup and drop it.
-COLUMNS = ("paradigm", "controller", "runs", "balanced", "ended", "first_10", "max_tilt", "rms_tilt", "drift",
-           "smoothness", "training")
-HEADERS = {"paradigm": "Paradigm", "controller": "Controller", "runs": "Runs (seeds)", "balanced": "Balanced (s)",
-           "ended": "Ended by (time-out / fell / saturated)", "first_10": "First 10 deg (s)",
-           "max_tilt": "Max tilt after {settle} s (deg)", "rms_tilt": "RMS tilt (deg)", "drift": "Drift (m)",
-           "smoothness": "Smoothness", "training": "Training (min)"}
+COLUMNS = (
+    "paradigm",
+    "controller",
+    "runs",
+    "balanced",
+    "ended",
+    "first_10",
+    "max_tilt",
+    "rms_tilt",
+    "drift",
+    "smoothness",
+    "training",
+)
+HEADERS = {
+    "paradigm": "Paradigm",
+    "controller": "Controller",
+    "runs": "Runs (seeds)",
+    "balanced": "Balanced (s)",
+    "ended": "Ended by (time-out / fell / saturated)",
+    "first_10": "First 10 deg (s)",
+    "max_tilt": "Max tilt after {settle} s (deg)",
+    "rms_tilt": "RMS tilt (deg)",
+    "drift": "Drift (m)",
+    "smoothness": "Smoothness",
+    "training": "Training (min)",
+}
 
 
 @dataclass(frozen=True)
@@ -69,27 +109,37 @@ class ThesisOutcome:
 
 THESIS_OUTCOMES: dict[str, ThesisOutcome | None] = {
     "planar": ThesisOutcome(
-        "5.3.1", "balances about a minute, oscillating (yaw especially); training about 20 min",
-        ("the system can maintain balance for about a minute, it does not reach a stable equilibrium",
-         "an even more marked oscillation in the yaw velocity",
-         "The total training time was approximately 20 minutes"),
-        {"balanced": "about a minute", "ended": "fell", "training": "about 20"}),
+        "5.3.1",
+        "balances about a minute, oscillating (yaw especially); training about 20 min",
+        (
+            "the system can maintain balance for about a minute, it does not reach a stable equilibrium",
+            "an even more marked oscillation in the yaw velocity",
+            "The total training time was approximately 20 minutes",
+        ),
+        {"balanced": "about a minute", "ended": "fell", "training": "about 20"},
+    ),
     "sphere_rollers": ThesisOutcome(
-        "5.3.2", "reaches 10 deg after 0.6 s; saturates a motor; about 3 h of training",
-        ("the agent is unable to maintain balance for more than half a second",
-         "the robot reaches the limit angle of 10 deg after only 0.6 s",
-         "the network outputs the maximum allowed velocity on one motor",
-         "requiring a total training time of approximately 3 hours"),
-        {"balanced": "< half a second", "ended": "saturated (a motor)", "first_10": "0.6",
-         "training": "about 3 h"}),
+        "5.3.2",
+        "reaches 10 deg after 0.6 s; saturates a motor; about 3 h of training",
+        (
+            "the agent is unable to maintain balance for more than half a second",
+            "the robot reaches the limit angle of 10 deg after only 0.6 s",
+            "the network outputs the maximum allowed velocity on one motor",
+            "requiring a total training time of approximately 3 hours",
+        ),
+        {"balanced": "< half a second", "ended": "saturated (a motor)", "first_10": "0.6", "training": "about 3 h"},
+    ),
     "aniso_capsules": ThesisOutcome(
-        "5.3.3", "asymptotically stable, tilt never reaches 10 deg, smooth actions; 94 min of training",
-        ("the balance is asymptotically stable",
-         "the tilt angle never reaches the threshold of 10 deg",
-         "in this framework, the control actions are smoother",
-         "time was 94 minutes"),
-        {"first_10": "never", "max_tilt": "under 10", "smoothness": "smooth",
-         "training": "94"}),
+        "5.3.3",
+        "asymptotically stable, tilt never reaches 10 deg, smooth actions; 94 min of training",
+        (
+            "the balance is asymptotically stable",
+            "the tilt angle never reaches the threshold of 10 deg",
+            "in this framework, the control actions are smoother",
+            "time was 94 minutes",
+        ),
+        {"first_10": "never", "max_tilt": "under 10", "smoothness": "smooth", "training": "94"},
+    ),
     "ideal_omni": None,
 }
 """Per paradigm, the outcome the thesis reports (None: ours, not in the thesis)."""
@@ -98,12 +148,17 @@ THESIS_OUTCOMES: dict[str, ThesisOutcome | None] = {
 # --------------------------------------------------------------------------- data access
 
 
-def balance_runs(s: Session, sweep: str | None = None, *, paradigm: str | None = None,
-                 controller: str | None = None) -> list[repo.RunRecord]:
+def balance_runs(
+    s: Session, sweep: str | None = None, *, paradigm: str | None = None, controller: str | None = None
+) -> list[repo.RunRecord]:
     """Finished `balance` runs (of `sweep`, if given), optionally of one paradigm and controller."""
     runs = repo.list_runs(s, sweep=sweep, status="done", kind=BalanceSpec.kind)
-    return [r for r in runs if (paradigm is None or r.spec["spec"]["paradigm"] == paradigm)
-            and (controller is None or r.spec["spec"]["controller"] == controller)]
+    return [
+        r
+        for r in runs
+        if (paradigm is None or r.spec["spec"]["paradigm"] == paradigm)
+        and (controller is None or r.spec["spec"]["controller"] == controller)
+    ]
 
 
 def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
@@ -115,15 +170,24 @@ def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
     rows = []
     for r in runs:
         spec = r.spec["spec"]
-        scalars = {key.removeprefix("eval/"): value for key, step, value in evals[r.id]
-                   if step == 0 and not key.startswith("eval/episode_")}
+        scalars = {
+            key.removeprefix("eval/"): value
+            for key, step, value in evals[r.id]
+            if step == 0 and not key.startswith("eval/episode_")
+        }
         wall = next((value for key, _, value in walls[r.id] if key == "train/wall_s"), None)
         ev = spec.get("eval", {})
-        row = {"run_id": r.id, "paradigm": spec["paradigm"], "controller": spec["controller"], "seed": spec["seed"],
-               "duration_s": ev.get("duration_s", BalanceEvalSpec.duration_s),
-               "settle_s": ev.get("settle_s", BalanceEvalSpec.settle_s),
-               **{k: scalars.get(k, np.nan) for k in SCALARS},
-               "train_wall_s": np.nan if wall is None else wall, "finished": r.ended_at or r.created_at}
+        row = {
+            "run_id": r.id,
+            "paradigm": spec["paradigm"],
+            "controller": spec["controller"],
+            "seed": spec["seed"],
+            "duration_s": ev.get("duration_s", BalanceEvalSpec.duration_s),
+            "settle_s": ev.get("settle_s", BalanceEvalSpec.settle_s),
+            **{k: scalars.get(k, np.nan) for k in SCALARS},
+            "train_wall_s": np.nan if wall is None else wall,
+            "finished": r.ended_at or r.created_at,
+        }
         if np.isnan(row["episodes"]):
             row["episodes"] = ev.get("episodes", BalanceEvalSpec.episodes)
         rows.append(row)
@@ -134,13 +198,16 @@ def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = N
     """The most recently finished `balance` run of `paradigm` and `controller`; a UserError naming the
     sweep to run when there is none."""
     if paradigm not in PARADIGMS:
-        raise UserError(f"unknown paradigm {paradigm!r}; choose one of {', '.join(PARADIGMS)}"
-                        f"{closest(paradigm, PARADIGMS)}")
+        raise UserError(
+            f"unknown paradigm {paradigm!r}; choose one of {', '.join(PARADIGMS)}{closest(paradigm, PARADIGMS)}"
+        )
     runs = balance_runs(s, sweep, paradigm=paradigm, controller=controller)
     if not runs:
         where = f" in sweep {sweep!r}" if sweep else ""
-        raise UserError(f"no finished balance run of {paradigm} with {CONTROLLER_LABELS.get(controller, controller)}"
-                        f"{where}; run `ballbot-lab sweep {BALANCE_SWEEP}`")
+        raise UserError(
+            f"no finished balance run of {paradigm} with {CONTROLLER_LABELS.get(controller, controller)}"
+            f"{where}; run `ballbot-lab sweep {BALANCE_SWEEP}`"
+        )
     return max(runs, key=lambda r: (r.ended_at or r.created_at, r.id))
 
 
@@ -180,23 +247,51 @@ class BalanceTrace:
     def from_npz(cls, path: str | Path) -> BalanceTrace:
         """Read a trace file; a missing array or a shape that does not fit is a UserError naming the file."""
         with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in ("t", "tilt_deg", "speed_xy", "yaw_rate", "actions", "commanded", "measured",
-                                   "ball_xy", "length", "action_names", "paradigm", "control_dt") if k not in data]
+            missing = [
+                k
+                for k in (
+                    "t",
+                    "tilt_deg",
+                    "speed_xy",
+                    "yaw_rate",
+                    "actions",
+                    "commanded",
+                    "measured",
+                    "ball_xy",
+                    "length",
+                    "action_names",
+                    "paradigm",
+                    "control_dt",
+                )
+                if k not in data
+            ]
             if missing:
                 raise UserError(f"trace file {path} lacks {', '.join(missing)}")
-            trace = cls(t=np.asarray(data["t"], float), tilt_deg=np.atleast_2d(np.asarray(data["tilt_deg"], float)),
-                        speed_xy=np.atleast_2d(np.asarray(data["speed_xy"], float)),
-                        yaw_rate=np.atleast_2d(np.asarray(data["yaw_rate"], float)),
-                        actions=np.asarray(data["actions"], float), commanded=np.asarray(data["commanded"], float),
-                        measured=np.asarray(data["measured"], float), ball_xy=np.asarray(data["ball_xy"], float),
-                        length=np.atleast_1d(np.asarray(data["length"], int)),
-                        action_names=tuple(str(n) for n in data["action_names"]),
-                        paradigm=str(data["paradigm"]), control_dt=float(data["control_dt"]))
+            trace = cls(
+                t=np.asarray(data["t"], float),
+                tilt_deg=np.atleast_2d(np.asarray(data["tilt_deg"], float)),
+                speed_xy=np.atleast_2d(np.asarray(data["speed_xy"], float)),
+                yaw_rate=np.atleast_2d(np.asarray(data["yaw_rate"], float)),
+                actions=np.asarray(data["actions"], float),
+                commanded=np.asarray(data["commanded"], float),
+                measured=np.asarray(data["measured"], float),
+                ball_xy=np.asarray(data["ball_xy"], float),
+                length=np.atleast_1d(np.asarray(data["length"], int)),
+                action_names=tuple(str(n) for n in data["action_names"]),
+                paradigm=str(data["paradigm"]),
+                control_dt=float(data["control_dt"]),
+            )
         e, t = trace.tilt_deg.shape
-        shapes = {"t": (trace.t.shape, (t,)), "speed_xy": (trace.speed_xy.shape, (e, t)),
-                  "yaw_rate": (trace.yaw_rate.shape, (e, t)), "actions": (trace.actions.shape, (e, t, 3)),
-                  "commanded": (trace.commanded.shape, (e, t, 3)), "measured": (trace.measured.shape, (e, t, 3)),
-                  "length": (trace.length.shape, (e,)), "action_names": ((len(trace.action_names),), (3,))}
+        shapes = {
+            "t": (trace.t.shape, (t,)),
+            "speed_xy": (trace.speed_xy.shape, (e, t)),
+            "yaw_rate": (trace.yaw_rate.shape, (e, t)),
+            "actions": (trace.actions.shape, (e, t, 3)),
+            "commanded": (trace.commanded.shape, (e, t, 3)),
+            "measured": (trace.measured.shape, (e, t, 3)),
+            "length": (trace.length.shape, (e,)),
+            "action_names": ((len(trace.action_names),), (3,)),
+        }
         wrong = [f"{k} {got} (expected {want})" for k, (got, want) in shapes.items() if got != want]
         if wrong:
             raise UserError(f"trace file {path}: {', '.join(wrong)}")
@@ -208,8 +303,10 @@ def load_trace(s: Session, record: repo.RunRecord) -> BalanceTrace:
     whose checksum differs from the stored one, is a UserError naming the run."""
     art = next((a for a in repo.list_artifacts(s, record.id) if a.name == TRACE_ARTIFACT), None)
     if art is None or not record.run_dir:
-        raise UserError(f"run {record.id} stored no {TRACE_ARTIFACT!r} artifact; run it again "
-                        f"(`ballbot-lab sweep <its sweep> --force`)")
+        raise UserError(
+            f"run {record.id} stored no {TRACE_ARTIFACT!r} artifact; run it again "
+            f"(`ballbot-lab sweep <its sweep> --force`)"
+        )
     path = Path(record.run_dir).parent / art.path  # artifact paths are relative to the run root
     if not path.is_file():
         raise UserError(f"trace file {path} of run {record.id} is missing")
@@ -237,8 +334,9 @@ def reward_curve(s: Session, record: repo.RunRecord) -> tuple[np.ndarray, np.nda
 # --------------------------------------------------------------------------- the table
 
 
-def balance_table(results: pd.DataFrame, *, paper: bool,
-                  sweep_hint: str = BALANCE_SWEEP) -> tuple[str, pd.DataFrame, list[str]]:
+def balance_table(
+    results: pd.DataFrame, *, paper: bool, sweep_hint: str = BALANCE_SWEEP
+) -> tuple[str, pd.DataFrame, list[str]]:
     """The balancing table from `results` (`balance_results`' columns): one row per `ROWS` entry, means
     over its runs (+- the population std where there are several). Rows without runs say so and a
     note names `sweep_hint`; with `paper` each thesis paradigm's PPO row is followed by the thesis'
@@ -247,8 +345,9 @@ def balance_table(results: pd.DataFrame, *, paper: bool,
     if absent:
         raise ValueError(f"results lack the columns {', '.join(absent)}")
     settles = sorted({float(v) for v in results["settle_s"]}) or [BalanceEvalSpec.settle_s]
-    headers = dict(HEADERS, max_tilt=HEADERS["max_tilt"].format(
-        settle=f"{settles[0]:g}" if len(settles) == 1 else "settle_s"))
+    headers = dict(
+        HEADERS, max_tilt=HEADERS["max_tilt"].format(settle=f"{settles[0]:g}" if len(settles) == 1 else "settle_s")
+    )
     records, missing = [], []
     for paradigm, controller in ROWS:
         group = results[(results["paradigm"] == paradigm) & (results["controller"] == controller)]
@@ -260,27 +359,36 @@ def balance_table(results: pd.DataFrame, *, paper: bool,
         if paper and controller == "ppo":
             records.append(_thesis_record(paradigm, THESIS_OUTCOMES[paradigm]))
     title = "Balancing the simplified ballbot per modelling paradigm (thesis section 5.3)"
-    notes = [(
-        "Means over the runs (+- population std over seeds where there are several). Balanced: time until "
-        "the test episode ended, capped at its duration (\"of\"). Ended by: test episodes summed over the runs "
-        "that reached the time-out / tilted past 20 deg / had an action at its limit. First 10 deg: when the "
-        "tilt first reached 10 deg (\"(k of n runs)\" where it did in only some; \"never\" in none). Max and RMS "
-        "tilt: after the first settle_s seconds (over the whole episode when it ended earlier). Drift: the "
-        "ball's horizontal distance from its start at the episode end. Smoothness: mean squared action change "
-        "per control step (actions in [-1, 1]). Training: PPO wall-clock minutes (the LQR is designed, not "
-        "trained).")]
+    notes = [
+        (
+            "Means over the runs (+- population std over seeds where there are several). Balanced: time until "
+            'the test episode ended, capped at its duration ("of"). Ended by: test episodes summed over the runs '
+            "that reached the time-out / tilted past 20 deg / had an action at its limit. First 10 deg: when the "
+            'tilt first reached 10 deg ("(k of n runs)" where it did in only some; "never" in none). Max and RMS '
+            "tilt: after the first settle_s seconds (over the whole episode when it ended earlier). Drift: the "
+            "ball's horizontal distance from its start at the episode end. Smoothness: mean squared action change "
+            "per control step (actions in [-1, 1]). Training: PPO wall-clock minutes (the LQR is designed, not "
+            "trained)."
+        )
+    ]
     flagged = int(np.nansum(np.round(results["flagged"].astype(float) * results["episodes"].astype(float))))
     if flagged:
-        notes.append(f"{flagged} test episode{'' if flagged == 1 else 's'} ended flagged (NaN or MuJoCo warnings): in no Ended-by count.")
+        notes.append(
+            f"{flagged} test episode{'' if flagged == 1 else 's'} ended flagged (NaN or MuJoCo warnings): in no Ended-by count."
+        )
     if len(settles) > 1:
         notes.append(f"The runs use different settle_s ({', '.join(f'{v:g}' for v in settles)} s).")
     if missing:
         notes.append(f"No runs stored for {', '.join(missing)}: run `ballbot-lab sweep {sweep_hint}`.")
     if paper:
-        notes.append('Rows marked "(thesis ...)": the outcomes the thesis states in section 5.3 (it prints no '
-                     "balancing table; it shows one test episode per model):")
-        notes += [f"- {p} (section {o.section}): {o.summary}." if o else f"- {p}: ours, not in the thesis."
-                  for p, o in THESIS_OUTCOMES.items()]
+        notes.append(
+            'Rows marked "(thesis ...)": the outcomes the thesis states in section 5.3 (it prints no '
+            "balancing table; it shows one test episode per model):"
+        )
+        notes += [
+            f"- {p} (section {o.section}): {o.summary}." if o else f"- {p}: ours, not in the thesis."
+            for p, o in THESIS_OUTCOMES.items()
+        ]
     frame = pd.DataFrame.from_records(records, columns=list(COLUMNS)).rename(columns=headers)
     return title, frame, notes
 
@@ -299,12 +407,19 @@ def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, st
         training = "none (designed)"
     else:
         training = _pm(group["train_wall_s"].dropna() / 60.0, ".1f")
-    return {"paradigm": paradigm, "controller": CONTROLLER_LABELS[controller],
-            "runs": f"{len(group)} ({seeds})", "balanced": f"{_pm(group['balanced_s'], '.1f')} of {durations}",
-            "ended": " / ".join(map(str, counts)), "first_10": first,
-            "max_tilt": _pm(group["max_tilt_deg"], ".2f"), "rms_tilt": _pm(group["rms_tilt_deg"], ".2f"),
-            "drift": _pm(group["drift_m"], ".3f"), "smoothness": _pm(group["smoothness"], ".3g"),
-            "training": training}
+    return {
+        "paradigm": paradigm,
+        "controller": CONTROLLER_LABELS[controller],
+        "runs": f"{len(group)} ({seeds})",
+        "balanced": f"{_pm(group['balanced_s'], '.1f')} of {durations}",
+        "ended": " / ".join(map(str, counts)),
+        "first_10": first,
+        "max_tilt": _pm(group["max_tilt_deg"], ".2f"),
+        "rms_tilt": _pm(group["rms_tilt_deg"], ".2f"),
+        "drift": _pm(group["drift_m"], ".3f"),
+        "smoothness": _pm(group["smoothness"], ".3g"),
+        "training": training,
+    }
 
 
 def _empty_record(paradigm: str, controller: str) -> dict[str, str]:
@@ -324,7 +439,7 @@ def _thesis_record(paradigm: str, outcome: ThesisOutcome | None) -> dict[str, st
 
 
 def _pm(values: pd.Series, fmt: str) -> str:
-    """"m" for one value, "m +- std" (population) for several, "-" for none (NaN dropped)."""
+    """ "m" for one value, "m +- std" (population) for several, "-" for none (NaN dropped)."""
     v = np.asarray(pd.to_numeric(values, errors="coerce"), float)
     v = v[~np.isnan(v)]
     if v.size == 0:

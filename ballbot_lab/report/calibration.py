@@ -20,18 +20,21 @@ def calibration_report(record: CalibrationRecord | None, name: str | None) -> tu
         which = f"named {name!r} " if name else ""
         raise UserError(f"no calibration {which}is stored; run `ballbot-lab calibrate --to thesis`")
     residuals = [Residual(r["configuration"], r["metric"], r["target"], r["ours"]) for r in record.residuals]
-    frame = pd.DataFrame({
-        "Configuration": [r.configuration for r in residuals],
-        "Cell": [HEADERS[r.metric] for r in residuals],
-        "Thesis [kN]": [f"{r.target / 1e3:.2f}" for r in residuals],
-        "Ours [kN]": [f"{r.ours / 1e3:.2f}" for r in residuals],
-        "Relative error": [f"{100 * r.relative_error:+.1f} %" for r in residuals],
-    })
+    frame = pd.DataFrame(
+        {
+            "Configuration": [r.configuration for r in residuals],
+            "Cell": [HEADERS[r.metric] for r in residuals],
+            "Thesis [kN]": [f"{r.target / 1e3:.2f}" for r in residuals],
+            "Ours [kN]": [f"{r.ours / 1e3:.2f}" for r in residuals],
+            "Relative error": [f"{100 * r.relative_error:+.1f} %" for r in residuals],
+        }
+    )
     settings = record.settings
     met = targets_met(residuals, TOLERANCE)
     docs = {p.name: p.doc for p in PARAMETERS}
-    fitted = ", ".join(f"{k} = {record.params[k]:.4g}" + ("" if k in settings.get("fit", []) else " (fixed)")
-                       for k in docs)
+    fitted = ", ".join(
+        f"{k} = {record.params[k]:.4g}" + ("" if k in settings.get("fit", []) else " (fixed)") for k in docs
+    )
     notes = [
         f"Calibration {record.name!r} ({record.created_at:%Y-%m-%d %H:%M} UTC, code {record.versions.get('git_commit')}): "
         f"{settings.get('trials')} trials of {settings.get('falls')} falls per configuration ({settings.get('optimiser')}), "

@@ -39,12 +39,21 @@ FREE_FALL = "Free Fall"
 THESIS_EPISODES = 10
 """Test episodes per setting in the thesis (section 3.3)."""
 
-METRIC_COLUMNS = tuple(c for m in METRICS
-                       for c in (m, f"{m}_lo", f"{m}_hi", f"red_{m}", f"red_{m}_lo", f"red_{m}_hi"))
+METRIC_COLUMNS = tuple(c for m in METRICS for c in (m, f"{m}_lo", f"{m}_hi", f"red_{m}", f"red_{m}_lo", f"red_{m}_hi"))
 """Per metric: the value and the reduction P in percent, each with its 95 % interval [lo, hi]."""
 
-RESULT_COLUMNS = ("method", "train", "test", "physics", "seeds", "falls", "episodes", *METRIC_COLUMNS,
-                  *(f"free_{m}" for m in METRICS), "free_episodes")
+RESULT_COLUMNS = (
+    "method",
+    "train",
+    "test",
+    "physics",
+    "seeds",
+    "falls",
+    "episodes",
+    *METRIC_COLUMNS,
+    *(f"free_{m}" for m in METRICS),
+    "free_episodes",
+)
 """The columns `ch3_table` reads from `results` (`ch3_data.ch3_results` documents them)."""
 
 NUMBER_COLUMNS = ("method", "source", "falls", "seeds", "physics", *METRIC_COLUMNS)
@@ -58,8 +67,9 @@ def table_train_test(table_id: str) -> tuple[str, str]:
     """The (train, test) arm configurations of a table: ("along", "along") for "3.5",
     ("mixed", "both_bent") for "3.12"."""
     if table_id not in thesis.CH3_TABLES:
-        raise UserError(f"unknown table {table_id!r}; choose one of {', '.join(TABLE_IDS)}"
-                        f"{closest(table_id, TABLE_IDS)}")
+        raise UserError(
+            f"unknown table {table_id!r}; choose one of {', '.join(TABLE_IDS)}{closest(table_id, TABLE_IDS)}"
+        )
     t = thesis.CH3_TABLES[table_id]
     return t["train"], t["test"]
 
@@ -71,8 +81,10 @@ def one_physics(results: pd.DataFrame) -> str | None:
         return None
     ids = sorted({str(p) for p in results["physics"].dropna()})
     if len(ids) > 1:
-        raise UserError(f"the results come from {len(ids)} physics ({', '.join(ids)}); a table compares "
-                        f"methods on one physics: pick one, e.g. with --physics {ids[0]}")
+        raise UserError(
+            f"the results come from {len(ids)} physics ({', '.join(ids)}); a table compares "
+            f"methods on one physics: pick one, e.g. with --physics {ids[0]}"
+        )
     return ids[0] if ids else None
 
 
@@ -90,10 +102,12 @@ def ch3_table(table_id: str, results: pd.DataFrame, *, paper: bool, sweep_hint: 
     physics = one_physics(results)
     rows = _select(results, train, test)
     title = f"Table {table_id}: {thesis.CH3_CAPTIONS[table_id].rstrip('.')}"
-    notes = [f"Train: {train}; test: {test}. Cells: value (P % [lo, hi]): P = (free - policy) / free x 100 "
-             f"(thesis eq. 3.11), negative where the policy meets more force than the free fall; [lo, hi] its "
-             f"{INTERVAL}. Values and P are means over training seeds; Episodes: test falls x training seeds, "
-             "each fall paired with the free fall from the same start."]
+    notes = [
+        f"Train: {train}; test: {test}. Cells: value (P % [lo, hi]): P = (free - policy) / free x 100 "
+        f"(thesis eq. 3.11), negative where the policy meets more force than the free fall; [lo, hi] its "
+        f"{INTERVAL}. Values and P are means over training seeds; Episodes: test falls x training seeds, "
+        "each fall paired with the free fall from the same start."
+    ]
 
     others = [m for m in rows if m not in METHODS and m not in EXTRA_METHODS]
     order = [m for m in (*METHODS, *EXTRA_METHODS, *others) if m in rows]
@@ -120,17 +134,21 @@ def ch3_table(table_id: str, results: pd.DataFrame, *, paper: bool, sweep_hint: 
         notes.append(f"{method} (extra): not in the thesis; {what}.")
 
     if missing:
-        notes.append(f"Missing rows ({', '.join(missing)}): no results for train={train}, test={test}; "
-                     f"run `ballbot-lab sweep {sweep_hint}`.")
+        notes.append(
+            f"Missing rows ({', '.join(missing)}): no results for train={train}, test={test}; "
+            f"run `ballbot-lab sweep {sweep_hint}`."
+        )
     if free is None and rows:
-        notes.append(f"No free fall measured for test={test}: reductions not computed; "
-                     f"run `ballbot-lab sweep {sweep_hint}`.")
+        notes.append(
+            f"No free fall measured for test={test}: reductions not computed; run `ballbot-lab sweep {sweep_hint}`."
+        )
     counts = sorted({int(rows[m]["falls"]) for m in order})
     if counts and counts != [THESIS_EPISODES]:
         notes.append(f"Test falls per row: {', '.join(map(str, counts))} (the thesis uses {THESIS_EPISODES}).")
     if paper:
-        notes.append(f'Rows marked "(thesis)": Table {table_id} as printed in the thesis '
-                     f"({THESIS_EPISODES} test episodes each).")
+        notes.append(
+            f'Rows marked "(thesis)": Table {table_id} as printed in the thesis ({THESIS_EPISODES} test episodes each).'
+        )
     frame = pd.DataFrame.from_records([text for text, _ in entries], columns=_columns())
     numbers = pd.DataFrame.from_records([number for _, number in entries], columns=list(NUMBER_COLUMNS))
     return Report(title, frame, notes, numbers.astype({"falls": "Int64", "seeds": "Int64"}))
@@ -150,8 +168,10 @@ def _select(results: pd.DataFrame, train: str, test: str) -> dict[str, pd.Series
     sel = results[(results["train"] == train) & (results["test"] == test)]
     twice = sorted(set(sel["method"][sel["method"].duplicated()]))
     if twice:
-        raise ValueError(f"results hold several rows for train={train}, test={test} and method(s) "
-                         f"{', '.join(twice)}; expected one per (method, train, test)")
+        raise ValueError(
+            f"results hold several rows for train={train}, test={test} and method(s) "
+            f"{', '.join(twice)}; expected one per (method, train, test)"
+        )
     return {str(r["method"]): r for _, r in sel.iterrows()}
 
 
@@ -172,23 +192,38 @@ def _free_fall(rows: dict[str, pd.Series], order: list[str]) -> tuple[tuple[floa
     episodes = sorted({int(e) for _, _, e in carried if not pd.isna(e)})
     if len(carried) == 1 or (np.allclose(values, values[0], rtol=1e-9, atol=0.0) and len(episodes) <= 1):
         same = f" (the same in all {len(carried)} rows)" if len(carried) > 1 else ""
-        return tuple(values[0]), episodes[0] if episodes else None, \
-            f"Free Fall: measured on the falls of the {names[0]} row{same}."
+        return (
+            tuple(values[0]),
+            episodes[0] if episodes else None,
+            f"Free Fall: measured on the falls of the {names[0]} row{same}.",
+        )
     shown = episodes[0] if len(episodes) == 1 else (f"{episodes[0]}-{episodes[-1]}" if episodes else None)
-    return tuple(values.mean(axis=0)), shown, (
-        f"Free Fall: the free-fall values stored with the rows {', '.join(names)} differ; the Free Fall row "
-        f"shows their mean, and each reduction uses the free fall of its own row's falls.")
+    return (
+        tuple(values.mean(axis=0)),
+        shown,
+        (
+            f"Free Fall: the free-fall values stored with the rows {', '.join(names)} differ; the Free Fall row "
+            f"shows their mean, and each reduction uses the free fall of its own row's falls."
+        ),
+    )
 
 
 Entry = tuple[dict[str, str], dict[str, object]]
 """One table row: (text cells by column of `_columns`, numbers by `NUMBER_COLUMNS`)."""
 
 
-def _numbers(method: str, source: str, falls: object = None, seeds: object = None, physics: object = None,
-             **values: float) -> dict[str, object]:
+def _numbers(
+    method: str, source: str, falls: object = None, seeds: object = None, physics: object = None, **values: float
+) -> dict[str, object]:
     """A row of `Report.numbers`: NaN for every quantity not given."""
-    return {"method": method, "source": source, "falls": falls, "seeds": seeds, "physics": physics,
-            **{c: float(values.get(c, math.nan)) for c in METRIC_COLUMNS}}
+    return {
+        "method": method,
+        "source": source,
+        "falls": falls,
+        "seeds": seeds,
+        "physics": physics,
+        **{c: float(values.get(c, math.nan)) for c in METRIC_COLUMNS},
+    }
 
 
 def _text(label: str, episodes: str, cells: list[str]) -> dict[str, str]:
@@ -196,8 +231,9 @@ def _text(label: str, episodes: str, cells: list[str]) -> dict[str, str]:
 
 
 def _measured_entry(label: str, method: str, row: pd.Series) -> Entry:
-    number = _numbers(method, "ours", int(row["falls"]), int(row["seeds"]), str(row["physics"]),
-                      **{c: row[c] for c in METRIC_COLUMNS})
+    number = _numbers(
+        method, "ours", int(row["falls"]), int(row["seeds"]), str(row["physics"]), **{c: row[c] for c in METRIC_COLUMNS}
+    )
     cells = [_cell(*(number[c] for c in (m, f"red_{m}", f"red_{m}_lo", f"red_{m}_hi"))) for m in METRICS]
     return _text(label, f"{int(row['falls'])} x {int(row['seeds'])}", cells), number
 
@@ -219,8 +255,10 @@ def _thesis_entry(label: str, row: dict) -> Entry:
     if row["reductions"] is not None:
         values.update({f"red_{m}": r for m, r in zip(METRICS, row["reductions"])})
         cells = [f"{c} ({r:.2f}%)" for c, r in zip(cells, row["reductions"])]
-    return (_text(f"{label} (thesis)", str(THESIS_EPISODES), cells),
-            _numbers(label, "thesis", THESIS_EPISODES, **values))
+    return (
+        _text(f"{label} (thesis)", str(THESIS_EPISODES), cells),
+        _numbers(label, "thesis", THESIS_EPISODES, **values),
+    )
 
 
 def _count(episodes: object) -> str:
@@ -230,7 +268,7 @@ def _count(episodes: object) -> str:
 
 
 def _cell(value: float, red: float, lo: float, hi: float) -> str:
-    """"5.62e3 N (30.1 % [22.0, 37.5])": the value, its reduction and the reduction's interval; only
+    """ "5.62e3 N (30.1 % [22.0, 37.5])": the value, its reduction and the reduction's interval; only
     the value where no reduction is known; "-" where nothing was measured."""
     if math.isnan(value):
         return "-"

@@ -24,8 +24,12 @@ from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.spec import PolicySpec, describe_physics, physics_id, spec_to_dict, stored_spec
 from ballbot_lab.store import repo
 
-_FALL_KEYS = ("free/{}/episode_max_force_norm", "free/{}/episode_max_fz",
-              "eval/{}/episode_max_force_norm", "eval/{}/episode_max_fz")
+_FALL_KEYS = (
+    "free/{}/episode_max_force_norm",
+    "free/{}/episode_max_fz",
+    "eval/{}/episode_max_force_norm",
+    "eval/{}/episode_max_fz",
+)
 """The per-fall metric keys of one test configuration, in the argument order of `stats`."""
 
 
@@ -42,8 +46,9 @@ def _physics_of(record: repo.RunRecord) -> str:
     return physics_id(record.kind, record.spec["spec"])
 
 
-def ch3_results(s: Session, train: str, test: str, sweep: str | None = None, *,
-                physics: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+def ch3_results(
+    s: Session, train: str, test: str, sweep: str | None = None, *, physics: str | None = None
+) -> tuple[pd.DataFrame, list[str]]:
     """One row per method trained on `train` and tested on `test` (columns `ch3.RESULT_COLUMNS`),
     and notes for the report.
 
@@ -57,8 +62,9 @@ def ch3_results(s: Session, train: str, test: str, sweep: str | None = None, *,
     return _results(s, [(train, test)], sweep, physics)
 
 
-def ch3_results_of_tables(s: Session, table_ids: Sequence[str], sweep: str | None = None, *,
-                          physics: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+def ch3_results_of_tables(
+    s: Session, table_ids: Sequence[str], sweep: str | None = None, *, physics: str | None = None
+) -> tuple[pd.DataFrame, list[str]]:
     """`ch3_results` of several tables ("3.5" ... "3.12") in one frame, on one physics: `physics`,
     or that of the most recently finished run trained on any of their training configurations."""
     return _results(s, [table_train_test(t) for t in table_ids], sweep, physics)
@@ -86,13 +92,13 @@ def _choose_physics(runs: Sequence[repo.RunRecord], physics: str | None) -> tupl
     others = {p: n for p, n in sorted(counts.items()) if p != chosen}
     if others:
         left = ", ".join(f"{p} ({n})" for p, n in others.items())
-        notes.append(f"Left out: {sum(others.values())} runs of other physics ({left}); "
-                     "pick one with --physics.")
+        notes.append(f"Left out: {sum(others.values())} runs of other physics ({left}); pick one with --physics.")
     return chosen, notes
 
 
-def _results(s: Session, pairs: Sequence[tuple[str, str]], sweep: str | None,
-             physics: str | None) -> tuple[pd.DataFrame, list[str]]:
+def _results(
+    s: Session, pairs: Sequence[tuple[str, str]], sweep: str | None, physics: str | None
+) -> tuple[pd.DataFrame, list[str]]:
     """Result rows of the (train, test) `pairs` on one physics, and the report's notes."""
     trains = {train for train, _ in pairs}
     runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] in trains]
@@ -103,8 +109,7 @@ def _results(s: Session, pairs: Sequence[tuple[str, str]], sweep: str | None,
     metrics = {rid: evals[rid] + frees[rid] for rid in ids}
     rows = []
     for train, test in pairs:
-        found, more = _method_rows([r for r in runs if r.spec["spec"]["arms"] == train], metrics,
-                                   train, test, chosen)
+        found, more = _method_rows([r for r in runs if r.spec["spec"]["arms"] == train], metrics, train, test, chosen)
         rows += found
         notes += more
     return pd.DataFrame(rows, columns=list(RESULT_COLUMNS)), notes
@@ -115,8 +120,9 @@ def _finished(r: repo.RunRecord) -> tuple:
     return (r.ended_at or r.created_at, r.id)
 
 
-def _method_rows(runs: list[repo.RunRecord], metrics: dict[str, list[tuple[str, int, float]]],
-                 train: str, test: str, physics: str) -> tuple[list[dict], list[str]]:
+def _method_rows(
+    runs: list[repo.RunRecord], metrics: dict[str, list[tuple[str, int, float]]], train: str, test: str, physics: str
+) -> tuple[list[dict], list[str]]:
     """Result rows of (train, test) from runs of one physics, and notes on what was left out."""
     latest: dict[str, dict[int, repo.RunRecord]] = defaultdict(dict)
     superseded = 0
@@ -126,8 +132,10 @@ def _method_rows(runs: list[repo.RunRecord], metrics: dict[str, list[tuple[str, 
         seeds[r.spec["spec"]["seed"]] = r  # later runs replace earlier ones
     rows, notes = [], []
     if superseded:
-        notes.append(f"{train} -> {test}: {superseded} older runs of an already measured (method, seed) "
-                     "left out; the latest run of each counts.")
+        notes.append(
+            f"{train} -> {test}: {superseded} older runs of an already measured (method, seed) "
+            "left out; the latest run of each counts."
+        )
     for method, by_seed in latest.items():
         falls = {seed: f for seed, r in sorted(by_seed.items()) if (f := _paired_falls(metrics[r.id], test))}
         if not falls:
@@ -135,8 +143,10 @@ def _method_rows(runs: list[repo.RunRecord], metrics: dict[str, list[tuple[str, 
         common = sorted(set.intersection(*(set(f) for f in falls.values())))
         dropped = sum(len(f) for f in falls.values()) - len(common) * len(falls)
         if dropped:
-            notes.append(f"{method} ({train} -> {test}): {dropped} falls not measured in all {len(falls)} "
-                         f"seeds (flagged or not evaluated) left out; {len(common)} falls per seed counted.")
+            notes.append(
+                f"{method} ({train} -> {test}): {dropped} falls not measured in all {len(falls)} "
+                f"seeds (flagged or not evaluated) left out; {len(common)} falls per seed counted."
+            )
         if common:
             rows.append(_row(method, train, test, physics, np.array([[f[i] for i in common] for f in falls.values()])))
     return rows, notes
@@ -159,17 +169,35 @@ def _row(method: str, train: str, test: str, physics: str, falls: np.ndarray) ->
     n_seeds, n_falls = policy_fz.shape
     intervals = metric_intervals(free_norm, free_fz, policy_norm, policy_fz)
     free = metric_arrays(free_norm, free_fz)
-    row = {"method": method, "train": train, "test": test, "physics": physics, "seeds": n_seeds, "falls": n_falls,
-           "episodes": n_seeds * n_falls, "free_episodes": n_falls}
+    row = {
+        "method": method,
+        "train": train,
+        "test": test,
+        "physics": physics,
+        "seeds": n_seeds,
+        "falls": n_falls,
+        "episodes": n_seeds * n_falls,
+        "free_episodes": n_falls,
+    }
     for m in METRICS:
         value, red = intervals[m].value, intervals[m].reduction
-        row.update({m: value.value, f"{m}_lo": value.lo, f"{m}_hi": value.hi, f"red_{m}": red.value,
-                    f"red_{m}_lo": red.lo, f"red_{m}_hi": red.hi, f"free_{m}": float(free[m].mean())})
+        row.update(
+            {
+                m: value.value,
+                f"{m}_lo": value.lo,
+                f"{m}_hi": value.hi,
+                f"red_{m}": red.value,
+                f"red_{m}_lo": red.lo,
+                f"red_{m}_hi": red.hi,
+                f"free_{m}": float(free[m].mean()),
+            }
+        )
     return row
 
 
-def ch3_traces(s: Session, train: str, test: str, sweep: str | None = None, *, physics: str | None = None
-               ) -> tuple[dict[str, tuple[np.ndarray, tuple[str, ...], float]], list[str]]:
+def ch3_traces(
+    s: Session, train: str, test: str, sweep: str | None = None, *, physics: str | None = None
+) -> tuple[dict[str, tuple[np.ndarray, tuple[str, ...], float]], list[str]]:
     """Per method, the worst test episode's per-body F_z trace (and the free fall's), read from the
     artifacts the database lists, from runs of one physics (chosen as by `ch3_results`), and notes
     naming it; a file whose checksum differs from the stored one is an error."""

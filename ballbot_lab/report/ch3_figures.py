@@ -39,23 +39,37 @@ def ch3_summary_figure(results: pd.DataFrame) -> Figure:
     physics = one_physics(results)
     fig = Figure(figsize=(12.0, 8.0), layout="constrained")
     FigureCanvasAgg(fig)
-    fig.suptitle(f"Reduction P of the mean F_z over falls against the free fall: ours with its {INTERVAL}, "
-                 "and the thesis'" + (f" (physics {physics})" if physics else ""), fontsize=10)
+    fig.suptitle(
+        f"Reduction P of the mean F_z over falls against the free fall: ours with its {INTERVAL}, "
+        "and the thesis'" + (f" (physics {physics})" if physics else ""),
+        fontsize=10,
+    )
     axes = fig.subplots(2, 2, sharex=True).ravel()
     for ax, table_id in zip(axes, SUMMARY_TABLES):
         _panel(ax, table_id, results)
     for ax in axes[2:]:  # the x axis is shared: label the bottom row only
         ax.set_xlabel("P of the mean F_z [%] (positive: less force than the free fall)", fontsize=8)
-    fig.legend(handles=[Patch(color=_OURS, label="ours: mean over training seeds, 95 % bootstrap interval"),
-                        Line2D([], [], color=_THESIS, marker="D", linestyle="none", label="thesis (as printed)")],
-               loc="outside lower center", ncols=2, fontsize=9)
+    fig.legend(
+        handles=[
+            Patch(color=_OURS, label="ours: mean over training seeds, 95 % bootstrap interval"),
+            Line2D([], [], color=_THESIS, marker="D", linestyle="none", label="thesis (as printed)"),
+        ],
+        loc="outside lower center",
+        ncols=2,
+        fontsize=9,
+    )
     return fig
 
 
 def _panel(ax, table_id: str, results: pd.DataFrame) -> None:
     train, test = table_train_test(table_id)
-    rows = {} if results.empty else {
-        str(r["method"]): r for _, r in results[(results["train"] == train) & (results["test"] == test)].iterrows()}
+    rows = (
+        {}
+        if results.empty
+        else {
+            str(r["method"]): r for _, r in results[(results["train"] == train) & (results["test"] == test)].iterrows()
+        }
+    )
     others = [m for m in rows if m not in (*METHODS, *EXTRA_METHODS)]
     methods = [*METHODS, *(m for m in EXTRA_METHODS if m in rows), *others]
     y = np.arange(len(methods))
@@ -65,16 +79,31 @@ def _panel(ax, table_id: str, results: pd.DataFrame) -> None:
         if method in rows:
             _bar(ax, yi, rows[method])
         if method in published:
-            ax.plot(published[method]["reductions"][column], yi, marker="D", color=_THESIS, linestyle="none",
-                    markersize=5, zorder=3)
+            ax.plot(
+                published[method]["reductions"][column],
+                yi,
+                marker="D",
+                color=_THESIS,
+                linestyle="none",
+                markersize=5,
+                zorder=3,
+            )
     ax.axvline(0.0, color="0.5", linewidth=0.8)
     ax.set_yticks(y, [_label(m, rows.get(m)) for m in methods], fontsize=8)
     ax.invert_yaxis()  # the tables' row order, top to bottom
     ax.set_title(f"Table {table_id}: trained and tested {train}" + ("" if train == test else f" -> {test}"), fontsize=9)
     ax.grid(axis="x", color="0.9")
     if not rows:
-        ax.text(0.5, 0.5, "no runs stored", ha="center", va="center", transform=ax.transAxes, color="0.4",
-                bbox={"facecolor": "white", "edgecolor": "0.8"})
+        ax.text(
+            0.5,
+            0.5,
+            "no runs stored",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+            color="0.4",
+            bbox={"facecolor": "white", "edgecolor": "0.8"},
+        )
 
 
 def _bar(ax, y: float, row: pd.Series) -> None:

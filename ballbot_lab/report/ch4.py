@@ -19,8 +19,12 @@ from ballbot_lab.store import repo
 TABLE_IDS = ("4.3", "4.4")
 SIZE_ROWS = {"Large": "k4", "Medium": "k12", "Small": "k52"}
 """Table 4.3 rows and the clustering each comes from (k = 4, 12, 52)."""
-METHOD_ROWS = {"multi": "Multi-policy with clustering", "cluster_obs": "Single-policy with cluster information",
-               "single": "Single-policy w/o clustering information", "curriculum": "Curriculum learning"}
+METHOD_ROWS = {
+    "multi": "Multi-policy with clustering",
+    "cluster_obs": "Single-policy with cluster information",
+    "single": "Single-policy w/o clustering information",
+    "curriculum": "Curriculum learning",
+}
 """Table 4.4 rows by `Ch4PolicySpec.method`, in the thesis' order."""
 METHOD_CLUSTERING = "k12"
 """Table 4.4 is on the 12-cluster configuration."""
@@ -54,13 +58,20 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
         values = {key.removeprefix("summary/"): value for key, _, value in metrics[r.id]}
         if "t_delta_m" not in values:
             continue
-        rows[row] = {"row": row, "run_id": r.id, "method": spec.method, "clustering": spec.clustering,
-                     "eval_episodes": spec.eval_episodes, **{k: values.get(k) for k in SUMMARY}}
+        rows[row] = {
+            "row": row,
+            "run_id": r.id,
+            "method": spec.method,
+            "clustering": spec.clustering,
+            "eval_episodes": spec.eval_episodes,
+            **{k: values.get(k) for k in SUMMARY},
+        }
     return pd.DataFrame(list(rows.values()), columns=list(RESULT_COLUMNS))
 
 
-def ch4_table(table_id: str, results: pd.DataFrame, *, paper: bool,
-              sweep_hint: str) -> tuple[str, pd.DataFrame, list[str]]:
+def ch4_table(
+    table_id: str, results: pd.DataFrame, *, paper: bool, sweep_hint: str
+) -> tuple[str, pd.DataFrame, list[str]]:
     """Table `table_id` ("4.3" or "4.4") from `results` (`ch4_results`' columns). Rows without results
     show "-" and a note names `sweep_hint`; with `paper` each row is followed by the thesis' own."""
     if table_id not in TABLE_IDS:
@@ -78,34 +89,53 @@ def ch4_table(table_id: str, results: pd.DataFrame, *, paper: bool,
             missing.append(label)
             records.append([label, "-", "-", "-", "-", "-"])
         else:
-            records.append([label, _pct(r["t_delta_m"]), _pct(r["ts"], sign=False),
-                            _pm(r["s_delta_m"], r["s_delta_std"]), _pm(r["f_delta_m"], r["f_delta_std"]),
-                            str(int(r["poses"]))])
+            records.append(
+                [
+                    label,
+                    _pct(r["t_delta_m"]),
+                    _pct(r["ts"], sign=False),
+                    _pm(r["s_delta_m"], r["s_delta_std"]),
+                    _pm(r["f_delta_m"], r["f_delta_std"]),
+                    str(int(r["poses"])),
+                ]
+            )
         if paper:
             records.append(_thesis_record(label, published))
-    notes = [("Delta-M = (free - policy) / free per pose (eq. 4.7), from the mean over its test falls of the "
-              "largest floor F_z (Mcf, eq. 4.6); success: policy below free fall. T-Delta-M and TS in percent, "
-              "success / failure mean +- std (population) as fractions.")]
+    notes = [
+        (
+            "Delta-M = (free - policy) / free per pose (eq. 4.7), from the mean over its test falls of the "
+            "largest floor F_z (Mcf, eq. 4.6); success: policy below free fall. T-Delta-M and TS in percent, "
+            "success / failure mean +- std (population) as fractions."
+        )
+    ]
     if table_id == "4.3":
         notes.append("Large / Medium / Small: multi-policy on the highest-force clusters of k4 / k12 / k52.")
     if missing:
-        notes.append(f"Missing rows ({', '.join(missing)}): run `ballbot-lab sweep {sweep_hint}`"
-                     + (" (after `ballbot-lab cluster --k 4`, `--k 12`, `--k 52`)." if table_id == "4.3"
-                        else " (after `ballbot-lab cluster --k 12`)."))
+        notes.append(
+            f"Missing rows ({', '.join(missing)}): run `ballbot-lab sweep {sweep_hint}`"
+            + (
+                " (after `ballbot-lab cluster --k 4`, `--k 12`, `--k 52`)."
+                if table_id == "4.3"
+                else " (after `ballbot-lab cluster --k 12`)."
+            )
+        )
     counts = sorted({int(r["eval_episodes"]) for r in by_row.values()})
     if counts and counts != [THESIS_EPISODES]:
         notes.append(f"Test falls per pose: {', '.join(map(str, counts))} (the thesis uses {THESIS_EPISODES}).")
     if paper:
-        notes.append(f'Rows marked "(thesis)": Table {table_id} as printed, brought to the units above'
-                     + (" (Table 4.3 prints TS and the stds as fractions, the means in percent)."
-                        if table_id == "4.3" else "."))
+        notes.append(
+            f'Rows marked "(thesis)": Table {table_id} as printed, brought to the units above'
+            + (" (Table 4.3 prints TS and the stds as fractions, the means in percent)." if table_id == "4.3" else ".")
+        )
     return title, pd.DataFrame(records, columns=columns), notes
 
 
 def _thesis_record(label: str, published: dict) -> list[str]:
     values = published["rows"][label]
-    as_fraction = [None if v is None else (v / 100 if unit == "percent" else v)
-                   for v, unit in zip(values, published["units"], strict=True)]
+    as_fraction = [
+        None if v is None else (v / 100 if unit == "percent" else v)
+        for v, unit in zip(values, published["units"], strict=True)
+    ]
     t, ts, s, s_std, f, f_std = as_fraction
     return [f"{label} (thesis)", _pct(t), _pct(ts, sign=False), _pm(s, s_std), _pm(f, f_std), "-"]
 

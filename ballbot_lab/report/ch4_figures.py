@@ -40,8 +40,7 @@ def silhouette_figure(rows: Sequence[ScanRow], best: int = BEST_COUNT) -> Figure
     for rank, k in enumerate(best_ks(rows, best), start=1):
         s = next(r.silhouette for r in rows if r.k == k)
         ax.plot([k], [s], marker="o", markersize=9, markerfacecolor="none", color="tab:red")
-        ax.annotate(f"#{rank}: k = {k}", (k, s), textcoords="offset points", xytext=(4, 8), fontsize=8,
-                    color="tab:red")
+        ax.annotate(f"#{rank}: k = {k}", (k, s), textcoords="offset points", xytext=(4, 8), fontsize=8, color="tab:red")
     ax.set_xlabel("number of clusters k")
     ax.set_ylabel("silhouette score")
     ax.set_title("Silhouette score of K-means on the pose features (thesis section 4.3.3)", fontsize=10)
@@ -70,14 +69,21 @@ def cluster_scatter_figure(features: np.ndarray, labels: np.ndarray, k: int) -> 
         for c in range(k):
             m = lab == c
             if m.any():
-                ax.scatter(x[m, i], x[m, j], s=14, color=colors[c], alpha=0.75, edgecolors="none",
-                           label=f"{c} ({m.sum()})")
+                ax.scatter(
+                    x[m, i], x[m, j], s=14, color=colors[c], alpha=0.75, edgecolors="none", label=f"{c} ({m.sum()})"
+                )
         ax.set_xlabel(_AXES[i])
         ax.set_ylabel(_AXES[j])
         ax.grid(alpha=0.3)
     if k <= 20:
-        axes[-1].legend(title="cluster (poses)", fontsize=7, title_fontsize=7, loc="upper left",
-                        bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+        axes[-1].legend(
+            title="cluster (poses)",
+            fontsize=7,
+            title_fontsize=7,
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            borderaxespad=0.0,
+        )
     fig.suptitle(f"Pose features coloured by cluster, k = {k} ({len(x)} poses)", fontsize=10)
     return fig
 

@@ -36,8 +36,9 @@ def figure_train_test(figure_id: str) -> tuple[str, str]:
     """The (train, test) arm configurations of a figure: ("along", "along") for "A.1",
     ("mixed", "both_bent") for "A.8"."""
     if figure_id not in _FIGURE_TABLES:
-        raise UserError(f"unknown figure {figure_id!r}; choose one of {', '.join(FIGURE_IDS)}"
-                        f"{closest(figure_id, FIGURE_IDS)}")
+        raise UserError(
+            f"unknown figure {figure_id!r}; choose one of {', '.join(FIGURE_IDS)}{closest(figure_id, FIGURE_IDS)}"
+        )
     table = thesis.CH3_TABLES[_FIGURE_TABLES[figure_id]]
     return table["train"], table["test"]
 
@@ -52,8 +53,12 @@ def appendix_a_figure(figure_id: str, traces: dict[str, Trace]) -> Figure:
     of every body that reaches `MIN_FORCE`, one colour per body across the figure."""
     train, test = figure_train_test(figure_id)
     others = [m for m in traces if m not in (FREE_FALL, *METHODS, *EXTRA_METHODS)]
-    panels = ([FREE_FALL] if FREE_FALL in traces else []) + list(METHODS) \
-        + [m for m in EXTRA_METHODS if m in traces] + others
+    panels = (
+        ([FREE_FALL] if FREE_FALL in traces else [])
+        + list(METHODS)
+        + [m for m in EXTRA_METHODS if m in traces]
+        + others
+    )
 
     ncols = 2
     nrows = math.ceil(len(panels) / ncols)
@@ -66,8 +71,9 @@ def appendix_a_figure(figure_id: str, traces: dict[str, Trace]) -> Figure:
     # One colour per body across all panels, so panels compare at a glance.
     names = list(dict.fromkeys(traces[label][1][j] for label, js in kept.items() for j in js))
     palette = matplotlib.colormaps["tab10" if len(names) <= 10 else "tab20"]
-    styles = {name: (palette(i % palette.N), ("-", "--", ":", "-.")[i // palette.N % 4])
-              for i, name in enumerate(names)}
+    styles = {
+        name: (palette(i % palette.N), ("-", "--", ":", "-.")[i // palette.N % 4]) for i, name in enumerate(names)
+    }
     for ax, label in zip(axes, panels):
         ax.set_title(_panel_title(label), fontsize=9)
         ax.set_xlabel("time [s]")
@@ -78,7 +84,7 @@ def appendix_a_figure(figure_id: str, traces: dict[str, Trace]) -> Figure:
             ax.text(0.5, 0.5, "no run stored", ha="center", va="center", transform=ax.transAxes, color="0.4")
             ax.set_xticks([])
             ax.set_yticks([])
-    for ax in axes[len(panels):]:
+    for ax in axes[len(panels) :]:
         fig.delaxes(ax)
     return fig
 
@@ -125,10 +131,18 @@ def _plot(ax, trace: Trace, kept: list[int], styles: dict[str, tuple]) -> None:
     omitted = len(bodies) - len(kept)
     if kept:
         title = f"{omitted} {'body' if omitted == 1 else 'bodies'} < {MIN_FORCE:g} N omitted" if omitted else None
-        ax.legend(fontsize=7, ncols=2 if len(kept) > 12 else 1, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                  borderaxespad=0.0, title=title, title_fontsize=7)
+        ax.legend(
+            fontsize=7,
+            ncols=2 if len(kept) > 12 else 1,
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            borderaxespad=0.0,
+            title=title,
+            title_fontsize=7,
+        )
     else:
-        ax.text(0.5, 0.5, f"no body reached {MIN_FORCE:g} N", ha="center", va="center",
-                transform=ax.transAxes, color="0.4")
+        ax.text(
+            0.5, 0.5, f"no body reached {MIN_FORCE:g} N", ha="center", va="center", transform=ax.transAxes, color="0.4"
+        )
     if time.size > 1:
         ax.set_xlim(time[0], time[-1])

@@ -58,8 +58,15 @@ def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:
 def _latex(df: pd.DataFrame, title: str, notes: list[str]) -> str:
     cols = "l" + "r" * (len(df.columns) - 1)
     esc = _tex
-    lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{esc(title)}}}", rf"\begin{{tabular}}{{{cols}}}",
-             r"\toprule", " & ".join(esc(str(c)) for c in df.columns) + r" \\", r"\midrule"]
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        rf"\caption{{{esc(title)}}}",
+        rf"\begin{{tabular}}{{{cols}}}",
+        r"\toprule",
+        " & ".join(esc(str(c)) for c in df.columns) + r" \\",
+        r"\midrule",
+    ]
     lines += [" & ".join(esc(str(v)) for v in row) + r" \\" for row in df.itertuples(index=False)]
     lines += [r"\bottomrule", r"\end{tabular}"]
     lines += [rf"\par\footnotesize {esc(n)}" for n in notes]
@@ -73,8 +80,7 @@ def _md(value: object) -> str:
 
 
 def _tex(text: str) -> str:
-    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
-                 ("||", r"$\|$")):
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"), ("||", r"$\|$")):
         text = text.replace(a, b)
     return text
 

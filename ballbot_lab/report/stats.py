@@ -67,8 +67,15 @@ class MetricIntervals:
     reduction: Interval
 
 
-def metric_intervals(free_norm: ArrayLike, free_fz: ArrayLike, policy_norm: ArrayLike, policy_fz: ArrayLike,
-                     *, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> dict[str, MetricIntervals]:
+def metric_intervals(
+    free_norm: ArrayLike,
+    free_fz: ArrayLike,
+    policy_norm: ArrayLike,
+    policy_fz: ArrayLike,
+    *,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> dict[str, MetricIntervals]:
     """Intervals of the five metrics and reductions, keyed by metric, from per-fall maxima.
 
     `policy_norm` and `policy_fz` (each fall's max ||F|| and max F_z) have shape (n_seeds, n_falls);
@@ -78,13 +85,21 @@ def metric_intervals(free_norm: ArrayLike, free_fz: ArrayLike, policy_norm: Arra
     policy_norm, policy_fz = np.atleast_2d(policy_norm), np.atleast_2d(policy_fz)
     if policy_fz.shape[0] == 1:
         free_norm, free_fz = _per_seed(free_norm, free_fz, policy_fz.shape)
-        return paired_intervals(free_norm[0], free_fz[0], policy_norm[0], policy_fz[0],
-                                n_resamples=n_resamples, seed=seed)
+        return paired_intervals(
+            free_norm[0], free_fz[0], policy_norm[0], policy_fz[0], n_resamples=n_resamples, seed=seed
+        )
     return seed_intervals(free_norm, free_fz, policy_norm, policy_fz, n_resamples=n_resamples, seed=seed)
 
 
-def paired_intervals(free_norm: ArrayLike, free_fz: ArrayLike, policy_norm: ArrayLike, policy_fz: ArrayLike,
-                     *, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> dict[str, MetricIntervals]:
+def paired_intervals(
+    free_norm: ArrayLike,
+    free_fz: ArrayLike,
+    policy_norm: ArrayLike,
+    policy_fz: ArrayLike,
+    *,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> dict[str, MetricIntervals]:
     """One training seed: a paired percentile bootstrap over the falls (arrays of shape (n_falls,),
     element i = fall i of the free fall and of the policy)."""
     data = tuple(np.asarray(a, float) for a in (free_norm, free_fz, policy_norm, policy_fz))
@@ -93,6 +108,7 @@ def paired_intervals(free_norm: ArrayLike, free_fz: ArrayLike, policy_norm: Arra
     if n_falls < 2:
         lo = hi = np.full_like(observed, np.nan)
     else:
+
         def statistic(*resampled: np.ndarray, axis: int) -> np.ndarray:
             return _statistics(*(np.moveaxis(a, axis, -1) for a in resampled))
 
@@ -100,14 +116,29 @@ def paired_intervals(free_norm: ArrayLike, free_fz: ArrayLike, policy_norm: Arra
             # scipy calls any NaN bound "degenerate"; a reduction against a zero free-fall metric is
             # NaN by design (`_statistics`), and the percentile method has no other way to give NaN.
             warnings.simplefilter("ignore", stats.DegenerateDataWarning)
-            ci = stats.bootstrap(data, statistic, paired=True, vectorized=True, n_resamples=n_resamples,
-                                 method="percentile", confidence_level=CONFIDENCE, rng=seed).confidence_interval
+            ci = stats.bootstrap(
+                data,
+                statistic,
+                paired=True,
+                vectorized=True,
+                n_resamples=n_resamples,
+                method="percentile",
+                confidence_level=CONFIDENCE,
+                rng=seed,
+            ).confidence_interval
         lo, hi = ci.low, ci.high
     return _intervals(observed, lo, hi, n_falls, 1)
 
 
-def seed_intervals(free_norm: ArrayLike, free_fz: ArrayLike, policy_norm: ArrayLike, policy_fz: ArrayLike,
-                   *, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> dict[str, MetricIntervals]:
+def seed_intervals(
+    free_norm: ArrayLike,
+    free_fz: ArrayLike,
+    policy_norm: ArrayLike,
+    policy_fz: ArrayLike,
+    *,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> dict[str, MetricIntervals]:
     """Several training seeds: the mean over seeds of each seed's metric and reduction, with a
     two-level percentile bootstrap (seeds, then the same fall indices for all of them). Arrays of
     shape (n_seeds, n_falls), row s = training seed s, column i = fall i; the free fall's may also
@@ -139,8 +170,9 @@ def _per_seed(free_norm: ArrayLike, free_fz: ArrayLike, shape: tuple[int, ...]) 
     return tuple(np.broadcast_to(np.asarray(a, float), shape) for a in (free_norm, free_fz))
 
 
-def _statistics(free_norm: np.ndarray, free_fz: np.ndarray, policy_norm: np.ndarray,
-                policy_fz: np.ndarray) -> np.ndarray:
+def _statistics(
+    free_norm: np.ndarray, free_fz: np.ndarray, policy_norm: np.ndarray, policy_fz: np.ndarray
+) -> np.ndarray:
     """The five metrics of the policy, then the five reductions, over the last axis (falls):
     shape (10, ...) from inputs of shape (..., n_falls)."""
     ours, free = metric_arrays(policy_norm, policy_fz), metric_arrays(free_norm, free_fz)
@@ -150,8 +182,9 @@ def _statistics(free_norm: np.ndarray, free_fz: np.ndarray, policy_norm: np.ndar
     return np.stack([*(ours[m] for m in METRICS), *reductions])
 
 
-def _intervals(observed: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_falls: int,
-               n_seeds: int) -> dict[str, MetricIntervals]:
+def _intervals(
+    observed: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_falls: int, n_seeds: int
+) -> dict[str, MetricIntervals]:
     k = len(METRICS)
 
     def interval(j: int) -> Interval:

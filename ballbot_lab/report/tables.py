@@ -32,8 +32,9 @@ CH4_SWEEP = "sweeps/ch4-quick.toml"
 TABLES = ("freefall", *TABLE_IDS, *CH4_TABLE_IDS, BALANCE_TABLE, CALIBRATION_TABLE)
 
 
-def build_table(s: Session, name: str, *, sweep: str | None = None, paper: bool = False,
-                physics: str | None = None) -> Report:
+def build_table(
+    s: Session, name: str, *, sweep: str | None = None, paper: bool = False, physics: str | None = None
+) -> Report:
     """The table `name` (see TABLES) from the database behind `s`. `physics`: for Tables 3.5-3.12,
     the physics id whose runs to report (default: the most recently finished run's,
     `ch3_data.ch3_results`); the other tables ignore it."""
@@ -91,12 +92,27 @@ def freefall_table(s: Session, *, sweep: str | None = None, paper: bool = False)
             values = five_metrics([e.max_force_norm for e in good], [e.max_fz for e in good]) if good else {}
             records.append(_row(arms, key[1], len(good), key[2], values))
         if paper:
-            records.append(_row(f"{arms} (thesis Table {thesis.FREE_FALL_TABLES[arms]})", None, None, None,
-                                dict(zip(METRICS, thesis.FREE_FALL[arms]))))
+            records.append(
+                _row(
+                    f"{arms} (thesis Table {thesis.FREE_FALL_TABLES[arms]})",
+                    None,
+                    None,
+                    None,
+                    dict(zip(METRICS, thesis.FREE_FALL[arms])),
+                )
+            )
     counted = {k[2] for k in groups}
-    notes.insert(0, "Ball floor contact: " + (
-        "counted in the metrics" if counted == {True} else "excluded from the metrics (it carries the weight)"
-        if counted <= {False} else "counted in some rows (see 'Ball counted')"))
+    notes.insert(
+        0,
+        "Ball floor contact: "
+        + (
+            "counted in the metrics"
+            if counted == {True}
+            else "excluded from the metrics (it carries the weight)"
+            if counted <= {False}
+            else "counted in some rows (see 'Ball counted')"
+        ),
+    )
     for pid in sorted(described, key=lambda p: (p != default, p)):
         notes.append(f"Physics {pid}{' (the default specs)' if pid == default else ''}: {described[pid]}.")
     if flagged_total:
@@ -105,8 +121,9 @@ def freefall_table(s: Session, *, sweep: str | None = None, paper: bool = False)
     return Report(title, pd.DataFrame.from_records(records), notes)
 
 
-def _row(arms: str, physics: str | None, episodes: int | None, count_ball: bool | None,
-         values: dict[str, float]) -> dict:
+def _row(
+    arms: str, physics: str | None, episodes: int | None, count_ball: bool | None, values: dict[str, float]
+) -> dict:
     row = {
         "Arms": arms,
         "Physics": "-" if physics is None else physics,

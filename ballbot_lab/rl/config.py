@@ -24,15 +24,25 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
     p = spec.ppo
 
     def model(**extra: Any) -> dict[str, Any]:
-        return {"class_name": "rsl_rl.models:MLPModel", "hidden_dims": list(p.hidden), "activation": p.activation,
-                "obs_normalization": True, **extra}
+        return {
+            "class_name": "rsl_rl.models:MLPModel",
+            "hidden_dims": list(p.hidden),
+            "activation": p.activation,
+            "obs_normalization": True,
+            **extra,
+        }
 
     return {
         "num_steps_per_env": p.horizon,
         "save_interval": p.save_interval,
         "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
-        "actor": model(distribution_cfg={"class_name": "rsl_rl.modules:GaussianDistribution",
-                                         "init_std": p.init_noise_std, "std_type": "scalar"}),
+        "actor": model(
+            distribution_cfg={
+                "class_name": "rsl_rl.modules:GaussianDistribution",
+                "init_std": p.init_noise_std,
+                "std_type": "scalar",
+            }
+        ),
         "critic": model(),
         "algorithm": {
             "class_name": "rsl_rl.algorithms:PPO",
@@ -73,4 +83,3 @@ def learning_rate_at(spec: PolicySpec, iteration: int) -> float:
     if schedule(spec) == "linear":
         return p.learning_rate * (1.0 - min(iteration, p.iterations - 1) / p.iterations)
     return p.learning_rate
-

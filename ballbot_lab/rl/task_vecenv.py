@@ -71,8 +71,9 @@ class TaskVecEnv(VecEnv):
         task = self.task
         result = task.step(actions.detach().to("cpu", torch.float64).numpy())
         self._return += result.reward
-        log: dict[str, float | torch.Tensor] = {f"/reward/{name}": float(result.terms[name].mean())
-                                                for name in self.terms}
+        log: dict[str, float | torch.Tensor] = {
+            f"/reward/{name}": float(result.terms[name].mean()) for name in self.terms
+        }
         s = self._stats
         s["steps"] += task.n
         s["reward"] += float(result.reward.sum())
@@ -135,8 +136,7 @@ class TaskVecEnv(VecEnv):
         self.task.control_steps[:] = np.clip(steps, 0, self.max_episode_length - 1)
 
     def _clear_stats(self) -> None:
-        self._stats = dict.fromkeys(("steps", "reward", *self.terms, "episodes", "return", "length",
-                                     *self.counters), 0)
+        self._stats = dict.fromkeys(("steps", "reward", *self.terms, "episodes", "return", "length", *self.counters), 0)
 
     def _wrap(self, obs: np.ndarray) -> TensorDict:
         t = torch.as_tensor(obs, dtype=torch.float32)

@@ -77,10 +77,16 @@ class _Found:
     state: dict[str, Any]
 
 
-def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
-          on_iteration: Callable[[int, dict[str, float]], None] | None = None,
-          progress: bool = False, task_factory: Callable[..., FallTask] | None = None,
-          env_factory: Callable[..., Any] | None = None) -> TrainResult:
+def train(
+    spec: PolicySpec,
+    run_dir: Path,
+    *,
+    nthread: int = 0,
+    on_iteration: Callable[[int, dict[str, float]], None] | None = None,
+    progress: bool = False,
+    task_factory: Callable[..., FallTask] | None = None,
+    env_factory: Callable[..., Any] | None = None,
+) -> TrainResult:
     """Train `spec`'s PPO policy in `run_dir` for `spec.ppo.iterations` iterations.
 
     If `run_dir` holds checkpoints of the same training (the same spec up to `ppo.total_steps`,
@@ -101,8 +107,7 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
     key = _resume_key(spec)
     found = _latest_checkpoint(ckpt_dir, key, total)
     done = found.iterations if found else 0
-    history: dict[str, Any] = (found.state if found else
-                               {"curves": [], "wall_s": 0.0, "sim_s": 0.0, "learn_s": 0.0})
+    history: dict[str, Any] = found.state if found else {"curves": [], "wall_s": 0.0, "sim_s": 0.0, "learn_s": 0.0}
     wall0 = history["wall_s"]
     torchscript, onnx = ckpt_dir / TORCHSCRIPT, ckpt_dir / ONNX
 
@@ -167,9 +172,16 @@ def train(spec: PolicySpec, run_dir: Path, *, nthread: int = 0,
     finally:
         torch.set_num_threads(threads)
     wall_s = wall0 + time.perf_counter() - start
-    return TrainResult(checkpoint=ckpt_dir / f"model_{total}.pt", torchscript=torchscript, onnx=onnx,
-                       iterations=total, curves=[tuple(row) for row in history["curves"]], wall_s=wall_s,
-                       sim_s=history["sim_s"], learn_s=history["learn_s"])
+    return TrainResult(
+        checkpoint=ckpt_dir / f"model_{total}.pt",
+        torchscript=torchscript,
+        onnx=onnx,
+        iterations=total,
+        curves=[tuple(row) for row in history["curves"]],
+        wall_s=wall_s,
+        sim_s=history["sim_s"],
+        learn_s=history["learn_s"],
+    )
 
 
 def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
@@ -231,8 +243,9 @@ def _train_runner_class() -> type:
 
 
 def _new_runner(cls: type, spec: PolicySpec, env: FallVecEnv, log_dir: Path | None) -> Any:
-    runner = cls(env, copy.deepcopy(rsl_rl_config(spec)), log_dir=None if log_dir is None else str(log_dir),
-                 device="cpu")
+    runner = cls(
+        env, copy.deepcopy(rsl_rl_config(spec)), log_dir=None if log_dir is None else str(log_dir), device="cpu"
+    )
     runner.logger.git_status_repos.clear()  # rsl-rl would write a diff of every repo it finds into log_dir/git
     return runner
 
@@ -250,9 +263,17 @@ def _export_onnx(policy: Any, path: Path) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
-            torch.onnx.export(model, (torch.zeros(2, model.input_size),), str(tmp), input_names=model.input_names,
-                              output_names=model.output_names, opset_version=18, external_data=False,
-                              dynamic_shapes=({0: torch.export.Dim("batch")},), verbose=False)
+            torch.onnx.export(
+                model,
+                (torch.zeros(2, model.input_size),),
+                str(tmp),
+                input_names=model.input_names,
+                output_names=model.output_names,
+                opset_version=18,
+                external_data=False,
+                dynamic_shapes=({0: torch.export.Dim("batch")},),
+                verbose=False,
+            )
     finally:
         registration.setLevel(level)
     os.replace(tmp, path)
@@ -278,8 +299,10 @@ def _latest_checkpoint(ckpt_dir: Path, key: dict, total: int) -> _Found | None:
             continue
         state = json.loads(meta.read_text())
         if state.get("spec") != key:
-            raise UserError(f"{ckpt_dir} holds checkpoints of another training ({meta.name}); "
-                            "use another run directory or remove it")
+            raise UserError(
+                f"{ckpt_dir} holds checkpoints of another training ({meta.name}); "
+                "use another run directory or remove it"
+            )
         n = int(m.group(1))
         if n <= total and (best is None or n > best.iterations):
             best = _Found(meta, n, {k: state[k] for k in ("curves", "wall_s", "sim_s", "learn_s")})

@@ -81,9 +81,7 @@ _ARM_JOINT_SUFFIXES: tuple[str, ...] = (
 
 # The 14 controlled joints: left arm then right arm. This is also the actuator order and the
 # order of every 14-vector (ctrl, poses, observations of the arms).
-ARM_JOINTS: tuple[str, ...] = tuple(
-    f"{side}_{suffix}" for side in ARM_SIDES for suffix in _ARM_JOINT_SUFFIXES
-)
+ARM_JOINTS: tuple[str, ...] = tuple(f"{side}_{suffix}" for side in ARM_SIDES for suffix in _ARM_JOINT_SUFFIXES)
 
 # One <position> servo per arm joint, same order.
 ARM_ACTUATORS: tuple[str, ...] = tuple(f"{j}_act" for j in ARM_JOINTS)

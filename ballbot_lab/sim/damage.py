@@ -23,8 +23,9 @@ IMPACT_FORCE_N = 1.0
 class DamageAccumulator:
     """Running per-simulation maxima over an episode, fed with chunks of simulator steps."""
 
-    def __init__(self, nsim: int, damage_mask: np.ndarray, body_mass: np.ndarray, dt: float,
-                 trace_steps: int | None = None):
+    def __init__(
+        self, nsim: int, damage_mask: np.ndarray, body_mass: np.ndarray, dt: float, trace_steps: int | None = None
+    ):
         self.nsim, self.nbody, self.dt = nsim, len(damage_mask), dt
         self.mask = np.asarray(damage_mask, bool)
         self.mass2 = np.where(self.mask, np.asarray(body_mass, float) ** 2, 0.0)
@@ -48,16 +49,33 @@ class DamageAccumulator:
             self.impact_step = np.full(n, -1)
             self.prev_df = np.zeros((n, 0))
             self.has_prev = np.zeros(n, bool)
-        for arr in (self.max_norm, self.max_fz, self.max_fz_body, self.max_fz_step, self.body_max_fz,
-                    self.max_sc, self.max_sy, self.max_sm, self.top_sc, self.top_sy):
+        for arr in (
+            self.max_norm,
+            self.max_fz,
+            self.max_fz_body,
+            self.max_fz_step,
+            self.body_max_fz,
+            self.max_sc,
+            self.max_sy,
+            self.max_sm,
+            self.top_sc,
+            self.top_sy,
+        ):
             arr[ids] = 0
         self.impact_step[ids] = -1
         self.has_prev[ids] = False
         if self.trace is not None:
             self.trace[ids] = 0.0
 
-    def update(self, ids: np.ndarray, step0: np.ndarray, sensed_force: np.ndarray, joint_force: np.ndarray,
-               acc: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+    def update(
+        self,
+        ids: np.ndarray,
+        step0: np.ndarray,
+        sensed_force: np.ndarray,
+        joint_force: np.ndarray,
+        acc: np.ndarray,
+        valid: np.ndarray,
+    ) -> dict[str, np.ndarray]:
         """Fold in one chunk: for simulations `ids` (n,), records of K steps starting at `step0` (n,).
 
         sensed_force, acc: (n, K, nbody, 3) minus the world-frame floor force on each body (as the

@@ -48,32 +48,39 @@ def tilt_state(fm: FallModel, rng: np.random.Generator, init: FallInit) -> tuple
     mujoco.mju_axisAngle2Quat(quat, axis, tilt)
     qpos, qvel = m.qpos0.copy(), np.zeros(m.nv)
     a = fm.root_qpos_adr
-    base_quat = qpos[a + 3:a + 7].copy()
+    base_quat = qpos[a + 3 : a + 7].copy()
     base_mat = np.zeros(9)
     mujoco.mju_quat2Mat(base_mat, base_quat)
-    centre = qpos[a:a + 3] + base_mat.reshape(3, 3) @ fm.ball_offset
+    centre = qpos[a : a + 3] + base_mat.reshape(3, 3) @ fm.ball_offset
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, quat)
     rot = rot.reshape(3, 3)
     new_quat = np.zeros(4)
     mujoco.mju_mulQuat(new_quat, quat, base_quat)
-    qpos[a:a + 3] = centre + rot @ (qpos[a:a + 3] - centre)
-    qpos[a + 3:a + 7] = new_quat
+    qpos[a : a + 3] = centre + rot @ (qpos[a : a + 3] - centre)
+    qpos[a + 3 : a + 7] = new_quat
     omega_world = rate * axis
     d = fm.root_dof_adr
-    qvel[d:d + 3] = np.cross(omega_world, qpos[a:a + 3] - centre)
+    qvel[d : d + 3] = np.cross(omega_world, qpos[a : a + 3] - centre)
     # a free joint's angular velocity is expressed in the body frame
     new_mat = np.zeros(9)
     mujoco.mju_quat2Mat(new_mat, new_quat)
-    qvel[d + 3:d + 6] = new_mat.reshape(3, 3).T @ omega_world
+    qvel[d + 3 : d + 6] = new_mat.reshape(3, 3).T @ omega_world
     return qpos, qvel
 
 
 class FallEngine:
     """`nsim` robots on one `Batch`; reset them to initial states, then `run` until each lies down."""
 
-    def __init__(self, fm: FallModel, nsim: int, nthread: int = 0, chunk_steps: int = 25,
-                 count_ball: bool = False, trace_steps: int | None = None):
+    def __init__(
+        self,
+        fm: FallModel,
+        nsim: int,
+        nthread: int = 0,
+        chunk_steps: int = 25,
+        count_ball: bool = False,
+        trace_steps: int | None = None,
+    ):
         self.fm, self.nsim, self.chunk_steps = fm, nsim, chunk_steps
         self.batch = mjbatch.Batch(fm.model, nsim, nthread=nthread)
         mask = np.ones(fm.nbody, bool)
@@ -129,24 +136,43 @@ class FallEngine:
                 if keep.all():
                     self._fold(st, ids, rec, k, ground, max_steps, warned, deltas)
                 elif keep.any():
-                    self._fold(st, ids[keep], {f: a[keep] for f, a in rec.items()}, k, ground, max_steps,
-                               warned[keep], deltas[keep])
-        return [EpisodeOutcome(int(st.step[i]), bool(st.on_ground[i]), st.reasons[i] is not None, st.reasons[i])
-                for i in range(n)]
+                    self._fold(
+                        st,
+                        ids[keep],
+                        {f: a[keep] for f, a in rec.items()},
+                        k,
+                        ground,
+                        max_steps,
+                        warned[keep],
+                        deltas[keep],
+                    )
+        return [
+            EpisodeOutcome(int(st.step[i]), bool(st.on_ground[i]), st.reasons[i] is not None, st.reasons[i])
+            for i in range(n)
+        ]
 
-    def _launch(self, pool: ThreadPoolExecutor, ids: np.ndarray, launched: np.ndarray, max_steps: int,
-                slot: int) -> tuple:
+    def _launch(
+        self, pool: ThreadPoolExecutor, ids: np.ndarray, launched: np.ndarray, max_steps: int, slot: int
+    ) -> tuple:
         k = int(min(self.chunk_steps, max_steps - launched[ids].max()))
         launched[ids] += k
         future = pool.submit(self.batch.rollout, k, record=RECORD, ids=ids, out=self._buffers(slot, len(ids), k))
         return future, ids, k, slot
 
-    def _fold(self, st: _RunState, ids: np.ndarray, rec: dict[str, np.ndarray], k: int, ground: GroundRule,
-              max_steps: int, warned: np.ndarray, warning_delta: np.ndarray) -> None:
+    def _fold(
+        self,
+        st: _RunState,
+        ids: np.ndarray,
+        rec: dict[str, np.ndarray],
+        k: int,
+        ground: GroundRule,
+        max_steps: int,
+        warned: np.ndarray,
+        warning_delta: np.ndarray,
+    ) -> None:
         """One chunk of the still-running simulations `ids` into the episode statistics."""
         self.steps_run += k * len(ids)
-        chunk = fold_chunk(self.fm, self.acc, ids, st.step[ids], rec, st.settled, st.settle_needed, ground,
-                           max_steps)
+        chunk = fold_chunk(self.fm, self.acc, ids, st.step[ids], rec, st.settled, st.settle_needed, ground, max_steps)
         st.on_ground[ids[chunk.landed]] = True
         st.step[ids] += chunk.valid.sum(axis=1)
         broken = warned | ~chunk.finite
@@ -171,9 +197,17 @@ class Chunk:
     """Per-step S_c, S_y, S_m, each (n, K) (`DamageAccumulator.update`)."""
 
 
-def fold_chunk(fm: FallModel, acc: DamageAccumulator, ids: np.ndarray, step0: np.ndarray,
-               rec: dict[str, np.ndarray], settled: np.ndarray, settle_needed: int, ground: GroundRule,
-               max_steps: int) -> Chunk:
+def fold_chunk(
+    fm: FallModel,
+    acc: DamageAccumulator,
+    ids: np.ndarray,
+    step0: np.ndarray,
+    rec: dict[str, np.ndarray],
+    settled: np.ndarray,
+    settle_needed: int,
+    ground: GroundRule,
+    max_steps: int,
+) -> Chunk:
     """The one damage accounting of a fall, for the free-fall engine and the policy task alike.
 
     `rec` holds K recorded steps ("sensordata", "actuator_force") of the simulations `ids`, whose
@@ -194,8 +228,7 @@ def fold_chunk(fm: FallModel, acc: DamageAccumulator, ids: np.ndarray, step0: np
     finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
     cols = np.arange(k)[None, :]
     valid = np.cumprod(finite, axis=1).astype(bool) & (step0[:, None] + cols < max_steps)
-    still = (trunk_z < ground.trunk_height_m) & (
-        np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
+    still = (trunk_z < ground.trunk_height_m) & (np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
     run = run_length(still, settled[ids])
     settled[ids] = run[:, -1]
     reached = (run >= settle_needed) & valid
@@ -214,9 +247,18 @@ class FreeFalls:
     sim_steps: int
 
 
-def free_falls(fm: FallModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, max_steps: int,
-               ground: GroundRule, *, count_ball: bool = False, nthread: int = 0,
-               trace_steps: int | None = None) -> FreeFalls:
+def free_falls(
+    fm: FallModel,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    ctrl: np.ndarray,
+    max_steps: int,
+    ground: GroundRule,
+    *,
+    count_ball: bool = False,
+    nthread: int = 0,
+    trace_steps: int | None = None,
+) -> FreeFalls:
     """The free fall: the robots start from (qpos, qvel), the arm servos hold `ctrl`, no policy.
 
     The one function behind the free-fall job, the free fall every policy is compared with, the

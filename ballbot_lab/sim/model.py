@@ -71,17 +71,34 @@ def build_spec(physics: PhysicsSpec) -> mujoco.MjSpec:
     probe = spec.compile()
     bodies = [probe.body(i).name for i in range(1, probe.nbody) if probe.body_geomnum[i] > 0]
     for name in bodies:
-        spec.add_sensor(name=f"floor_force/{name}", type=mujoco.mjtSensor.mjSENS_CONTACT,
-                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name,
-                        reftype=mujoco.mjtObj.mjOBJ_GEOM, refname=C.FLOOR_GEOM,
-                        intprm=list(_CONTACT_FORCE_NETFORCE) + [0] * (mujoco.mjNSENS - 3))
+        spec.add_sensor(
+            name=f"floor_force/{name}",
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            objname=name,
+            reftype=mujoco.mjtObj.mjOBJ_GEOM,
+            refname=C.FLOOR_GEOM,
+            intprm=list(_CONTACT_FORCE_NETFORCE) + [0] * (mujoco.mjNSENS - 3),
+        )
     for name in bodies:
-        spec.add_sensor(name=f"com_acc/{name}", type=mujoco.mjtSensor.mjSENS_FRAMELINACC,
-                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name)
-    spec.add_sensor(name="trunk_com_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
-                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname=C.TRUNK_BODY)
-    spec.add_sensor(name="trunk_com_vel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
-                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname=C.TRUNK_BODY)
+        spec.add_sensor(
+            name=f"com_acc/{name}",
+            type=mujoco.mjtSensor.mjSENS_FRAMELINACC,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            objname=name,
+        )
+    spec.add_sensor(
+        name="trunk_com_pos",
+        type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+        objtype=mujoco.mjtObj.mjOBJ_BODY,
+        objname=C.TRUNK_BODY,
+    )
+    spec.add_sensor(
+        name="trunk_com_vel",
+        type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
+        objtype=mujoco.mjtObj.mjOBJ_BODY,
+        objname=C.TRUNK_BODY,
+    )
     return spec
 
 

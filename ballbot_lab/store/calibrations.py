@@ -30,12 +30,18 @@ class CalibrationRecord:
 def save_calibration(session: Session, record: CalibrationRecord) -> None:
     """Store `record`, replacing a calibration of the same name."""
     session.execute(delete(Calibration).where(Calibration.name == record.name))
-    session.add(Calibration(
-        name=record.name, target=record.target, objective=record.objective,
-        params_json=json.dumps(record.params, sort_keys=True), residuals_json=json.dumps(record.residuals),
-        settings_json=json.dumps(record.settings, sort_keys=True),
-        versions_json=json.dumps(record.versions, sort_keys=True), created_at=record.created_at,
-    ))
+    session.add(
+        Calibration(
+            name=record.name,
+            target=record.target,
+            objective=record.objective,
+            params_json=json.dumps(record.params, sort_keys=True),
+            residuals_json=json.dumps(record.residuals),
+            settings_json=json.dumps(record.settings, sort_keys=True),
+            versions_json=json.dumps(record.versions, sort_keys=True),
+            created_at=record.created_at,
+        )
+    )
 
 
 def get_calibration(session: Session, name: str) -> CalibrationRecord | None:
@@ -55,7 +61,12 @@ def now() -> datetime:
 
 def _record(row: Calibration) -> CalibrationRecord:
     return CalibrationRecord(
-        name=row.name, target=row.target, objective=row.objective, params=json.loads(row.params_json),
-        residuals=json.loads(row.residuals_json), settings=json.loads(row.settings_json),
-        versions=json.loads(row.versions_json), created_at=row.created_at,
+        name=row.name,
+        target=row.target,
+        objective=row.objective,
+        params=json.loads(row.params_json),
+        residuals=json.loads(row.residuals_json),
+        settings=json.loads(row.settings_json),
+        versions=json.loads(row.versions_json),
+        created_at=row.created_at,
     )

@@ -95,9 +95,7 @@ def normalize_url(text: str) -> str:
     try:
         dialect = url.get_dialect()
     except NoSuchModuleError:
-        raise UserError(
-            f"unknown database dialect or driver '{url.drivername}' in '{mask_url(text)}'"
-        ) from None
+        raise UserError(f"unknown database dialect or driver '{url.drivername}' in '{mask_url(text)}'") from None
     if getattr(dialect, "is_async", False):
         raise UserError(
             f"'{url.drivername}' in '{mask_url(text)}' is an asyncio driver; "
@@ -169,8 +167,7 @@ def make_engine(url: str) -> Engine:
             server["connect_args"] = {"connect_timeout": _PG_CONNECT_TIMEOUT_S}
         return create_engine(sa_url, **server)
     except ImportError as exc:
-        hint = (" (pip install 'ballbot-lab[postgres]')"
-                if sa_url.get_backend_name() == "postgresql" else "")
+        hint = " (pip install 'ballbot-lab[postgres]')" if sa_url.get_backend_name() == "postgresql" else ""
         raise UserError(f"cannot open '{mask_url(url)}': driver not installed ({exc}){hint}") from None
 
 
@@ -202,10 +199,7 @@ def _stored_version(connection: Connection, where: str) -> int | None:
         return None
     if SchemaInfo.__tablename__ not in tables:
         shown = ", ".join(sorted(tables)[:8]) + (", ..." if len(tables) > 8 else "")
-        raise UserError(
-            f"{where} is not a ballbot-lab database: it has other tables ({shown}) "
-            "and no schema_info"
-        )
+        raise UserError(f"{where} is not a ballbot-lab database: it has other tables ({shown}) and no schema_info")
     version = connection.execute(select(func.max(SchemaInfo.version))).scalar()
     # A schema_info without a row is an interrupted initialisation: old enough to upgrade.
     return 0 if version is None else int(version)
@@ -428,16 +422,15 @@ def info(store: Store) -> DbInfo:
     """Schema version, Alembic revision and row counts of an open store."""
     from alembic.runtime.migration import MigrationContext
 
-    tables = sorted((m.class_ for m in Base.registry.mappers if m.class_ is not SchemaInfo),
-                    key=lambda model: model.__tablename__)
+    tables = sorted(
+        (m.class_ for m in Base.registry.mappers if m.class_ is not SchemaInfo), key=lambda model: model.__tablename__
+    )
     with store.session() as session:
         connection = session.connection()
         revision = MigrationContext.configure(connection).get_current_revision()
         version = session.execute(select(func.max(SchemaInfo.version))).scalar()
         counts = {
-            model.__tablename__: int(
-                session.execute(select(func.count()).select_from(model)).scalar_one()
-            )
+            model.__tablename__: int(session.execute(select(func.count()).select_from(model)).scalar_one())
             for model in tables
         }
         by_status = dict.fromkeys(RUN_STATUSES, 0)

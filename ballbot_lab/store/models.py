@@ -124,9 +124,7 @@ class Run(Base):
 
     __tablename__ = "runs"
     __table_args__ = (
-        CheckConstraint(
-            "status IN (" + ", ".join(f"'{s}'" for s in RUN_STATUSES) + ")", name="status"
-        ),
+        CheckConstraint("status IN (" + ", ".join(f"'{s}'" for s in RUN_STATUSES) + ")", name="status"),
         Index(None, "status"),
     )
 
@@ -153,12 +151,8 @@ class SweepRun(Base):
     # The primary key serves lookups by sweep; this one serves "which sweeps is this run in".
     __table_args__ = (Index(None, "run_id"),)
 
-    sweep_id: Mapped[int] = mapped_column(
-        ForeignKey("sweeps.id", ondelete="CASCADE"), primary_key=True
-    )
-    run_id: Mapped[str] = mapped_column(
-        String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True
-    )
+    sweep_id: Mapped[int] = mapped_column(ForeignKey("sweeps.id", ondelete="CASCADE"), primary_key=True)
+    run_id: Mapped[str] = mapped_column(String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
     position: Mapped[int] = mapped_column(Integer)
 
 
@@ -203,9 +197,7 @@ class FreefallEpisode(Base):
 
     __tablename__ = "freefall_episodes"
 
-    run_id: Mapped[str] = mapped_column(
-        String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True
-    )
+    run_id: Mapped[str] = mapped_column(String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
     episode: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
     # 63-bit episode seeds (jobs/freefall.episode_seed).
     seed: Mapped[int] = mapped_column(INT64)
@@ -299,9 +291,7 @@ class Clustering(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     name: Mapped[str] = mapped_column(String, unique=True)
-    dataset_id: Mapped[str] = mapped_column(
-        String(16), ForeignKey("pose_datasets.id", ondelete="CASCADE")
-    )
+    dataset_id: Mapped[str] = mapped_column(String(16), ForeignKey("pose_datasets.id", ondelete="CASCADE"))
     k: Mapped[int] = mapped_column(Integer)
     seed: Mapped[int] = mapped_column(Integer)
     silhouette: Mapped[float] = mapped_column(Double)
@@ -317,9 +307,7 @@ class ClusterLabel(Base):
 
     __tablename__ = "cluster_labels"
 
-    clustering_id: Mapped[int] = mapped_column(
-        ForeignKey("clusterings.id", ondelete="CASCADE"), primary_key=True
-    )
+    clustering_id: Mapped[int] = mapped_column(ForeignKey("clusterings.id", ondelete="CASCADE"), primary_key=True)
     pose_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
     label: Mapped[int] = mapped_column(Integer)
 

@@ -153,8 +153,7 @@ def _insert_ignoring_conflicts(session: Session, model: Any) -> Insert:
 def _check_status(status: str) -> None:
     if status not in RUN_STATUSES:
         raise UserError(
-            f"unknown run status '{status}': choose from {', '.join(RUN_STATUSES)}"
-            + closest(status, RUN_STATUSES)
+            f"unknown run status '{status}': choose from {', '.join(RUN_STATUSES)}" + closest(status, RUN_STATUSES)
         )
 
 
@@ -268,17 +267,13 @@ def upsert_sweep(session: Session, name: str, source_path: str, source_text: str
         )
     )
     session.execute(
-        update(Sweep)
-        .where(Sweep.name == name)
-        .values(source_path=source_path, source_text=source_text),
+        update(Sweep).where(Sweep.name == name).values(source_path=source_path, source_text=source_text),
         execution_options={"synchronize_session": False},
     )
     return session.scalars(select(Sweep.id).where(Sweep.name == name)).one()
 
 
-def register_runs(
-    session: Session, sweep_id: int, runs: Sequence[tuple[str, str, str]]
-) -> None:
+def register_runs(session: Session, sweep_id: int, runs: Sequence[tuple[str, str, str]]) -> None:
     """Make ``runs`` ((run_id, kind, spec_json) in order) the runs of a sweep.
 
     Runs not stored yet are inserted as queued; runs already stored (by this or another sweep)
@@ -297,10 +292,7 @@ def register_runs(
     if positions:
         session.execute(
             insert(SweepRun),
-            [
-                {"sweep_id": sweep_id, "run_id": run_id, "position": position}
-                for run_id, position in positions.items()
-            ],
+            [{"sweep_id": sweep_id, "run_id": run_id, "position": position} for run_id, position in positions.items()],
         )
 
 
@@ -415,9 +407,7 @@ def status_counts(session: Session, sweep: str | None = None) -> dict[str, int]:
     """Number of runs in each status (every status, zeros included), of one sweep or all."""
     stmt = select(Run.status, func.count()).group_by(Run.status)
     if sweep is not None:
-        stmt = stmt.join(SweepRun, SweepRun.run_id == Run.id).where(
-            SweepRun.sweep_id == _sweep_id(session, sweep)
-        )
+        stmt = stmt.join(SweepRun, SweepRun.run_id == Run.id).where(SweepRun.sweep_id == _sweep_id(session, sweep))
     counts = _zero_counts()
     for status, n in session.execute(stmt):
         counts[status] = int(n)
@@ -481,8 +471,7 @@ def heartbeat(session: Session, run_ids: Sequence[str], *, attempt: int | None =
     now = _now()
     for chunk in _chunks(list(run_ids)):
         session.execute(
-            _owned(update(Run).where(Run.id.in_(chunk), Run.status == "running"), attempt)
-            .values(heartbeat_at=now),
+            _owned(update(Run).where(Run.id.in_(chunk), Run.status == "running"), attempt).values(heartbeat_at=now),
             execution_options={"synchronize_session": False},
         )
 
@@ -502,8 +491,7 @@ def finish_run(
     """
     now = _now()
     result = session.execute(
-        _owned(update(Run).where(Run.id == run_id, Run.status == "running"), attempt)
-        .values(
+        _owned(update(Run).where(Run.id == run_id, Run.status == "running"), attempt).values(
             status="done",
             ended_at=now,
             heartbeat_at=now,
@@ -520,8 +508,9 @@ def fail_run(session: Session, run_id: str, error: str, *, attempt: int | None =
     """Mark a running or queued run failed with ``error`` (only the claim ``attempt``, if given);
     True if it changed."""
     result = session.execute(
-        _owned(update(Run).where(Run.id == run_id, Run.status.in_(["running", "queued"])), attempt)
-        .values(status="failed", error=error, ended_at=_now()),
+        _owned(update(Run).where(Run.id == run_id, Run.status.in_(["running", "queued"])), attempt).values(
+            status="failed", error=error, ended_at=_now()
+        ),
         execution_options={"synchronize_session": False},
     )
     return _rowcount(result) == 1
@@ -535,8 +524,9 @@ def interrupt_runs(session: Session, run_ids: Sequence[str], *, attempt: int | N
     for chunk in _chunks(list(run_ids)):
         changed += _rowcount(
             session.execute(
-                _owned(update(Run).where(Run.id.in_(chunk), Run.status == "running"), attempt)
-                .values(status="interrupted", ended_at=now),
+                _owned(update(Run).where(Run.id.in_(chunk), Run.status == "running"), attempt).values(
+                    status="interrupted", ended_at=now
+                ),
                 execution_options={"synchronize_session": False},
             )
         )
@@ -552,11 +542,7 @@ def requeue(session: Session, run_ids: Sequence[str]) -> int:
     """
     ids: list[str] = []
     for chunk in _chunks(list(run_ids)):
-        ids.extend(
-            session.scalars(
-                select(Run.id).where(Run.id.in_(chunk), Run.status.in_(_REQUEUABLE))
-            )
-        )
+        ids.extend(session.scalars(select(Run.id).where(Run.id.in_(chunk), Run.status.in_(_REQUEUABLE))))
     changed = 0
     for chunk in _chunks(ids):
         changed += _rowcount(
@@ -586,9 +572,7 @@ def stale_runs(session: Session, silent_since: datetime, sweep: str | None = Non
     their worker, job or coordinator stopped reporting (killed, node lost, network cut)."""
     stmt = select(Run.id).where(Run.status == "running", Run.heartbeat_at < silent_since)
     if sweep is not None:
-        stmt = stmt.join(SweepRun, SweepRun.run_id == Run.id).where(
-            SweepRun.sweep_id == _sweep_id(session, sweep)
-        )
+        stmt = stmt.join(SweepRun, SweepRun.run_id == Run.id).where(SweepRun.sweep_id == _sweep_id(session, sweep))
     ids = set(session.scalars(stmt))
     return [r for r in list_runs(session, sweep=sweep, status="running") if r.id in ids]
 
@@ -606,8 +590,17 @@ def requeue_stale(session: Session, run_ids: Sequence[str], silent_since: dateti
         stmt = (
             update(Run)
             .where(Run.id.in_(chunk), Run.status == "running", Run.heartbeat_at < silent_since)
-            .values(status="queued", host=None, pid=None, heartbeat_at=None, started_at=None,
-                    ended_at=None, error=None, versions_json=None, run_dir=None)
+            .values(
+                status="queued",
+                host=None,
+                pid=None,
+                heartbeat_at=None,
+                started_at=None,
+                ended_at=None,
+                error=None,
+                versions_json=None,
+                run_dir=None,
+            )
             .returning(Run.id)
         )
         ids.extend(session.scalars(stmt, execution_options={"synchronize_session": False}))
@@ -622,24 +615,18 @@ def add_metrics(session: Session, run_id: str, rows: Iterable[tuple[str, int, fl
     """Store (key, step, value) scalars of a run in one executemany; NaN is kept as NaN."""
     # Explicit conversions: numpy scalars (int64, float32, bool_) cannot be bound by sqlite3.
     params = [
-        {"run_id": run_id, "key": str(key), "step": int(step), "value": float(value)}
-        for key, step, value in rows
+        {"run_id": run_id, "key": str(key), "step": int(step), "value": float(value)} for key, step, value in rows
     ]
     if params:
         session.execute(insert(Metric), params)
 
 
-def get_metrics(
-    session: Session, run_id: str, key: str | None = None
-) -> list[tuple[str, int, float]]:
+def get_metrics(session: Session, run_id: str, key: str | None = None) -> list[tuple[str, int, float]]:
     """(key, step, value) of a run, optionally of one key, ordered by key and step."""
     stmt = select(Metric.key, Metric.step, Metric.value).where(Metric.run_id == run_id)
     if key is not None:
         stmt = stmt.where(Metric.key == key)
-    return [
-        (k, int(step), float(value))
-        for k, step, value in session.execute(stmt.order_by(Metric.key, Metric.step))
-    ]
+    return [(k, int(step), float(value)) for k, step, value in session.execute(stmt.order_by(Metric.key, Metric.step))]
 
 
 def delete_results_with_prefix(session: Session, run_id: str, prefixes: Sequence[str]) -> None:
@@ -647,11 +634,14 @@ def delete_results_with_prefix(session: Session, run_id: str, prefixes: Sequence
     (a re-evaluation replaces the evaluation rows and keeps the training curves)."""
     for prefix in prefixes:
         session.execute(delete(Metric).where(Metric.run_id == run_id, Metric.key.startswith(prefix, autoescape=True)))
-        session.execute(delete(Artifact).where(Artifact.run_id == run_id,
-                                               Artifact.name.startswith(prefix, autoescape=True)))
+        session.execute(
+            delete(Artifact).where(Artifact.run_id == run_id, Artifact.name.startswith(prefix, autoescape=True))
+        )
 
 
-def metrics_of_runs(session: Session, run_ids: Sequence[str], prefix: str = "") -> dict[str, list[tuple[str, int, float]]]:
+def metrics_of_runs(
+    session: Session, run_ids: Sequence[str], prefix: str = ""
+) -> dict[str, list[tuple[str, int, float]]]:
     """(key, step, value) rows of many runs at once, optionally only keys starting with `prefix`."""
     out: dict[str, list[tuple[str, int, float]]] = {r: [] for r in run_ids}
     for chunk in _chunks(list(run_ids)):
@@ -663,9 +653,7 @@ def metrics_of_runs(session: Session, run_ids: Sequence[str], prefix: str = "") 
     return out
 
 
-def add_artifact(
-    session: Session, run_id: str, name: str, path: str, sha256: str, size: int
-) -> None:
+def add_artifact(session: Session, run_id: str, name: str, path: str, sha256: str, size: int) -> None:
     """Record a file a run produced (``path`` relative to the run root)."""
     if len(sha256) != 64:
         raise ValueError(f"sha256 must be 64 hex digits, got {sha256!r}")
@@ -861,14 +849,20 @@ def upsert_pose_dataset(session: Session, dataset_id: str, spec_json: str) -> No
 def get_pose_dataset(session: Session, dataset_id: str) -> PoseDatasetRecord | None:
     """The pose dataset with this id, or None."""
     row = session.execute(
-        select(PoseDataset.id, PoseDataset.spec_json, PoseDataset.created_at, PoseDataset.complete)
-        .where(PoseDataset.id == dataset_id)
+        select(PoseDataset.id, PoseDataset.spec_json, PoseDataset.created_at, PoseDataset.complete).where(
+            PoseDataset.id == dataset_id
+        )
     ).one_or_none()
     if row is None:
         return None
     n = session.scalar(select(func.count()).select_from(PoseFeature).where(PoseFeature.dataset_id == dataset_id))
-    return PoseDatasetRecord(id=row.id, spec=json.loads(row.spec_json), created_at=row.created_at,
-                             complete=bool(row.complete), poses_stored=int(n or 0))
+    return PoseDatasetRecord(
+        id=row.id,
+        spec=json.loads(row.spec_json),
+        created_at=row.created_at,
+        complete=bool(row.complete),
+        poses_stored=int(n or 0),
+    )
 
 
 def set_pose_dataset_complete(session: Session, dataset_id: str, complete: bool = True) -> None:
@@ -884,11 +878,14 @@ def clear_pose_dataset(session: Session, dataset_id: str) -> None:
     labels), keeping the dataset row, marked incomplete: a rebuild starts from nothing."""
     clustering_ids = list(session.scalars(select(Clustering.id).where(Clustering.dataset_id == dataset_id)))
     for chunk in _chunks(clustering_ids):
-        session.execute(delete(ClusterLabel).where(ClusterLabel.clustering_id.in_(chunk)),
-                        execution_options={"synchronize_session": False})
+        session.execute(
+            delete(ClusterLabel).where(ClusterLabel.clustering_id.in_(chunk)),
+            execution_options={"synchronize_session": False},
+        )
     for model in (Clustering, SilhouetteScan, PoseFeature):
-        session.execute(delete(model).where(model.dataset_id == dataset_id),
-                        execution_options={"synchronize_session": False})
+        session.execute(
+            delete(model).where(model.dataset_id == dataset_id), execution_options={"synchronize_session": False}
+        )
     set_pose_dataset_complete(session, dataset_id, False)
 
 
@@ -960,10 +957,13 @@ def save_clustering(
     """Store a clustering under ``name``, replacing one stored under that name; its id."""
     old = session.scalar(select(Clustering.id).where(Clustering.name == name))
     if old is not None:
-        session.execute(delete(ClusterLabel).where(ClusterLabel.clustering_id == old),
-                        execution_options={"synchronize_session": False})
-        session.execute(delete(Clustering).where(Clustering.id == old),
-                        execution_options={"synchronize_session": False})
+        session.execute(
+            delete(ClusterLabel).where(ClusterLabel.clustering_id == old),
+            execution_options={"synchronize_session": False},
+        )
+        session.execute(
+            delete(Clustering).where(Clustering.id == old), execution_options={"synchronize_session": False}
+        )
     clustering_id = session.scalars(
         insert(Clustering)
         .values(
@@ -1027,22 +1027,30 @@ def list_clusterings(session: Session) -> list[ClusteringRecord]:
     """Every stored clustering without its labels, by name."""
     return [
         _clustering_record(c, {})
-        for c in session.scalars(
-            select(Clustering).order_by(Clustering.name).execution_options(populate_existing=True)
-        )
+        for c in session.scalars(select(Clustering).order_by(Clustering.name).execution_options(populate_existing=True))
     ]
 
 
 def save_silhouette_scan(session: Session, dataset_id: str, rows: Sequence[ScanRow]) -> None:
     """Replace a dataset's stored silhouette scan with ``rows``."""
-    session.execute(delete(SilhouetteScan).where(SilhouetteScan.dataset_id == dataset_id),
-                    execution_options={"synchronize_session": False})
+    session.execute(
+        delete(SilhouetteScan).where(SilhouetteScan.dataset_id == dataset_id),
+        execution_options={"synchronize_session": False},
+    )
     now = _now()
     if rows:
         session.execute(
             insert(SilhouetteScan),
-            [{"dataset_id": dataset_id, "k": int(r.k), "seed": int(r.seed), "silhouette": float(r.silhouette),
-              "created_at": now} for r in rows],
+            [
+                {
+                    "dataset_id": dataset_id,
+                    "k": int(r.k),
+                    "seed": int(r.seed),
+                    "silhouette": float(r.silhouette),
+                    "created_at": now,
+                }
+                for r in rows
+            ],
         )
 
 

@@ -71,12 +71,8 @@ def upgrade() -> None:
         sa.Column("sweep_id", sa.Integer(), nullable=False),
         sa.Column("run_id", sa.String(16), nullable=False),
         sa.Column("position", sa.Integer(), nullable=False),
-        sa.ForeignKeyConstraint(
-            ["sweep_id"], ["sweeps.id"], name="fk_sweep_runs_sweep_id_sweeps", ondelete="CASCADE"
-        ),
-        sa.ForeignKeyConstraint(
-            ["run_id"], ["runs.id"], name="fk_sweep_runs_run_id_runs", ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["sweep_id"], ["sweeps.id"], name="fk_sweep_runs_sweep_id_sweeps", ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(["run_id"], ["runs.id"], name="fk_sweep_runs_run_id_runs", ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("sweep_id", "run_id", name="pk_sweep_runs"),
     )
     op.create_index("ix_sweep_runs_run_id", "sweep_runs", ["run_id"])
@@ -87,9 +83,7 @@ def upgrade() -> None:
         sa.Column("key", sa.String(), nullable=False),
         sa.Column("step", sa.Integer(), nullable=False),
         sa.Column("value", sa.Double(), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["run_id"], ["runs.id"], name="fk_metrics_run_id_runs", ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["run_id"], ["runs.id"], name="fk_metrics_run_id_runs", ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("id", name="pk_metrics"),
         sa.UniqueConstraint("run_id", "key", "step", name="uq_metrics_run_id_key_step"),
     )
@@ -103,9 +97,7 @@ def upgrade() -> None:
         sa.Column("sha256", sa.String(64), nullable=False),
         sa.Column("size", sa.Integer(), nullable=False),
         sa.Column("created_at", sa.DateTime(), nullable=False),
-        sa.ForeignKeyConstraint(
-            ["run_id"], ["runs.id"], name="fk_artifacts_run_id_runs", ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["run_id"], ["runs.id"], name="fk_artifacts_run_id_runs", ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("id", name="pk_artifacts"),
         sa.UniqueConstraint("run_id", "name", name="uq_artifacts_run_id_name"),
     )
@@ -128,9 +120,7 @@ def upgrade() -> None:
         sa.Column("max_momentum_change", sa.Double(), nullable=True),
         sa.Column("ball_max_fz", sa.Double(), nullable=True),
         sa.Column("impact_time", sa.Double(), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["run_id"], ["runs.id"], name="fk_freefall_episodes_run_id_runs", ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["run_id"], ["runs.id"], name="fk_freefall_episodes_run_id_runs", ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("run_id", "episode", name="pk_freefall_episodes"),
     )
     op.create_table(

@@ -52,8 +52,10 @@ def upgrade() -> None:
         sa.Column("force_mean", sa.Double(), nullable=True),
         sa.Column("force_p95", sa.Double(), nullable=True),
         sa.ForeignKeyConstraint(
-            ["dataset_id"], ["pose_datasets.id"],
-            name="fk_pose_features_dataset_id_pose_datasets", ondelete="CASCADE",
+            ["dataset_id"],
+            ["pose_datasets.id"],
+            name="fk_pose_features_dataset_id_pose_datasets",
+            ondelete="CASCADE",
         ),
         sa.PrimaryKeyConstraint("dataset_id", "pose_id", name="pk_pose_features"),
     )
@@ -71,8 +73,10 @@ def upgrade() -> None:
         sa.Column("scaler_std_json", sa.Text(), nullable=False),
         sa.Column("centroids_json", sa.Text(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["dataset_id"], ["pose_datasets.id"],
-            name="fk_clusterings_dataset_id_pose_datasets", ondelete="CASCADE",
+            ["dataset_id"],
+            ["pose_datasets.id"],
+            name="fk_clusterings_dataset_id_pose_datasets",
+            ondelete="CASCADE",
         ),
         sa.PrimaryKeyConstraint("id", name="pk_clusterings"),
         sa.UniqueConstraint("name", name="uq_clusterings_name"),
@@ -84,8 +88,10 @@ def upgrade() -> None:
         sa.Column("pose_id", sa.Integer(), autoincrement=False, nullable=False),
         sa.Column("label", sa.Integer(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["clustering_id"], ["clusterings.id"],
-            name="fk_cluster_labels_clustering_id_clusterings", ondelete="CASCADE",
+            ["clustering_id"],
+            ["clusterings.id"],
+            name="fk_cluster_labels_clustering_id_clusterings",
+            ondelete="CASCADE",
         ),
         sa.PrimaryKeyConstraint("clustering_id", "pose_id", name="pk_cluster_labels"),
     )
@@ -97,8 +103,10 @@ def upgrade() -> None:
         sa.Column("silhouette", sa.Double(), nullable=False),
         sa.Column("created_at", sa.DateTime(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["dataset_id"], ["pose_datasets.id"],
-            name="fk_silhouette_scans_dataset_id_pose_datasets", ondelete="CASCADE",
+            ["dataset_id"],
+            ["pose_datasets.id"],
+            name="fk_silhouette_scans_dataset_id_pose_datasets",
+            ondelete="CASCADE",
         ),
         sa.PrimaryKeyConstraint("dataset_id", "k", name="pk_silhouette_scans"),
     )

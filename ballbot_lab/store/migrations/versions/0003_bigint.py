@@ -32,8 +32,7 @@ def upgrade() -> None:
     """Widen the columns on PostgreSQL and record schema version 3."""
     if op.get_bind().dialect.name == "postgresql":
         for table, column in _COLUMNS:
-            op.alter_column(table, column, type_=sa.BigInteger(), existing_type=sa.Integer(),
-                            existing_nullable=False)
+            op.alter_column(table, column, type_=sa.BigInteger(), existing_type=sa.Integer(), existing_nullable=False)
     op.execute(sa.text(f"UPDATE schema_info SET version = {_VERSION}"))
 
 
@@ -41,6 +40,5 @@ def downgrade() -> None:
     """Narrow them again (fails on PostgreSQL if a stored value needs 64 bits)."""
     if op.get_bind().dialect.name == "postgresql":
         for table, column in _COLUMNS:
-            op.alter_column(table, column, type_=sa.Integer(), existing_type=sa.BigInteger(),
-                            existing_nullable=False)
+            op.alter_column(table, column, type_=sa.Integer(), existing_type=sa.BigInteger(), existing_nullable=False)
     op.execute(sa.text(f"UPDATE schema_info SET version = {_PREVIOUS}"))
