@@ -153,8 +153,8 @@ def _render_model(model: mujoco.MjModel, width: int, height: int) -> mujoco.MjMo
 
 
 def _trunk_positions(model: mujoco.MjModel, qpos: np.ndarray, body: str | int = C.TRUNK_BODY) -> np.ndarray:
-    """(T, 3) world position of the centre of mass of the trunk body (name or id; default the humanoid's upper trunk) for
-    each row of `qpos` (kinematics only)."""
+    """(T, 3) world position of the centre of mass of the trunk body (name or id; default the
+    humanoid's upper trunk) for each row of `qpos` (kinematics only)."""
     data = mujoco.MjData(model)
     trunk = model.body(body).id
     out = np.empty((len(qpos), 3))

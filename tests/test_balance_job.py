@@ -149,7 +149,6 @@ def test_bad_balance_input_names_the_field(tmp_path, monkeypatch):
 def test_learning_rate_schedule_reaches_rsl_rl_and_a_bad_one_is_named(tmp_path, monkeypatch):
     from ballbot_lab.balance.spec import BalancePPOSpec
     from ballbot_lab.rl.config import rsl_rl_config
-
     from ballbot_lab.spec import PolicySpec
 
     default = rsl_rl_config(BalanceSpec())["algorithm"]

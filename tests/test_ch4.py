@@ -12,9 +12,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ballbot_lab.report.appendix_b import appendix_b_figure
-from ballbot_lab.report.figures import save_figure
-
 from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import build_dataset, dataset_id
 from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
@@ -30,7 +27,9 @@ from ballbot_lab.envs.fall_task import OBS_DIM
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import DB_ENV, chosen_clusters, load_clustering, run_ch4, summary_rows
 from ballbot_lab.report import thesis
+from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table
+from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.spec import (
     PoseDatasetSpec,

@@ -111,7 +111,7 @@ def test_sigint_keeps_finished_runs_and_a_rerun_completes(workdir):
     assert rerun.wait(300) == 0, rerun.stderr.read()
     final = statuses(db)
     assert all(s[0] == "done" for s in final.values()) and len(final) == 5
-    for run_id, (status, attempts, started, _) in done.items():
+    for run_id, (_, attempts, started, _) in done.items():
         assert final[run_id][1] == attempts and final[run_id][2] == started  # not re-run
 
 

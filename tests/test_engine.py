@@ -176,7 +176,7 @@ def test_engine_matches_a_plain_mjdata_loop():
     engine.reset(*initial_states(spec, range(1)))
     engine.run(spec.physics.max_steps(spec.sim), spec.ground)
     peak = 0.0
-    for step, (m, d, _) in enumerate(fall_in_mjdata(200.0, seed=3)):
+    for step, (_, d, _) in enumerate(fall_in_mjdata(200.0, seed=3)):
         if step >= engine.steps_run - 1:
             break
         fz = -d.sensordata[fm.force_slice].reshape(fm.nbody, 3)[:, 2]

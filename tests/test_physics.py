@@ -16,7 +16,7 @@ from ballbot_lab.convergence import TOLERANCE, convergence_sweep
 from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, target_schedule
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.freefall import simulate
-from ballbot_lab.jobs.policy import free_fall, rollout, eval_starts
+from ballbot_lab.jobs.policy import eval_starts, free_fall, rollout
 from ballbot_lab.spec import (
     FallInit,
     FreeFallSpec,

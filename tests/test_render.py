@@ -115,5 +115,8 @@ def test_side_azimuth_sees_the_fall_from_the_side():
 
 def test_import_sets_no_backend():
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
-    code = "import os, ballbot_lab.render; assert 'MUJOCO_GL' not in os.environ; assert 'PYOPENGL_PLATFORM' not in os.environ"
+    code = (
+        "import os, ballbot_lab.render; "
+        "assert 'MUJOCO_GL' not in os.environ; assert 'PYOPENGL_PLATFORM' not in os.environ"
+    )
     subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=60)

@@ -119,9 +119,8 @@ def test_bare_path_is_the_sqlite_url(tmp_path: Path, monkeypatch: pytest.MonkeyP
         assert st.url == f"sqlite:///{tmp_path / 'bare.sqlite'}"
         with st.session() as s:
             upsert_sweep(s, "sw", "sweeps/sw.toml", "x = 1")
-    with open_store(f"sqlite:///{tmp_path / 'bare.sqlite'}", create=False) as st:
-        with st.session() as s:
-            assert [w.name for w in list_sweeps(s)] == ["sw"]
+    with open_store(f"sqlite:///{tmp_path / 'bare.sqlite'}", create=False) as st, st.session() as s:
+        assert [w.name for w in list_sweeps(s)] == ["sw"]
 
 
 def test_new_database_is_at_head(tmp_path: Path) -> None:
@@ -250,10 +249,9 @@ def test_upgrade_fresh_file(tmp_path: Path) -> None:
 
 
 def test_session_rolls_back_on_error(store: Store) -> None:
-    with pytest.raises(RuntimeError):
-        with store.session() as s:
-            upsert_sweep(s, "gone", "p", "t")
-            raise RuntimeError
+    with pytest.raises(RuntimeError), store.session() as s:
+        upsert_sweep(s, "gone", "p", "t")
+        raise RuntimeError
     with store.session() as s:
         assert list_sweeps(s) == []
 
@@ -293,10 +291,9 @@ def test_sweeps_and_runs_round_trip(store: Store) -> None:
         with pytest.raises(UserError, match="unknown run status"):
             list_runs(s, status="finished")
 
-    with store.session() as s:
-        # Same id, other spec: a bug in computing ids, refused loudly.
-        with pytest.raises(ValueError, match="r1"):
-            register_run(s, "r1", "freefall", spec(n=100))
+    # Same id, other spec: a bug in computing ids, refused loudly.
+    with store.session() as s, pytest.raises(ValueError, match="r1"):
+        register_run(s, "r1", "freefall", spec(n=100))
 
 
 def test_registering_again_keeps_status_and_results(store: Store) -> None:
@@ -481,12 +478,10 @@ def test_metrics_round_trip(store: Store) -> None:
         assert rows[3] == ("inf", 0, math.inf)
         assert rows[4][:2] == ("nan", 0) and math.isnan(rows[4][2])
         assert get_metrics(s, "r1", "b") == [("b", 0, -1.0), ("b", 1, 2.5)]
-    with pytest.raises(Exception, match="(?i)unique"):
-        with store.session() as s:
-            add_metrics(s, "r1", [("a", 0, 9.0)])
-    with pytest.raises(Exception, match="(?i)foreign key"):
-        with store.session() as s:
-            add_metrics(s, "no-such-run", [("a", 0, 9.0)])
+    with pytest.raises(Exception, match="(?i)unique"), store.session() as s:
+        add_metrics(s, "r1", [("a", 0, 9.0)])
+    with pytest.raises(Exception, match="(?i)foreign key"), store.session() as s:
+        add_metrics(s, "no-such-run", [("a", 0, 9.0)])
 
 
 def test_artifacts_round_trip(store: Store) -> None:
@@ -587,9 +582,8 @@ _WRITER = textwrap.dedent(
 
 def test_two_processes_write_concurrently(tmp_path: Path, db_url: str) -> None:
     path = db_url
-    with open_store(str(path)) as st:
-        with st.session() as s:
-            register_run(s, "shared", "freefall", spec(n=0))
+    with open_store(str(path)) as st, st.session() as s:
+        register_run(s, "shared", "freefall", spec(n=0))
     go = tmp_path / "go"
     procs = [
         subprocess.Popen(

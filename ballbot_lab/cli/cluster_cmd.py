@@ -13,7 +13,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ballbot_lab.cli.common import DEFAULT_DB, Db, Progress as ProgressOption, exit_interrupted, open_db, user_errors
+from ballbot_lab.cli.common import DEFAULT_DB, Db, exit_interrupted, open_db, user_errors
+from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import BuildResult, ProgressCallback, build_dataset
 from ballbot_lab.cluster.poses import GRID_SUFFIXES, N_POSES, get_pose, grid_values

@@ -12,21 +12,20 @@ import pandas as pd
 import typer
 
 from ballbot_lab.cli.common import DEFAULT_DB, Db, open_db, user_errors
-from ballbot_lab.errors import UserError
-from ballbot_lab.report.format import FORMATS, render, render_report
-from ballbot_lab.errors import closest
-from ballbot_lab.report.ch3_data import ch3_results_of_tables, ch3_traces
-from ballbot_lab.report.ch3_figures import SUMMARY_FIGURE, SUMMARY_TABLES, ch3_summary_figure
+from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
+from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
 from ballbot_lab.report.appendix_b import appendix_b_figure
+from ballbot_lab.report.ch3_data import ch3_results_of_tables, ch3_traces
+from ballbot_lab.report.ch3_figures import SUMMARY_FIGURE, SUMMARY_TABLES, ch3_summary_figure
 from ballbot_lab.report.ch4_figures import ch4_figure
 from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
 from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
+from ballbot_lab.report.format import FORMATS, render, render_report
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
 from ballbot_lab.store import info as db_info_of
 from ballbot_lab.store import mask_url, normalize_url, repo, upgrade
-from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
 
 STATUSES = ("queued", "running", "done", "failed", "interrupted")
 db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is_help=True)
@@ -110,7 +109,8 @@ def show(
         typer.echo(
             f"  episode {e.episode}: max F_z {e.max_fz:.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s, "
             f"max ||F|| {e.max_force_norm:.1f} N, yank {e.max_joint_yank:.3g}, momentum {e.max_momentum_change:.3g}, "
-            f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}{', FLAGGED: ' + e.flag_reason if e.flagged else ''}"
+            f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}"
+            f"{', FLAGGED: ' + e.flag_reason if e.flagged else ''}"
         )
 
 
@@ -174,8 +174,8 @@ def report(
         typer.Option(
             "--figure",
             help=(
-                f"Figure: {SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, 5.5 ... 5.19, "
-                "balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."
+                f"Figure: {SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, "
+                "5.5 ... 5.19, balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."
             ),
         ),
     ] = None,

@@ -12,8 +12,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ballbot_lab import calibrate as cal
 from ballbot_lab import calibration_file, convergence
-from ballbot_lab.cli.common import DEFAULT_DB, Db, Progress as ProgressOption, RunRoot, exit_interrupted, open_db
-from ballbot_lab.cli.common import run_root_for, user_errors
+from ballbot_lab.cli.common import DEFAULT_DB, Db, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.dispatch.jobs import versions
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run

@@ -45,7 +45,10 @@ def sweep(
             "--jobs",
             "-j",
             min=1,
-            help="Runs at once: worker processes (local, default 1) or Ray tasks (default: what the cluster's CPUs hold).",
+            help=(
+                "Runs at once: worker processes (local, default 1) or Ray tasks (default: what the cluster's CPUs "
+                "hold)."
+            ),
         ),
     ] = None,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again.")] = False,
@@ -243,7 +246,10 @@ def train(
     path: Annotated[
         Path,
         typer.Argument(
-            help='A run\'s spec (TOML): a policy run (arms, controller, [sim], [reward], [ppo], [eval]) or, with kind = "balance", a balancing run (paradigm, controller, ...).'
+            help=(
+                "A run's spec (TOML): a policy run (arms, controller, [sim], [reward], [ppo], [eval]) or, with "
+                'kind = "balance", a balancing run (paradigm, controller, ...).'
+            )
         ),
     ],
     run_root: RunRoot = None,
@@ -335,7 +341,10 @@ def _doing(spec: Any) -> str:
     if spec.kind == "balance":
         if spec.controller == "lqr":
             return f"testing the LQR on the {spec.paradigm} model"
-        return f"training a balancing policy on the {spec.paradigm} model, {spec.ppo.iterations} PPO iterations, then testing"
+        return (
+            f"training a balancing policy on the {spec.paradigm} model, {spec.ppo.iterations} PPO iterations, "
+            "then testing"
+        )
     if spec.controller == "ppo":
         return f"training {spec.method} on {spec.arms}, {spec.ppo.iterations} PPO iterations, then evaluating"
     return f"evaluating the {spec.method.lower()} on {spec.arms}"

@@ -67,15 +67,16 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     - `"mean"`: as baseline with the maxima replaced by the mean of the 5 largest values.
     - `"dense"`: every step, `r_eb` and `r_ej` of the running maxima so far; no `r_m`.
 
-    Maxima are taken over every physics step (`physics.hz`, 400 Hz by default). The ball's contact is not counted (it carries the
-    robot's weight at all times). `info` also holds `max_fz` (the episode's largest floor F_z on a
-    counted body so far, N), `max_force_norm` (N) and `flagged`.
+    Maxima are taken over every physics step (`physics.hz`, 400 Hz by default). The ball's contact
+    is not counted (it carries the robot's weight at all times). `info` also holds `max_fz` (the
+    episode's largest floor F_z on a counted body so far, N), `max_force_norm` (N) and `flagged`.
 
     ## Starting State
     The arms hold the `arms` configuration; the whole robot is rotated about the ball's centre by a
     tilt and towards a heading drawn uniformly from the ranges of the shipped calibration
     (`FallInit` defaults, docs/fall.md), with a tilt rate uniform in [0, 10] deg/s in the direction
-    of the tilt, drawn from the env's `np_random` (`reset(seed=...)`). `arms="mixed"` draws one of the four configurations per episode.
+    of the tilt, drawn from the env's `np_random` (`reset(seed=...)`). `arms="mixed"` draws one of
+    the four configurations per episode.
 
     ## Episode End
     ### Termination
@@ -90,9 +91,12 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     |------------------|-----------|--------------|-------------|
     | `arms`           | **str**   | `"along"`    | `along`, `left_bent`, `right_bent`, `both_bent` or `mixed` |
     | `reward_variant` | **str**   | `"baseline"` | `baseline`, `momentum`, `mean` or `dense` (see Rewards) |
-    | `sim_hz`         | **float** | `50.0`       | the thesis' nominal simulator rate: the position target moves sim_hz / control_hz times per `step` |
-    | `control_hz`     | **float** | `50.0`       | control rate; must divide `sim_hz`. The physics runs at `PolicySpec().physics.hz` whatever the rates |
+    | `sim_hz`         | **float** | `50.0`       | the thesis' nominal simulator rate (below) |
+    | `control_hz`     | **float** | `50.0`       | control rate; must divide `sim_hz` |
     | `episode_s`      | **float** | `5.0`        | time limit of an episode, seconds |
+
+    The position target moves sim_hz / control_hz times per `step`; the physics runs at
+    `PolicySpec().physics.hz` whatever the rates.
 
     Invalid values raise `ballbot_lab.errors.UserError`. Everything else keeps the defaults of
     `PolicySpec` (ballbot_lab/spec.py).

@@ -374,7 +374,8 @@ def balance_table(
     flagged = int(np.nansum(np.round(results["flagged"].astype(float) * results["episodes"].astype(float))))
     if flagged:
         notes.append(
-            f"{flagged} test episode{'' if flagged == 1 else 's'} ended flagged (NaN or MuJoCo warnings): in no Ended-by count."
+            f"{flagged} test episode{'' if flagged == 1 else 's'} ended flagged (NaN or MuJoCo warnings): "
+            "in no Ended-by count."
         )
     if len(settles) > 1:
         notes.append(f"The runs use different settle_s ({', '.join(f'{v:g}' for v in settles)} s).")
@@ -403,10 +404,7 @@ def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, st
         first = "never"
     else:
         first = _pm(reached, ".2f") + ("" if len(reached) == len(group) else f" ({len(reached)} of {len(group)} runs)")
-    if controller == "lqr":
-        training = "none (designed)"
-    else:
-        training = _pm(group["train_wall_s"].dropna() / 60.0, ".1f")
+    training = "none (designed)" if controller == "lqr" else _pm(group["train_wall_s"].dropna() / 60.0, ".1f")
     return {
         "paradigm": paradigm,
         "controller": CONTROLLER_LABELS[controller],

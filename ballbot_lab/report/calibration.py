@@ -36,8 +36,10 @@ def calibration_report(record: CalibrationRecord | None, name: str | None) -> tu
         f"{k} = {record.params[k]:.4g}" + ("" if k in settings.get("fit", []) else " (fixed)") for k in docs
     )
     notes = [
-        f"Calibration {record.name!r} ({record.created_at:%Y-%m-%d %H:%M} UTC, code {record.versions.get('git_commit')}): "
-        f"{settings.get('trials')} trials of {settings.get('falls')} falls per configuration ({settings.get('optimiser')}), "
+        f"Calibration {record.name!r} ({record.created_at:%Y-%m-%d %H:%M} UTC, "
+        f"code {record.versions.get('git_commit')}): "
+        f"{settings.get('trials')} trials of {settings.get('falls')} falls per configuration "
+        f"({settings.get('optimiser')}), "
         f"residuals measured on {settings.get('final_falls')} falls per configuration at {settings.get('hz'):g} Hz.",
         f"Objective (mean of ln(ours/thesis)^2 over the cells): {record.objective:.4f}.",
         f"Fitted: {fitted}.",

@@ -14,12 +14,12 @@ from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report import thesis
 from ballbot_lab.report.balance import BALANCE_SWEEP, balance_results, balance_table
 from ballbot_lab.report.balance import TABLE_ID as BALANCE_TABLE
+from ballbot_lab.report.calibration import TABLE_ID as CALIBRATION_TABLE
+from ballbot_lab.report.calibration import calibration_report
 from ballbot_lab.report.ch3 import TABLE_IDS, ch3_table, table_train_test
 from ballbot_lab.report.ch3_data import ch3_results
 from ballbot_lab.report.ch4 import TABLE_IDS as CH4_TABLE_IDS
 from ballbot_lab.report.ch4 import ch4_results, ch4_table
-from ballbot_lab.report.calibration import TABLE_ID as CALIBRATION_TABLE
-from ballbot_lab.report.calibration import calibration_report
 from ballbot_lab.report.format import Report, newtons
 from ballbot_lab.report.metrics import HEADERS, METRICS, five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS, FreeFallSpec, describe_physics, physics_id, spec_to_dict

@@ -5,7 +5,8 @@ Layout of a training directory `run_dir`:
     tb/                     TensorBoard event files (rsl-rl's logger)
     checkpoints/model_<n>.pt    runner state after n completed iterations (every save_interval, and the last)
     checkpoints/model_<n>.json  the spec it belongs to and the curve rows of iterations 0 .. n-1
-    checkpoints/policy.pt       deterministic policy, TorchScript (obs (n, 52) float32 -> actions (n, 14); 18 -> 3 balancing)
+    checkpoints/policy.pt       deterministic policy, TorchScript (obs (n, 52) float32 -> actions (n, 14);
+                                18 -> 3 balancing)
     checkpoints/policy.onnx     the same in ONNX (opset 18, one file, dynamic batch; input "obs", output "actions")
 
 A checkpoint counts once its `.json` is written (after the `.pt`), so an interruption while saving

@@ -79,8 +79,9 @@ class DamageAccumulator:
         """Fold in one chunk: for simulations `ids` (n,), records of K steps starting at `step0` (n,).
 
         sensed_force, acc: (n, K, nbody, 3) minus the world-frame floor force on each body (as the
-        contact sensor reports it) and the acceleration of its centre of mass; joint_force: (n, K, njoint); valid: (n, K) which records belong to the
-        episode. Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need them.
+        contact sensor reports it) and the acceleration of its centre of mass; joint_force: (n, K,
+        njoint); valid: (n, K) which records belong to the episode. Returns the per-step sums S_c,
+        S_y, S_m, each (n, K), for rewards that need them.
         """
         n, k = valid.shape
         all_valid = bool(valid.all())

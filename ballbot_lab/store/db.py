@@ -20,7 +20,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import Engine, create_engine, delete, event, func, inspect, insert, select
+from sqlalchemy import Engine, create_engine, delete, event, func, insert, inspect, select
 from sqlalchemy.engine import URL, Connection, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import Session
@@ -29,8 +29,8 @@ from sqlalchemy.pool import NullPool, StaticPool
 from ballbot_lab.errors import UserError
 from ballbot_lab.store.models import (
     RUN_STATUSES,
-    Base,
     SCHEMA_VERSION,
+    Base,
     Run,
     SchemaInfo,
 )

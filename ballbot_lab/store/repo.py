@@ -22,8 +22,8 @@ from ballbot_lab.errors import UserError, closest
 from ballbot_lab.store.models import (
     RUN_STATUSES,
     Artifact,
-    ClusterLabel,
     Clustering,
+    ClusterLabel,
     EpisodeBodyForce,
     FreefallEpisode,
     Metric,
