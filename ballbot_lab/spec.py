@@ -747,7 +747,7 @@ def _build(cls: type, data: Any, where: str) -> Any:
     values = {}
     for name, value in data.items():
         expected = hints[name]
-        if dataclasses.is_dataclass(expected):
+        if isinstance(expected, type) and dataclasses.is_dataclass(expected):
             values[name] = _build(expected, value, f"{where}.{name}")
         else:
             values[name] = _coerce(value, expected, f"{where}.{name}")

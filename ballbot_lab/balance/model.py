@@ -217,7 +217,7 @@ def _load(paradigm: str, upright_rig: bool) -> BalanceModel:
         model=m,
         trunk_body=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, TRUNK_BODY),
         ball_body=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BALL_BODY),
-        actuators=actuators,  # type: ignore[arg-type]
+        actuators=actuators,
         action_limit=limit,
         qpos0=qpos0,
         action_names=names,

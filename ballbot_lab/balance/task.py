@@ -193,9 +193,9 @@ class BalanceTask:
         axis = np.array([-math.sin(heading), math.cos(heading), 0.0])  # tilts the top towards heading
         rot_quat = np.zeros(4)
         mujoco.mju_axisAngle2Quat(rot_quat, axis, math.radians(tilt_deg))
-        rot = np.zeros(9)
-        mujoco.mju_quat2Mat(rot, rot_quat)
-        rot = rot.reshape(3, 3)
+        rot_flat = np.zeros(9)
+        mujoco.mju_quat2Mat(rot_flat, rot_quat)
+        rot = rot_flat.reshape(3, 3)
         omega = math.radians(rate_deg_s) * axis
         qpos, qvel = np.array(self.bm.qpos0), np.zeros(self.model.nv)
         c, p = self._centre0, self._contact0
@@ -365,7 +365,7 @@ class BalanceTask:
         for name in TERMS:
             terms[name] = np.where(flagged, 0.0, np.nan_to_num(terms[name]))
         self.prev_action[ids] = action
-        reward = sum(terms[name] for name in TERMS)
+        reward = sum((terms[name] for name in TERMS), np.zeros(len(ids)))
         return BalanceStep(
             ids, np.nan_to_num(self.observe(ids)), reward, terms, done, time_out, fell, saturated, flagged
         )

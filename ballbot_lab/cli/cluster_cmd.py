@@ -93,7 +93,7 @@ def cluster(
         raise UserError("--k and --scan do one thing each: run them as two commands")
     if k is not None and not 2 <= k <= N_POSES - 1:
         raise UserError(f"--k {k}: choose 2 <= k <= {N_POSES - 1}")
-    if show:
+    if show and k is not None:  # --show without --k was refused above
         if rebuild:
             raise UserError("--show only reads the store; drop --rebuild")
         _show(open_db(db, create=False), kmeans.clustering_name(k), fmt)

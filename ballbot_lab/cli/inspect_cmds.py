@@ -23,7 +23,7 @@ from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
 from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.format import FORMATS, render, render_report
-from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table
+from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table, check_table
 from ballbot_lab.store import info as db_info_of
 from ballbot_lab.store import mask_url, normalize_url, repo, upgrade
 
@@ -110,7 +110,7 @@ def show(
             f"  episode {e.episode}: max F_z {e.max_fz:.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s, "
             f"max ||F|| {e.max_force_norm:.1f} N, yank {e.max_joint_yank:.3g}, momentum {e.max_momentum_change:.3g}, "
             f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}"
-            f"{', FLAGGED: ' + e.flag_reason if e.flagged else ''}"
+            f"{f', FLAGGED: {e.flag_reason}' if e.flagged else ''}"
         )
 
 
@@ -204,8 +204,8 @@ def report(
     _check_choice("--format", fmt, FORMATS)
     if (table is None) == (figure is None):
         raise UserError("give one of --table or --figure")
-    if table is not None and table not in TABLES:
-        build_table(None, table)  # raises the UserError naming the valid tables
+    if table is not None:
+        check_table(table)
     chapter4 = figure is not None and (
         figure == "silhouette" or figure.startswith("clusters-k") or figure in APPENDIX_B
     )
@@ -219,6 +219,7 @@ def report(
             result = build_table(s, table, sweep=sweep, paper=paper, physics=physics)
         typer.echo(render_report(result, fmt))
         return
+    assert figure is not None  # exactly one of --table and --figure, checked above
     if figure == SUMMARY_FIGURE:
         with store.session() as s:
             results, notes = ch3_results_of_tables(s, SUMMARY_TABLES, sweep, physics=physics)

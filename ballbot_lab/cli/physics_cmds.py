@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated
@@ -159,7 +160,6 @@ def calibrate(
     bar = _bar(progress, trials)
     try:
         with bar if bar else nullcontext():
-            task = bar.add_task(f"calibrate --to {to}", total=trials, best=float("nan")) if bar else None
             result = cal.calibrate(
                 cal.thesis_cells(),
                 physics=physics,
@@ -169,7 +169,7 @@ def calibrate(
                 falls=falls,
                 final_falls=final_falls,
                 seed=seed,
-                on_trial=(lambda i, v, best: bar.update(task, completed=i + 1, best=best)) if bar else None,
+                on_trial=_on_trial(bar, f"calibrate --to {to}", trials),
             )
     except KeyboardInterrupt:
         exit_interrupted("interrupted: nothing was stored")
@@ -220,6 +220,14 @@ def calibrate(
     with store.session() as s:
         report = calibration_table(s, name=name)
     typer.echo(render(report.frame, "table", report.title, report.notes))
+
+
+def _on_trial(bar: Progress | None, label: str, trials: int) -> Callable[[int, float, float], None] | None:
+    """The calibration's per-trial callback, moving a new task of `bar` (none without a bar)."""
+    if bar is None:
+        return None
+    task = bar.add_task(label, total=trials, best=float("nan"))
+    return lambda i, value, best: bar.update(task, completed=i + 1, best=best)
 
 
 def _bar(enabled: bool, total: int) -> Progress | None:

@@ -214,7 +214,7 @@ def freefall(
     rid = run_id(spec)
     with store.session() as s:
         repo.register_run(s, rid, spec.kind, canonical_json(spec))
-        stored = repo.get_run(s, rid)
+        stored = repo.resolve_run(s, rid)
     if stored.status != "done":
         if stored.status == "failed":
             with store.session() as s:
@@ -225,7 +225,7 @@ def freefall(
             exit_interrupted("interrupted: the run is marked interrupted; run the same command to redo it")
             return
     with store.session() as s:
-        record = repo.get_run(s, rid)
+        record = repo.resolve_run(s, rid)
         if record.status != "done":
             raise typer.Exit(_fail(record))
         episodes_rows = repo.freefall_episodes(s, [rid])[rid]
@@ -233,7 +233,7 @@ def freefall(
     for e in episodes_rows:
         typer.echo(
             f"  episode {e.episode}: max F_z {e.max_fz:8.1f} N on {e.max_fz_body} at {e.max_fz_time:.3f} s"
-            f"{'  FLAGGED: ' + e.flag_reason if e.flagged else ''}"
+            f"{f'  FLAGGED: {e.flag_reason}' if e.flagged else ''}"
         )
     with store.session() as s:
         report = freefall_table(s)
@@ -265,7 +265,7 @@ def train(
     rid = run_id(spec)
     with store.session() as s:
         repo.register_run(s, rid, spec.kind, canonical_json(spec))
-        stored = repo.get_run(s, rid)
+        stored = repo.resolve_run(s, rid)
         if stored.status == "failed":
             repo.requeue(s, [rid])
     if stored.status != "done":
@@ -279,7 +279,7 @@ def train(
     else:
         typer.echo(f"run {rid} is already stored (done); `ballbot-lab evaluate {rid}` evaluates it again", err=True)
     with store.session() as s:
-        record = repo.get_run(s, rid)
+        record = repo.resolve_run(s, rid)
         if record.status != "done":
             raise typer.Exit(_fail(record))
         typer.echo(_evaluation_summary(rid, repo.get_metrics(s, rid)))

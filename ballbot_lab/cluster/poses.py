@@ -89,9 +89,10 @@ def pose_grid() -> list[Pose]:
     return [
         Pose(
             id=i,
+            # tuple() of a generator has no length for mypy; both are 4 long (GRID_SUFFIXES)
             indices=tuple(int(k) for k in ks),  # type: ignore[arg-type]
-            values=tuple(float(v[j, k]) for j, k in enumerate(ks)),
-        )  # type: ignore[arg-type]
+            values=tuple(float(v[j, k]) for j, k in enumerate(ks)),  # type: ignore[arg-type]
+        )
         for i, ks in enumerate(itertools.product(range(GRID_VALUES), repeat=len(GRID_SUFFIXES)))
     ]
 
@@ -107,8 +108,8 @@ def get_pose(pose: Pose | int) -> Pose:
     return Pose(
         id=int(pose),
         indices=tuple(int(k) for k in idx),  # type: ignore[arg-type]
-        values=tuple(float(v[j, k]) for j, k in enumerate(idx)),
-    )  # type: ignore[arg-type]
+        values=tuple(float(v[j, k]) for j, k in enumerate(idx)),  # type: ignore[arg-type]
+    )
 
 
 def sample_poses(rng: np.random.Generator, pose_ids: np.ndarray) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import importlib.metadata
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,12 @@ from ballbot_lab.jobs.ch4 import run_ch4
 from ballbot_lab.jobs.freefall import JobResult, run_freefall
 from ballbot_lab.jobs.policy import run_policy
 
-JOBS = {"freefall": run_freefall, "policy": run_policy, "ch4_policy": run_ch4, "balance": run_balance}
+JOBS: dict[str, Callable[..., JobResult]] = {
+    "freefall": run_freefall,
+    "policy": run_policy,
+    "ch4_policy": run_ch4,
+    "balance": run_balance,
+}
 
 
 def execute(spec: Any, run_dir: Path, nthread: int) -> JobResult:

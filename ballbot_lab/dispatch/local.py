@@ -304,8 +304,10 @@ class Coordination:
     restores the handlers and stops the bar."""
 
     def __init__(self, progress: bool, label: str, total: int, *, signals: bool = True):
-        self.total, self.stop = total, []
-        self._signals, self._handlers = signals, {}
+        self.total = total
+        self.stop: list[int] = []
+        self._signals = signals
+        self._handlers: dict[signal.Signals, Any] = {}
         self.bar = progress_bar(progress, label, total)
         self._task = self.bar.add_task(label, total=total, done=0, failed=0, remaining=total) if self.bar else None
 
@@ -331,7 +333,7 @@ class Coordination:
             raise KeyboardInterrupt(signal.Signals(self.stop[0]).name)
 
     def show(self, finished: int, done: int, failed: int) -> None:
-        if self.bar:
+        if self.bar and self._task is not None:
             self.bar.update(self._task, completed=finished, done=done, failed=failed, remaining=self.total - finished)
 
 

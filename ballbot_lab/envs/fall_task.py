@@ -30,7 +30,7 @@ from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.damage import DamageAccumulator
 from ballbot_lab.sim.engine import RECORD, arm_targets, fold_chunk, tilt_state
 from ballbot_lab.sim.model import FallModel, load_fall_model
-from ballbot_lab.spec import ARM_CONFIGURATIONS, PolicySpec
+from ballbot_lab.spec import ARM_CONFIGURATIONS, Ch4PolicySpec, PolicySpec
 
 OBS_DIM = 52
 ACT_DIM = 14
@@ -54,7 +54,7 @@ class FallTask:
 
     def __init__(
         self,
-        spec: PolicySpec,
+        spec: PolicySpec | Ch4PolicySpec,
         num_envs: int,
         *,
         nthread: int = 0,

@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from ballbot_lab.balance.metrics import episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.jobs.policy import artifact_of, training_rows
+
+if TYPE_CHECKING:
+    from ballbot_lab.balance.task import BalanceTask
 
 TRACE = "eval_trace"
 
@@ -73,7 +77,7 @@ def test_states(task, spec: BalanceSpec) -> list[tuple[np.ndarray, np.ndarray]]:
     return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, e))) for e in range(spec.eval.episodes)]
 
 
-def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[object], Callable[[np.ndarray], np.ndarray]]:
+def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[BalanceTask], Callable[[np.ndarray], np.ndarray]]:
     """The deterministic controller of a run, bound to a task (the LQR reads the task's state)."""
     if spec.controller == "lqr":
         from ballbot_lab.balance.lqr import lqr_controller

@@ -163,7 +163,9 @@ def evaluate(
     for p in scope:
         groups.setdefault(labels[p] if None not in policies else None, []).append(p)
     e = spec.eval_episodes
-    mcf, free, flagged = {}, {}, {}
+    mcf: dict[int, list[float]] = {}
+    free: dict[int, list[float]] = {}
+    flagged: dict[int, int] = {}
     tasks: dict[int, Ch4FallTask] = {}
     for cluster, poses in groups.items():
         if cluster not in policies:

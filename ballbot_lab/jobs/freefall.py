@@ -103,7 +103,7 @@ def simulate(spec: FreeFallSpec, nthread: int = 0) -> tuple[list[EpisodeRow], np
                 )
             )
             if not out.flagged and a.max_fz[i] > worst_fz:
-                worst_fz, worst_trace = a.max_fz[i], a.trace[i, : out.steps].copy()
+                worst_fz, worst_trace = a.max_fz[i], a.trace_of(i, out.steps)
     return rows, worst_trace, steps
 
 

@@ -149,7 +149,7 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
     a = task.acc
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace[worst, : task.sim_steps[worst]].copy())
+    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace_of(worst, task.sim_steps[worst]))
 
 
 def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
@@ -175,7 +175,7 @@ def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
     flagged = np.array([o.flagged for o in falls.outcomes], bool)
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace[worst, : falls.outcomes[worst].steps].copy())
+    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace_of(worst, falls.outcomes[worst].steps))
 
 
 def artifact_of(name: str, path: Path) -> Artifact:

@@ -66,9 +66,11 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     task = Ch4FallTask(train_spec, 1, labels=clustering.labels, k=clustering.k, nthread=1)
     qpos, qvel = tilt_state(task.fm, np.random.default_rng(episode_seed(spec.eval_seed, 0)), spec.init)
     qpos[task.fm.arm_qpos_adr] = arms
-    if method is None:
+    if method is None or record is None:  # B.1; a method's run is always found (`_latest_run` raises)
         policy = lambda obs: np.zeros((len(obs), ACT_DIM))  # noqa: E731 - the free fall
     else:
+        if not record.run_dir:
+            raise UserError(f"run {record.id} has no run folder stored: its policy cannot be loaded")
         folder = f"cluster_{cluster}" if method == "multi" else "train"
         policy = load_policy(Path(record.run_dir) / folder)
     task.qpos_log = []

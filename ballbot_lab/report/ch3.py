@@ -13,6 +13,7 @@ Markdown and LaTeX. CSV gets `Report.numbers` instead: one numeric column per qu
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -181,7 +182,9 @@ def _own_free(row: pd.Series) -> tuple[float, ...] | None:
     return None if any(math.isnan(v) for v in free) else free
 
 
-def _free_fall(rows: dict[str, pd.Series], order: list[str]) -> tuple[tuple[float, ...] | None, object, str | None]:
+def _free_fall(
+    rows: dict[str, pd.Series], order: list[str]
+) -> tuple[tuple[float, ...] | None, int | str | None, str | None]:
     """(values, episodes, note) of the Free Fall row from the free-fall columns of the method rows."""
     carried = [(m, _own_free(rows[m]), rows[m]["free_episodes"]) for m in order]
     carried = [(m, f, e) for m, f, e in carried if f is not None]
@@ -208,13 +211,13 @@ def _free_fall(rows: dict[str, pd.Series], order: list[str]) -> tuple[tuple[floa
     )
 
 
-Entry = tuple[dict[str, str], dict[str, object]]
+Entry = tuple[dict[str, str], dict[str, Any]]
 """One table row: (text cells by column of `_columns`, numbers by `NUMBER_COLUMNS`)."""
 
 
 def _numbers(
     method: str, source: str, falls: object = None, seeds: object = None, physics: object = None, **values: float
-) -> dict[str, object]:
+) -> dict[str, Any]:
     """A row of `Report.numbers`: NaN for every quantity not given."""
     return {
         "method": method,
@@ -242,7 +245,7 @@ def _missing_entry(method: str) -> Entry:
     return _text(method, "-", ["-"] * len(METRICS)), _numbers(method, "ours")
 
 
-def _free_entry(values: tuple[float, ...] | None, episodes: object, physics: str | None) -> Entry:
+def _free_entry(values: tuple[float, ...] | None, episodes: int | str | None, physics: str | None) -> Entry:
     falls = episodes if isinstance(episodes, int) else None  # a range "10-20" has no one count
     number = _numbers(FREE_FALL, "ours", falls, None, physics, **dict(zip(METRICS, values or ())))
     return _text(FREE_FALL, _count(episodes), [newtons(number[m]) for m in METRICS]), number
@@ -261,7 +264,7 @@ def _thesis_entry(label: str, row: dict) -> Entry:
     )
 
 
-def _count(episodes: object) -> str:
+def _count(episodes: int | str | None) -> str:
     if isinstance(episodes, str):
         return episodes
     return "-" if episodes is None or pd.isna(episodes) else str(int(episodes))

@@ -121,7 +121,11 @@ def _finished(r: repo.RunRecord) -> tuple:
 
 
 def _method_rows(
-    runs: list[repo.RunRecord], metrics: dict[str, list[tuple[str, int, float]]], train: str, test: str, physics: str
+    runs: list[repo.RunRecord],
+    metrics: dict[str, list[tuple[str, int, float]]],
+    train: str,
+    test: str,
+    physics: str | None,
 ) -> tuple[list[dict], list[str]]:
     """Result rows of (train, test) from runs of one physics, and notes on what was left out."""
     latest: dict[str, dict[int, repo.RunRecord]] = defaultdict(dict)
@@ -163,7 +167,7 @@ def _paired_falls(rows: list[tuple[str, int, float]], test: str) -> dict[int, tu
     return {i: tuple(v[j] for j in range(len(_FALL_KEYS))) for i, v in by_fall.items() if len(v) == len(_FALL_KEYS)}
 
 
-def _row(method: str, train: str, test: str, physics: str, falls: np.ndarray) -> dict:
+def _row(method: str, train: str, test: str, physics: str | None, falls: np.ndarray) -> dict:
     """The result row of one method from its falls, shape (seeds, falls, 4) in `_FALL_KEYS` order."""
     free_norm, free_fz, policy_norm, policy_fz = np.moveaxis(falls, -1, 0)
     n_seeds, n_falls = policy_fz.shape

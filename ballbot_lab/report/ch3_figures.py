@@ -75,7 +75,7 @@ def _panel(ax, table_id: str, results: pd.DataFrame) -> None:
     y = np.arange(len(methods))
     column = METRICS.index(SUMMARY_METRIC)
     published = thesis.CH3_TABLES[table_id]["rows"]
-    for yi, method in zip(y, methods):
+    for yi, method in enumerate(methods):
         if method in rows:
             _bar(ax, yi, rows[method])
         if method in published:

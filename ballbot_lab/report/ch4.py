@@ -50,9 +50,9 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
     finished run that fills it (of `sweep`, if given)."""
     rows: dict[str, dict] = {}
     runs = repo.list_runs(session, sweep=sweep, status="done", kind=Ch4PolicySpec.kind)
-    found = [(r, stored_spec(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
-    found = [(r, s, row_of(table_id, s)) for r, s in found]
-    found = [item for item in found if item[2] is not None]
+    specs = [(r, stored_spec(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
+    rows_of = [(r, s, row_of(table_id, s)) for r, s in specs]
+    found = [(r, s, row) for r, s, row in rows_of if row is not None]
     metrics = repo.metrics_of_runs(session, [r.id for r, _, _ in found], prefix="summary/")
     for r, spec, row in found:
         values = {key.removeprefix("summary/"): value for key, _, value in metrics[r.id]}
@@ -140,15 +140,11 @@ def _thesis_record(label: str, published: dict) -> list[str]:
     return [f"{label} (thesis)", _pct(t), _pct(ts, sign=False), _pm(s, s_std), _pm(f, f_std), "-"]
 
 
-def _missing(value: object) -> bool:
-    return value is None or bool(pd.isna(value))
+def _pct(value: float | None, sign: bool = True) -> str:
+    return "-" if value is None or pd.isna(value) else f"{float(value) * 100:{'+' if sign else ''}.2f}"
 
 
-def _pct(value: object, sign: bool = True) -> str:
-    return "-" if _missing(value) else f"{float(value) * 100:{'+' if sign else ''}.2f}"
-
-
-def _pm(mean: object, std: object) -> str:
-    if _missing(mean):
+def _pm(mean: float | None, std: float | None) -> str:
+    if mean is None or pd.isna(mean):
         return "-"
-    return f"{float(mean):.2f}" + ("" if _missing(std) else f" +- {float(std):.4f}")
+    return f"{float(mean):.2f}" + ("" if std is None or pd.isna(std) else f" +- {float(std):.4f}")

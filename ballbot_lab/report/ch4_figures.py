@@ -103,6 +103,6 @@ def ch4_figure(session: Session, name: str) -> Figure:
     record = repo.get_clustering(session, f"k{k}")
     if record is None:
         raise UserError(f"no clustering k{k} stored; run `ballbot-lab cluster --k {k}`")
-    rows = [r for r in repo.pose_features(session, record.dataset_id) if r.pose_id in record.labels]
-    ids, x = feature_matrix(rows)
+    features = [r for r in repo.pose_features(session, record.dataset_id) if r.pose_id in record.labels]
+    ids, x = feature_matrix(features)
     return cluster_scatter_figure(x, np.array([record.labels[int(p)] for p in ids]), record.k)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+_Value = TypeVar("_Value", float, np.ndarray)
 
 METRICS = ("max_force_norm", "max_fz_worst_env", "max_fz_best_env", "mean_max_fz", "p95_max_fz")
 """Keys, in the column order of Tables 3.5-3.12."""
@@ -40,6 +43,6 @@ def metric_arrays(max_force_norms: ArrayLike, max_fzs: ArrayLike) -> dict[str, n
     }
 
 
-def reduction(free: float, policy: float) -> float:
-    """P = (free - policy) / free x 100 (thesis eq. 3.11)."""
+def reduction(free: _Value, policy: _Value) -> _Value:
+    """P = (free - policy) / free x 100 (thesis eq. 3.11), of numbers or elementwise of arrays."""
     return (free - policy) / free * 100.0

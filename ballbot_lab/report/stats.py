@@ -126,7 +126,7 @@ def paired_intervals(
                 confidence_level=CONFIDENCE,
                 rng=seed,
             ).confidence_interval
-        lo, hi = ci.low, ci.high
+        lo, hi = np.asarray(ci.low), np.asarray(ci.high)
     return _intervals(observed, lo, hi, n_falls, 1)
 
 
@@ -167,7 +167,7 @@ def seed_intervals(
 
 def _per_seed(free_norm: ArrayLike, free_fz: ArrayLike, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """The free fall's arrays in the policy's shape (n_seeds, n_falls): a shared row is repeated."""
-    return tuple(np.broadcast_to(np.asarray(a, float), shape) for a in (free_norm, free_fz))
+    return np.broadcast_to(np.asarray(free_norm, float), shape), np.broadcast_to(np.asarray(free_fz, float), shape)
 
 
 def _statistics(

@@ -38,8 +38,7 @@ def build_table(
     """The table `name` (see TABLES) from the database behind `s`. `physics`: for Tables 3.5-3.12,
     the physics id whose runs to report (default: the most recently finished run's,
     `ch3_data.ch3_results`); the other tables ignore it."""
-    if name not in TABLES:
-        raise UserError(f"unknown table {name!r}; choose one of {', '.join(TABLES)}{closest(name, TABLES)}")
+    check_table(name)
     if name == "freefall":
         return freefall_table(s, sweep=sweep, paper=paper)
     if name == CALIBRATION_TABLE:
@@ -53,6 +52,12 @@ def build_table(
     results, found = ch3_results(s, train, test, sweep, physics=physics)
     table = ch3_table(name, results, paper=paper, sweep_hint=CH3_SWEEP)
     return dataclasses.replace(table, notes=[*table.notes, *found])
+
+
+def check_table(name: str) -> None:
+    """Raise the UserError naming the valid tables unless `name` is one of TABLES."""
+    if name not in TABLES:
+        raise UserError(f"unknown table {name!r}; choose one of {', '.join(TABLES)}{closest(name, TABLES)}")
 
 
 def calibration_table(s: Session, name: str | None = None) -> Report:

@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
-from ballbot_lab.spec import PolicySpec, run_id
+from ballbot_lab.spec import PPOSpec, run_id
 
 
-def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
+class TrainSpec(Protocol):
+    """What PPO training reads of a run's spec: its seed and its `ppo` section (a `PPOSpec` or a
+    subclass). `PolicySpec`, `Ch4PolicySpec` and `BalanceSpec` are ones."""
+
+    @property
+    def seed(self) -> int: ...
+
+    @property
+    def ppo(self) -> PPOSpec: ...
+
+
+def rsl_rl_config(spec: TrainSpec) -> dict[str, Any]:
     """The full `train_cfg` of `rsl_rl.runners.OnPolicyRunner` for `spec`.
 
     rsl-rl 5.5 layout: separate `actor` and `critic` model dicts (the v3 `policy` key is gone),
@@ -70,13 +81,13 @@ def rsl_rl_config(spec: PolicySpec) -> dict[str, Any]:
     }
 
 
-def schedule(spec: PolicySpec) -> str:
+def schedule(spec: TrainSpec) -> str:
     """The learning-rate schedule of `spec`: its ppo section's `schedule` field where it has one
     (chapter 5's `BalancePPOSpec`), else "adaptive" (chapters 3-4)."""
     return getattr(spec.ppo, "schedule", "adaptive")
 
 
-def learning_rate_at(spec: PolicySpec, iteration: int) -> float:
+def learning_rate_at(spec: TrainSpec, iteration: int) -> float:
     """The rate of 0-based PPO iteration `iteration` under a "fixed" or "linear" schedule (linear:
     `learning_rate` * (1 - iteration / iterations))."""
     p = spec.ppo

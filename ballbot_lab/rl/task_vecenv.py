@@ -136,7 +136,9 @@ class TaskVecEnv(VecEnv):
         self.task.control_steps[:] = np.clip(steps, 0, self.max_episode_length - 1)
 
     def _clear_stats(self) -> None:
-        self._stats = dict.fromkeys(("steps", "reward", *self.terms, "episodes", "return", "length", *self.counters), 0)
+        self._stats: dict[str, float] = dict.fromkeys(
+            ("steps", "reward", *self.terms, "episodes", "return", "length", *self.counters), 0
+        )
 
     def _wrap(self, obs: np.ndarray) -> TensorDict:
         t = torch.as_tensor(obs, dtype=torch.float32)

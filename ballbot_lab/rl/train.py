@@ -36,9 +36,9 @@ import torch
 
 from ballbot_lab.envs.fall_task import FallTask
 from ballbot_lab.errors import UserError
-from ballbot_lab.rl.config import learning_rate_at, rsl_rl_config, schedule
+from ballbot_lab.rl.config import TrainSpec, learning_rate_at, rsl_rl_config, schedule
 from ballbot_lab.rl.vecenv import FallVecEnv
-from ballbot_lab.spec import PolicySpec, spec_to_dict
+from ballbot_lab.spec import spec_to_dict
 
 CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tb"
@@ -79,7 +79,7 @@ class _Found:
 
 
 def train(
-    spec: PolicySpec,
+    spec: TrainSpec,
     run_dir: Path,
     *,
     nthread: int = 0,
@@ -119,7 +119,8 @@ def train(
         torch.manual_seed(seed)
         np.random.seed(seed % 2**32)
         if env_factory is None:
-            make_task = FallTask if task_factory is None else task_factory
+            # without an env_factory the spec is a fall task's (PolicySpec or Ch4PolicySpec)
+            make_task: Callable[..., FallTask] = FallTask if task_factory is None else task_factory
             env = FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
         else:
             env = env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
@@ -204,7 +205,7 @@ def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     return policy
 
 
-def make_runner(spec: PolicySpec, env: FallVecEnv, log_dir: Path | None = None) -> Any:
+def make_runner(spec: TrainSpec, env: FallVecEnv, log_dir: Path | None = None) -> Any:
     """A plain `rsl_rl.runners.OnPolicyRunner` for `spec` on `env` (CPU), configured by
     `rsl_rl_config` (deep-copied), without rsl-rl's git-diff logging."""
     return _new_runner(_import_runner(), spec, env, log_dir)
@@ -243,7 +244,7 @@ def _train_runner_class() -> type:
     return TrainRunner
 
 
-def _new_runner(cls: type, spec: PolicySpec, env: FallVecEnv, log_dir: Path | None) -> Any:
+def _new_runner(cls: type, spec: TrainSpec, env: FallVecEnv, log_dir: Path | None) -> Any:
     runner = cls(
         env, copy.deepcopy(rsl_rl_config(spec)), log_dir=None if log_dir is None else str(log_dir), device="cpu"
     )
@@ -310,7 +311,7 @@ def _latest_checkpoint(ckpt_dir: Path, key: dict, total: int) -> _Found | None:
     return best
 
 
-def _resume_key(spec: PolicySpec) -> dict:
+def _resume_key(spec: TrainSpec) -> dict:
     """What a checkpoint must share with the spec that resumes it (as JSON data)."""
     data = spec_to_dict(spec)
     del data["ppo"]["total_steps"], data["ppo"]["save_interval"]

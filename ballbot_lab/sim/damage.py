@@ -67,6 +67,13 @@ class DamageAccumulator:
         if self.trace is not None:
             self.trace[ids] = 0.0
 
+    def trace_of(self, sim: int, steps: int) -> np.ndarray:
+        """A copy of simulation `sim`'s floor F_z per body over its first `steps` physics steps,
+        (steps, nbody); only for an accumulator made with `trace_steps`."""
+        if self.trace is None:
+            raise ValueError("this DamageAccumulator records no trace: make it with trace_steps")
+        return self.trace[sim, :steps].copy()
+
     def update(
         self,
         ids: np.ndarray,

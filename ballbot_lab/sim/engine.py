@@ -52,9 +52,9 @@ def tilt_state(fm: FallModel, rng: np.random.Generator, init: FallInit) -> tuple
     base_mat = np.zeros(9)
     mujoco.mju_quat2Mat(base_mat, base_quat)
     centre = qpos[a : a + 3] + base_mat.reshape(3, 3) @ fm.ball_offset
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, quat)
-    rot = rot.reshape(3, 3)
+    rot_flat = np.zeros(9)
+    mujoco.mju_quat2Mat(rot_flat, quat)
+    rot = rot_flat.reshape(3, 3)
     new_quat = np.zeros(4)
     mujoco.mju_mulQuat(new_quat, quat, base_quat)
     qpos[a : a + 3] = centre + rot @ (qpos[a : a + 3] - centre)
@@ -124,7 +124,7 @@ class FallEngine:
         warnings_before = self._warnings0
         launched = np.zeros(n, int)
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjbatch") as pool:
-            pending = self._launch(pool, np.arange(n), launched, max_steps, slot=0)
+            pending: tuple | None = self._launch(pool, np.arange(n), launched, max_steps, slot=0)
             while pending is not None:
                 future, ids, k, slot = pending
                 rec = future.result()
@@ -232,7 +232,7 @@ def fold_chunk(
     run = run_length(still, settled[ids])
     settled[ids] = run[:, -1]
     reached = (run >= settle_needed) & valid
-    landed = reached.any(axis=1)
+    landed = np.any(reached, axis=1)
     valid &= ~landed[:, None] | (cols <= reached.argmax(axis=1)[:, None])
     sums = acc.update(ids, step0, force, joint_force, lin_acc, valid)
     return Chunk(valid, landed, finite.all(axis=1), sums)
