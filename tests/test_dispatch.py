@@ -68,14 +68,76 @@ def wait_for(predicate, timeout: float = 60.0) -> None:
     raise AssertionError("condition not reached in time")
 
 
+EARLY_CPU_S = 0.3
+"""CPU seconds within which a worker is surely still early in its run: a run of the slow sweep
+needs well over a second of CPU (48 falls of 5 s each), so it cannot have sent its result yet."""
+
+
 def children(pid: int) -> list[int]:
     out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
     return [int(p) for p in out.split()]
 
 
+def cmdline(pid: int) -> bytes | None:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return None
+
+
+def proc_stat(pid: int) -> list[str] | None:
+    """The fields of /proc/<pid>/stat after the command name (state first), or None if gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return text[text.rindex(")") + 2 :].split()
+
+
+def alive(pid: int) -> bool:
+    """Running or stopped; a zombie (exited, not yet reaped) is not."""
+    fields = proc_stat(pid)
+    return fields is not None and fields[0] != "Z"
+
+
+def cpu_s(pid: int) -> float:
+    """User plus system CPU time the process (all its threads) has used."""
+    fields = proc_stat(pid)
+    assert fields is not None, f"process {pid} is gone"
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def workers(pid: int) -> list[int]:
-    """The coordinator's worker processes: children of its forkserver (a child of the coordinator)."""
-    return [w for c in children(pid) for w in children(c)]
+    """The worker processes of the coordinator `pid`: forks of its forkserver, so with the server's
+    own command line. Other children of the server (helpers that imports run, such as a library
+    version probe) exec another program, and the coordinator's other child, multiprocessing's
+    resource tracker, has none."""
+    servers = [c for c in children(pid) if b"multiprocessing.forkserver" in (cmdline(c) or b"")]
+    return [w for s in servers for w in children(s) if cmdline(w) == cmdline(s)]
+
+
+def stop_a_worker_early_in_its_run(proc: subprocess.Popen, db: Path, timeout: float = 120.0) -> tuple[int, str]:
+    """SIGSTOP a worker of `proc` (a sweep with --jobs 1) that is early in its run; return its pid
+    and its run's id. Stopped, it cannot send a result; under `EARLY_CPU_S` of CPU it has not yet.
+    The one running run is its run: the coordinator claims a run before it starts the run's
+    worker, starts the next only after this one exits and records a run's end only then."""
+    tried: set[int] = set()
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for pid in workers(proc.pid):
+            if pid in tried:
+                continue
+            tried.add(pid)
+            try:
+                os.kill(pid, signal.SIGSTOP)
+            except ProcessLookupError:
+                continue
+            running = [run for run, s in statuses(db).items() if s[0] == "running"]
+            if alive(pid) and cpu_s(pid) < EARLY_CPU_S and len(running) == 1:
+                return pid, running[0]
+            os.kill(pid, signal.SIGCONT)  # too late in its run: let it finish, take the next
+        time.sleep(0.02)
+    raise AssertionError(f"no worker caught early in its run in {timeout:.0f} s (tried {len(tried)})")
 
 
 @pytest.fixture()
@@ -119,23 +181,26 @@ def test_sigterm_marks_running_runs_interrupted(workdir):
     db = workdir / "results.sqlite"
     proc = cli("sweep", "slow.toml", "--jobs", "2", cwd=workdir)
     wait_for(lambda: {"running", "queued"} <= {s[0] for s in statuses(db).values()})
+    wait_for(lambda: bool(workers(proc.pid)))
+    helpers = children(proc.pid)  # the forkserver and the resource tracker
+    running = workers(proc.pid)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 130
     assert "running" not in {s[0] for s in statuses(db).values()}
-    wait_for(lambda: not workers(proc.pid) and not children(proc.pid), timeout=10)
+    # No process of the sweep outlives it: the coordinator ended and joined its workers before it
+    # exited; its helpers end when it is gone.
+    assert not [w for w in running if alive(w)]
+    wait_for(lambda: not [p for p in helpers if alive(p)], timeout=10)
 
 
 def test_sigkilled_worker_fails_its_run_and_the_sweep_goes_on(workdir):
     db = workdir / "results.sqlite"
     proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
-    wait_for(lambda: {"running", "queued"} <= {s[0] for s in statuses(db).values()})
-    wait_for(lambda: bool(workers(proc.pid)))
-    victim = workers(proc.pid)[0]
+    victim, run = stop_a_worker_early_in_its_run(proc, db)
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(300) == 1  # the sweep finished, with one failure
     final = statuses(db)
-    failed = [s for s in final.values() if s[0] == "failed"]
-    assert len(failed) == 1 and "SIGKILL" in failed[0][3]
+    assert final[run][0] == "failed" and "SIGKILL" in final[run][3]
     assert sum(s[0] == "done" for s in final.values()) == 4
     retry = cli("sweep", "slow.toml", "--retry-failed", cwd=workdir)
     assert retry.wait(300) == 0

@@ -170,7 +170,7 @@ def test_slurm_job_timed_out_is_requeued_and_finishes_from_its_run_dir(sweeps: P
 
 
 @pytest.mark.parametrize("executor", ["ray", "slurm-local"])
-def test_a_running_run_keeps_sending_heartbeats(sweeps: Path, executor: str, request, monkeypatch) -> None:
+def test_a_running_run_keeps_sending_heartbeats(sweeps: Path, executor: str, request) -> None:
     """Ray: the coordinator beats for its tasks; Slurm: the job's own thread (0.3 s here, 10 s really)."""
     url = str(sweeps / "results.sqlite")
 
@@ -192,10 +192,11 @@ def test_a_running_run_keeps_sending_heartbeats(sweeps: Path, executor: str, req
         root.mkdir()
         if executor == "ray":
             request.getfixturevalue("ray_cluster")
-            from ballbot_lab.dispatch import local, ray_exec
+            from ballbot_lab.dispatch import ray_exec
 
-            monkeypatch.setattr(local, "HEARTBEAT_S", 0.3)  # read by the coordinator's `Claims`
-            out = ray_exec.run_tasks_ray(store, tasks, root, ray_exec.RayOptions(), progress=False, job=watching)
+            out = ray_exec.run_tasks_ray(
+                store, tasks, root, ray_exec.RayOptions(), progress=False, job=watching, heartbeat_s=0.3
+            )
         else:
             pytest.importorskip("submitit")
             from ballbot_lab.dispatch.slurm_exec import SlurmOptions, run_tasks_slurm

@@ -277,10 +277,10 @@ def _alive(pid: int) -> bool:
 
 class Claims:
     """This coordinator's claims on runs in `store`: taking one (`claim`) and keeping the ones it
-    follows alive with a heartbeat every `HEARTBEAT_S` (`keep_alive`)."""
+    follows alive with a heartbeat every `heartbeat_s` seconds (`keep_alive`)."""
 
-    def __init__(self, store: Store):
-        self.store = store
+    def __init__(self, store: Store, heartbeat_s: float = HEARTBEAT_S):
+        self.store, self.heartbeat_s = store, heartbeat_s
         self.host, self.pid = socket.gethostname(), os.getpid()
         self._last_beat = time.monotonic()
 
@@ -290,8 +290,8 @@ class Claims:
             return repo.claim_run(s, run_id, host=self.host, pid=self.pid)
 
     def keep_alive(self, attempts: dict[str, int]) -> None:
-        """Beat for `attempts` (run id -> attempt) if the last beat is `HEARTBEAT_S` old."""
-        if attempts and time.monotonic() - self._last_beat > HEARTBEAT_S:
+        """Beat for `attempts` (run id -> attempt) if the last beat is `heartbeat_s` old."""
+        if attempts and time.monotonic() - self._last_beat > self.heartbeat_s:
             beat(self.store, attempts)
             self._last_beat = time.monotonic()
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import POLL_S, Claims, Coordination, Outcome, Task, store_result
+from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Claims, Coordination, Outcome, Task, store_result
 from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, repo
@@ -97,9 +97,11 @@ def run_tasks_ray(
     progress: bool = True,
     label: str = "runs",
     job: Job | None = None,
+    heartbeat_s: float = HEARTBEAT_S,
 ) -> Outcome:
     """Run `tasks` (registered and queued) as Ray tasks, at most `jobs` at once (default: as many as
-    the cluster's CPUs allow); store each result. `job` replaces the run's job (tests).
+    the cluster's CPUs allow); store each result. `job` and `heartbeat_s` replace the run's job and
+    the heartbeat interval (tests).
 
     Raises KeyboardInterrupt after cancelling the tasks in flight and marking their runs
     `interrupted` when Ctrl-C or SIGTERM arrives.
@@ -118,7 +120,7 @@ def run_tasks_ray(
     outcome = Outcome()
     pending = list(tasks)
     inflight: dict[Any, tuple[Task, int]] = {}
-    claims = Claims(store)
+    claims = Claims(store, heartbeat_s)
     with Coordination(progress, label, len(tasks)) as loop:
         try:
             while pending or inflight:
