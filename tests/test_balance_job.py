@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ballbot_lab.balance.metrics import episode_metrics, summary_rows
+from ballbot_lab.balance.metrics import TRACE_ARTIFACT, episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.cli.main import app
-from ballbot_lab.jobs.balance import TRACE, run_balance
+from ballbot_lab.jobs.balance import run_balance
 from ballbot_lab.spec import spec_from_dict
 from ballbot_lab.sweep import load_sweep
 
@@ -65,7 +65,7 @@ def test_lqr_run_balances_the_planar_model_and_stores_its_trace(tmp_path):
     assert "eval/first_10deg_s" not in rows
     assert not any(k.startswith("train/") for k in rows)
     (artifact,) = result.artifacts
-    assert artifact.name == TRACE
+    assert artifact.name == TRACE_ARTIFACT
     with np.load(artifact.path) as data:
         assert data["tilt_deg"].shape == (2, 501) and data["qpos"].shape[:2] == (2, 501)
         assert list(data["length"]) == [500, 500]

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from ballbot_lab.balance.metrics import TRACE_ARTIFACT
 from ballbot_lab.cli.main import app
 from ballbot_lab.dispatch.local import store_result
 from ballbot_lab.errors import UserError
@@ -154,15 +155,16 @@ def _store_runs(url: str, root: Path, runs: dict, sweep: str = SWEEP) -> dict[tu
                 assert repo.claim_run(s, rid, host="test", pid=1)
             run_dir = root / rid
             run_dir.mkdir(parents=True)
-            _trace(run_dir / "eval_trace.npz", paradigm, seed)
-            data = (run_dir / "eval_trace.npz").read_bytes()
+            path = run_dir / f"{TRACE_ARTIFACT}.npz"
+            _trace(path, paradigm, seed)
+            data = path.read_bytes()
             metrics = [(f"eval/{k}", 0, v) for k, v in values.items()]
             metrics += [("eval/episode_balanced_s", i, values["balanced_s"]) for i in range(2)]
             if controller == "ppo":
                 metrics += [("train/wall_s", 0, WALL_S.get((paradigm, seed), 60.0)), ("train/iterations", 0, 60.0)]
                 metrics += [("train/episode/return", i, 10.0 + i + seed) for i in range(3, 60)]
                 metrics += [("train/reward/mean", i, 0.5) for i in range(60)]
-            artifact = Artifact("eval_trace", run_dir / "eval_trace.npz", hashlib.sha256(data).hexdigest(), len(data))
+            artifact = Artifact(TRACE_ARTIFACT, path, hashlib.sha256(data).hexdigest(), len(data))
             store_result(store, rid, JobResult(metrics=metrics, artifacts=[artifact]), root)
     return ids
 
@@ -335,7 +337,7 @@ def test_every_thesis_figure_builds_and_saves(stored, figure_id, tmp_path):
         np.testing.assert_array_equal(raw.get_ydata(), [10.0 + i + (paradigm == "planar") for i in range(3, 60)])
         assert "mean of the last 25" in ax.get_ylabel() and "episode return" in ax.get_ylabel()
     else:
-        with np.load(root / "runs" / source / "eval_trace.npz") as data:
+        with np.load(root / "runs" / source / f"{TRACE_ARTIFACT}.npz") as data:
             trace = {k: data[k] for k in data}
         main = [_lines(ax, "episode 0")[0] for ax in axes]
         assert all(len(_lines(ax, "other episodes")) == 1 for ax in axes)  # episode 1, lighter
@@ -396,7 +398,7 @@ def test_latest_run_is_the_figures_source_and_the_sweep_restricts(tmp_path):
 def test_a_changed_trace_file_is_refused(tmp_path):
     planar = ("planar", "ppo", 0)
     ids = _store_runs(str(tmp_path / "results.sqlite"), tmp_path / "runs", {planar: RUNS[planar]})
-    path = tmp_path / "runs" / ids[planar] / "eval_trace.npz"
+    path = tmp_path / "runs" / ids[planar] / f"{TRACE_ARTIFACT}.npz"
     path.write_bytes(path.read_bytes() + b"x")
     with open_store(str(tmp_path / "results.sqlite"), create=False) as store, store.session() as s:
         with pytest.raises(UserError, match="checksum"):

@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ballbot_lab.cli.common import DEFAULT_DB, Db, exit_interrupted, open_db, user_errors
+from ballbot_lab.cli.common import Db, exit_interrupted, open_db, user_errors
 from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import BuildResult, ProgressCallback, build_dataset
@@ -21,7 +21,7 @@ from ballbot_lab.cluster.poses import GRID_SUFFIXES, N_POSES, get_pose, grid_val
 from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.spec import PoseDatasetSpec, spec_from_dict
-from ballbot_lab.store import Store, repo
+from ballbot_lab.store import DEFAULT_URL, Store, repo
 
 _TITLE = "Clusters of {}, highest contact force first"
 
@@ -73,7 +73,7 @@ def cluster(
     ] = "",
     fmt: Annotated[str, typer.Option("--format", help=f"Tables as: {', '.join(FORMATS)}.")] = "table",
     progress: ProgressOption = True,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Cluster the 625 initial arm poses by how the robot falls from them (thesis section 4.3.3).
 

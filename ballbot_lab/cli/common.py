@@ -13,8 +13,6 @@ import typer
 from ballbot_lab.errors import UserError
 from ballbot_lab.store import Store, normalize_url, open_store
 
-DEFAULT_DB = "sqlite:///results.sqlite"
-
 Db = Annotated[
     str,
     typer.Option(
@@ -23,7 +21,6 @@ Db = Annotated[
         help="Results database: any SQLAlchemy URL; a bare path means SQLite. Default: ./results.sqlite.",
     ),
 ]
-Jobs = Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes running at once.")]
 RunRoot = Annotated[
     Path | None,
     typer.Option(

@@ -11,7 +11,7 @@ from typing import Annotated
 import pandas as pd
 import typer
 
-from ballbot_lab.cli.common import DEFAULT_DB, Db, open_db, user_errors
+from ballbot_lab.cli.common import Db, open_db, user_errors
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
 from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
@@ -24,8 +24,8 @@ from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.format import FORMATS, render, render_report
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table, check_table
+from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url, repo, upgrade
 from ballbot_lab.store import info as db_info_of
-from ballbot_lab.store import mask_url, normalize_url, repo, upgrade
 
 STATUSES = ("queued", "running", "done", "failed", "interrupted")
 db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is_help=True)
@@ -42,7 +42,7 @@ def runs(
     status: Annotated[str | None, typer.Option(help=f"Only runs in this status: {', '.join(STATUSES)}.")] = None,
     kind: Annotated[str | None, typer.Option(help="Only runs of this kind (freefall, ...).")] = None,
     fmt: Annotated[str, typer.Option("--format", help="table, json or csv.")] = "table",
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """List stored runs: id, sweeps, kind, status, attempts, start and end, error.
 
@@ -79,7 +79,7 @@ def runs(
 @user_errors
 def show(
     run: Annotated[str, typer.Argument(help="Run id, or a unique prefix of it.")],
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Everything stored about one run: spec, status, versions, metrics, artifacts, episodes.
 
@@ -125,7 +125,7 @@ def status(
             help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
         ),
     ] = STALE_AFTER_S,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Runs per status for each sweep, across every machine writing the database: a running run
     silent for more than --stale-after seconds is counted `stale` (its worker, job or coordinator
@@ -195,7 +195,7 @@ def report(
             "(ph-...) whose runs to show; default: the default specs'.",
         ),
     ] = None,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Print a thesis table, or draw a thesis figure, computed from the database only.
 
@@ -252,7 +252,7 @@ def report(
 
 @db_app.command("info")
 @user_errors
-def db_info(db: Db = DEFAULT_DB) -> None:
+def db_info(db: Db = DEFAULT_URL) -> None:
     """Schema version, migration revision and row counts of the database.
 
     Example: ballbot-lab db info --db results.sqlite
@@ -265,7 +265,7 @@ def db_info(db: Db = DEFAULT_DB) -> None:
 
 @db_app.command("upgrade")
 @user_errors
-def db_upgrade(db: Db = DEFAULT_DB) -> None:
+def db_upgrade(db: Db = DEFAULT_URL) -> None:
     """Migrate the database to this version's schema (Alembic); a new file is created at it.
 
     Example: ballbot-lab db upgrade --db results.sqlite

@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ballbot_lab import calibrate as cal
 from ballbot_lab import calibration_file, convergence
-from ballbot_lab.cli.common import DEFAULT_DB, Db, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import Db, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
 from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.dispatch.jobs import versions
 from ballbot_lab.dispatch.local import run_tasks
@@ -23,6 +23,7 @@ from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import calibration_table
 from ballbot_lab.spec import ARM_CONFIGURATIONS, FallInit, PhysicsSpec
+from ballbot_lab.store import DEFAULT_URL
 from ballbot_lab.store.calibrations import CalibrationRecord, now, save_calibration
 
 physics_app = typer.Typer(help="Studies of the simulated physics (timestep, contact softness).", no_args_is_help=True)
@@ -61,7 +62,7 @@ def physics_convergence(
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Runs at once.")] = 1,
     run_root: RunRoot = None,
     progress: ProgressOption = True,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Peak F_z of the same seeded free falls against the physics timestep and the contact time
     constant: a table (change of mean and p95 on halving the timestep) and a figure. The falls are
@@ -133,7 +134,7 @@ def calibrate(
     ] = None,
     write: Annotated[bool, typer.Option("--write/--no-write", help="Write the calibration file.")] = True,
     progress: ProgressOption = True,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Fit the model's unknowns (contact softness, fall start) to the thesis' Free Fall rows; store the
     fit (parameters, objective, every cell's residual, code version) and write the calibration file

@@ -10,10 +10,10 @@ import mujoco
 import numpy as np
 import typer
 
-from ballbot_lab.cli.common import DEFAULT_DB, Db, RunRoot, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import Db, RunRoot, open_db, run_root_for, user_errors
 from ballbot_lab.errors import UserError
 from ballbot_lab.spec import spec_from_json
-from ballbot_lab.store import repo
+from ballbot_lab.store import DEFAULT_URL, repo
 
 FPS = 30.0
 
@@ -34,7 +34,7 @@ def render(
         bool, typer.Option("--free", help="Policy runs: draw the free fall from the same state instead.")
     ] = False,
     run_root: RunRoot = None,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Draw one fall (or balancing test episode) of a stored run offscreen (MuJoCo's renderer on
     EGL): MP4 and PNG film strip.
@@ -51,13 +51,13 @@ def render(
     if record.kind == "balance":
         if record.status != "done":
             raise UserError(f"run {record.id} is {record.status}: no stored test episode to draw")
-        from ballbot_lab.jobs.balance import TRACE
+        from ballbot_lab.balance.metrics import TRACE_ARTIFACT
 
         with store.session() as s:
             stored = {a.name: a.path for a in repo.list_artifacts(s, record.id)}
-        if TRACE not in stored:
+        if TRACE_ARTIFACT not in stored:
             raise UserError(f"run {record.id} has no stored test trace; `ballbot-lab evaluate {record.id}` writes one")
-        model, qpos, trunk_body = _balance_qpos(spec, run_root_for(db, run_root) / stored[TRACE], episode)
+        model, qpos, trunk_body = _balance_qpos(spec, run_root_for(db, run_root) / stored[TRACE_ARTIFACT], episode)
     elif record.kind == "freefall":
         model, qpos = _freefall_qpos(spec, episode)
     elif record.kind == "policy":

@@ -10,7 +10,6 @@ from typing import Annotated, Any
 import typer
 
 from ballbot_lab.cli.common import (
-    DEFAULT_DB,
     Db,
     Progress,
     RunRoot,
@@ -29,7 +28,7 @@ from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
 from ballbot_lab.spec import canonical_json, run_id, spec_from_dict
-from ballbot_lab.store import repo
+from ballbot_lab.store import DEFAULT_URL, repo
 from ballbot_lab.sweep import load_spec_file, load_sweep
 
 
@@ -110,7 +109,7 @@ def sweep(
     ] = True,
     run_root: RunRoot = None,
     progress: Progress = True,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Expand a sweep file into runs and execute those not done yet; finished runs are never re-run.
 
@@ -198,7 +197,7 @@ def freefall(
     ] = False,
     fmt: Annotated[str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")] = "table",
     run_root: RunRoot = None,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Run one free-fall job (no policy) and store it; the same settings again reuse the stored run.
 
@@ -253,7 +252,7 @@ def train(
         ),
     ],
     run_root: RunRoot = None,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Train one chapter 3 policy (PPO, or the scripted reflex) or one chapter 5 balancing
     controller (PPO, or the LQR) and evaluate it; stored as one run.
@@ -295,7 +294,7 @@ def evaluate(
         list[str] | None, typer.Option("--test-arms", help="Test configuration (repeatable; default: the run's).")
     ] = None,
     run_root: RunRoot = None,
-    db: Db = DEFAULT_DB,
+    db: Db = DEFAULT_URL,
 ) -> None:
     """Evaluate a stored policy or balancing run again: a policy run's policy and the free fall on the
     same seeded test falls, a balancing run's controller on its seeded test episodes; the run's
@@ -303,7 +302,8 @@ def evaluate(
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
-    from ballbot_lab.jobs.balance import TRACE, evaluate_balance
+    from ballbot_lab.balance.metrics import TRACE_ARTIFACT
+    from ballbot_lab.jobs.balance import evaluate_balance
     from ballbot_lab.jobs.policy import evaluate_controller
     from ballbot_lab.spec import spec_from_json
 
@@ -325,7 +325,7 @@ def evaluate(
     run_dir = Path(record.run_dir or root / record.id)
     if record.kind == "balance":
         rows, files = evaluate_balance(spec, run_dir)
-        prefixes = ["eval/", TRACE]
+        prefixes = ["eval/", TRACE_ARTIFACT]
     else:
         rows, files = evaluate_controller(spec, run_dir)
         prefixes = ["eval/", "free/", "reduction/", "eval_traces/"]

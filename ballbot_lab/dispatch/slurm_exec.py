@@ -222,7 +222,7 @@ def run_tasks_slurm(
     )
     if not options.wait:
         return Outcome()
-    return _follow(store, submitted, tasks, progress, label, SLURM_POLL_S, cancel_on_stop=False)
+    return _follow(store, submitted, tasks, progress, label, SLURM_POLL_S)
 
 
 def _follow_local(
@@ -265,32 +265,20 @@ def _follow_local(
 
 
 def _follow(
-    store: Store,
-    submitted: Sequence[Any],
-    tasks: Sequence[Task],
-    progress: bool,
-    label: str,
-    poll_s: float,
-    *,
-    cancel_on_stop: bool,
+    store: Store, submitted: Sequence[Any], tasks: Sequence[Task], progress: bool, label: str, poll_s: float
 ) -> Outcome:
-    """Wait for submitted jobs to end, showing what they stored."""
+    """Wait for submitted Slurm jobs to end, showing what they stored. Ctrl-C stops the waiting,
+    not the jobs (scancel does)."""
     pairs = list(zip(submitted, tasks))
     with Coordination(progress, label, len(tasks), signals=False) as loop:
-        try:
-            while True:
-                ended = [p for p in pairs if p[0].done()]
-                if loop.bar:
-                    counts = _tally(store, ended)
-                    loop.show(len(ended), counts.done, counts.failed)
-                if len(ended) == len(pairs):
-                    return _tally(store, pairs)
-                time.sleep(poll_s)
-        except KeyboardInterrupt:
-            if cancel_on_stop:
-                for s, _ in pairs:
-                    s.cancel(check=False)
-            raise
+        while True:
+            ended = [p for p in pairs if p[0].done()]
+            if loop.bar:
+                counts = _tally(store, ended)
+                loop.show(len(ended), counts.done, counts.failed)
+            if len(ended) == len(pairs):
+                return _tally(store, pairs)
+            time.sleep(poll_s)
 
 
 def _tally(store: Store, ended: Sequence[tuple[Any, Task]]) -> Outcome:

@@ -25,15 +25,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ballbot_lab.balance.metrics import episode_metrics, summary_rows
+from ballbot_lab.balance.metrics import TRACE_ARTIFACT, episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.jobs.policy import artifact_of, training_rows
 
 if TYPE_CHECKING:
     from ballbot_lab.balance.task import BalanceTask
-
-TRACE = "eval_trace"
 
 
 def run_balance(
@@ -64,7 +62,7 @@ def balance_env(spec: BalanceSpec, num_envs: int, *, nthread: int = 0, seed: int
     return BalanceVecEnv(BalanceTask(spec, num_envs, nthread=nthread, seed=seed))
 
 
-def test_task(spec: BalanceSpec, nthread: int = 0):
+def eval_task(spec: BalanceSpec, nthread: int = 0):
     """The task of a run's test episodes: one robot per episode, `eval.duration_s` long."""
     from ballbot_lab.balance.task import BalanceTask
 
@@ -72,7 +70,7 @@ def test_task(spec: BalanceSpec, nthread: int = 0):
     return BalanceTask(dataclasses.replace(spec, sim=sim), spec.eval.episodes, nthread=nthread, seed=spec.eval.seed)
 
 
-def test_states(task, spec: BalanceSpec) -> list[tuple[np.ndarray, np.ndarray]]:
+def eval_starts(task, spec: BalanceSpec) -> list[tuple[np.ndarray, np.ndarray]]:
     """The seeded starts of the test episodes: episode e draws from (eval.seed, e)."""
     return [task.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, e))) for e in range(spec.eval.episodes)]
 
@@ -95,9 +93,9 @@ def evaluate_balance(
     from ballbot_lab.balance.task import run_balance_episodes
 
     start = time.perf_counter()
-    task = test_task(spec, nthread)
+    task = eval_task(spec, nthread)
     steps = math.ceil(spec.eval.duration_s * spec.sim.control_hz - 1e-9)
-    traces = run_balance_episodes(task, test_states(task, spec), controller_for(spec, run_dir)(task), steps)
+    traces = run_balance_episodes(task, eval_starts(task, spec), controller_for(spec, run_dir)(task), steps)
     control_dt = 1.0 / spec.sim.control_hz
     per_episode = [
         episode_metrics(
@@ -112,7 +110,7 @@ def evaluate_balance(
         for e in range(spec.eval.episodes)
     ]
     rows = summary_rows(per_episode, list(traces.ended), spec.eval.duration_s)
-    path = run_dir / f"{TRACE}.npz"
+    path = run_dir / f"{TRACE_ARTIFACT}.npz"
     np.savez_compressed(
         path,
         t=traces.t,
@@ -133,4 +131,4 @@ def evaluate_balance(
         control_dt=control_dt,
     )
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
-    return rows, [artifact_of(TRACE, path)]
+    return rows, [artifact_of(TRACE_ARTIFACT, path)]

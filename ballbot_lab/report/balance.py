@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
+from ballbot_lab.balance.metrics import TRACE_ARTIFACT
 from ballbot_lab.balance.spec import (
     LQR_PARADIGMS,
     PARADIGMS,
@@ -32,7 +33,6 @@ from ballbot_lab.store import repo
 
 BALANCE_SWEEP = "sweeps/ch5-quick.toml"
 TABLE_ID = "balance"
-TRACE_ARTIFACT = "eval_trace"
 CONTROLLER_LABELS = {"ppo": "PPO", "lqr": "LQR (planar design)"}
 ROWS = (*((p, "ppo") for p in PARADIGMS), *((p, "lqr") for p in LQR_PARADIGMS))
 """(paradigm, controller) of every table row, in order: the PPO rows, then the LQR baselines."""

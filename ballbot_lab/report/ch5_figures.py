@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
+from ballbot_lab.balance.metrics import ALLOWABLE_TILT_DEG
 from ballbot_lab.balance.spec import BALANCE_CONTROLLERS, LQR_PARADIGMS, PARADIGMS
 from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report.balance import (
@@ -96,8 +97,6 @@ PANEL_TITLES = {
 }
 """Titles of the figures drawn by name (`balance-<paradigm>-<panel>`)."""
 
-TILT_LIMIT_DEG = 10.0
-"""The thesis' allowable tilt, drawn dashed in the tilt figures (the episode ends at 20 deg)."""
 SMOOTH_WINDOW = 25
 """The smoothed reward is the mean of the last this many stored values (fewer at the start)."""
 MAIN = "tab:blue"
@@ -167,11 +166,15 @@ def ch5_figure(s: Session, name: str, sweep: str | None = None) -> Figure:
 
 
 def tilt_figure(trace: BalanceTrace, title: str = "") -> Figure:
-    """The trunk tilt over time, with the dashed `TILT_LIMIT_DEG` line."""
+    """The trunk tilt over time, with the dashed `ALLOWABLE_TILT_DEG` line."""
     fig, (ax,) = _figure(1, title)
     _episodes(ax, trace, trace.tilt_deg)
     ax.axhline(
-        TILT_LIMIT_DEG, linestyle="--", color="tab:red", linewidth=1.0, label=f"{TILT_LIMIT_DEG:g}° allowable tilt"
+        ALLOWABLE_TILT_DEG,
+        linestyle="--",
+        color="tab:red",
+        linewidth=1.0,
+        label=f"{ALLOWABLE_TILT_DEG:g}° allowable tilt",
     )
     ax.set_ylabel("tilt [deg]")
     ax.set_title("trunk tilt from upright", fontsize=9)
