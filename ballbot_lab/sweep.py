@@ -42,6 +42,9 @@ class PlannedRun:
     id: str
     position: int
     spec: Any
+    factors: tuple[str, ...] = ()
+    """The dotted spec fields its [grid] combination and its [[cases]] entry set (what `--dry-run`
+    shows even where the value is the default)."""
 
 
 @dataclass(frozen=True)
@@ -124,7 +127,7 @@ def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
             rid = run_id(spec)
             if rid not in seen:
                 seen.add(rid)
-                runs.append(PlannedRun(rid, len(runs), spec))
+                runs.append(PlannedRun(rid, len(runs), spec, factors=tuple({**combo, **case})))
     return Sweep(name=name, kind=kind, path=str(path), text=text, runs=tuple(runs))
 
 

@@ -202,6 +202,39 @@ def test_every_command_has_help_with_an_example(runner):
         assert f"ballbot-lab {name}" in readme, name
 
 
+def test_help_shows_the_toml_tables_it_names(runner):
+    # Typer reads help as Rich markup, where an unescaped "[grid]" is a style tag and disappears.
+    sweep = invoke(runner, "sweep", "--help").output
+    assert all(word in sweep for word in ("[base]", "[grid]", "[[cases]]", "seeds")), sweep
+    train = invoke(runner, "train", "--help").output
+    assert all(word in train for word in ("[sim]", "[reward]", "[ppo]", "[eval]")), train
+
+
+def test_dry_run_shows_every_factor_a_case_or_the_grid_sets(runner, tmp_path):
+    (tmp_path / "cases.toml").write_text(
+        """
+name = "cases"
+kind = "freefall"
+[grid]
+episodes = [10, 3]
+[[cases]]
+arms = "along"
+[[cases]]
+arms = "both_bent"
+count_ball = false
+"""
+    )
+    lines = invoke(runner, "sweep", "cases.toml", "--dry-run").output.splitlines()[1:]
+    assert len(lines) == 4
+    # episodes = 10 and count_ball = false are the defaults, shown since the sweep sets them
+    assert sum("episodes=10 " in line for line in lines) == 2 and all("episodes=" in line for line in lines)
+    assert sum("count_ball=False" in line for line in lines) == 2
+    # chapter 5: the capsule runs set paradigm = "aniso_capsules", the default paradigm
+    ch5 = invoke(runner, "sweep", str(REPO / "sweeps" / "ch5.toml"), "--dry-run").output
+    capsules = [line for line in ch5.splitlines() if "paradigm=aniso_capsules" in line]
+    assert len(capsules) == 2 and sum("controller=lqr" in line for line in capsules) == 1, ch5
+
+
 def test_bench_freefall_prints_the_ratio(runner):
     result = invoke(runner, "bench", "freefall", "--nsim", "4", "--seconds", "0.2", "--repeats", "1")
     assert result.exit_code == 0

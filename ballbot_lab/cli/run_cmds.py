@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from ballbot_lab.cli.common import (
     Db,
@@ -34,7 +35,8 @@ from ballbot_lab.sweep import load_spec_file, load_sweep
 
 @user_errors
 def sweep(
-    path: Annotated[Path, typer.Argument(help="Sweep file (TOML): [grid], [[cases]], seeds, [base].")],
+    # escape(): Typer renders help as Rich markup, where "[grid]" would be a style tag and vanish
+    path: Annotated[Path, typer.Argument(help=escape("Sweep file (TOML): [grid], [[cases]], seeds, [base]."))],
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the expanded runs and their stored status; run nothing.")
     ] = False,
@@ -142,7 +144,8 @@ def sweep(
                 if method and r.spec.controller == "ppo"
                 else ""
             )
-            typer.echo(f"  {r.id}  {status:<11}  {(method or '') + '  ' if method else ''}{_summary(r.spec)}{budget}")
+            label = f"{method}  " if method else ""
+            typer.echo(f"  {r.id}  {status:<11}  {label}{_summary(r.spec, r.factors)}{budget}")
         return
     prepare(choice)
     store = open_db(db, create=True)
@@ -245,7 +248,7 @@ def train(
     path: Annotated[
         Path,
         typer.Argument(
-            help=(
+            help=escape(
                 "A run's spec (TOML): a policy run (arms, controller, [sim], [reward], [ppo], [eval]) or, with "
                 'kind = "balance", a balancing run (paradigm, controller, ...).'
             )
@@ -434,14 +437,20 @@ def _fail(record: repo.RunRecord) -> int:
     return 1
 
 
-def _summary(spec: object) -> str:
-    """The fields that differ from the kind's defaults, dotted: what tells the runs apart."""
+def _summary(spec: object, factors: tuple[str, ...] = ()) -> str:
+    """The fields, dotted, that tell the runs apart: those the sweep's grid or case sets
+    (`factors`, also where they equal the defaults), those that differ from the kind's defaults,
+    and arms and seed."""
     ours, defaults = (
         _flat(json.loads(canonical_json(spec))["spec"]),
         _flat(json.loads(canonical_json(type(spec)()))["spec"]),
     )
-    changed = {k: v for k, v in ours.items() if defaults.get(k) != v or k in ("arms", "seed")}
-    return " ".join(f"{k}={v}" for k, v in changed.items())
+
+    def shown(key: str, value: Any) -> bool:
+        set_here = any(key == f or key.startswith(f + ".") for f in factors)
+        return set_here or defaults.get(key) != value or key in ("arms", "seed")
+
+    return " ".join(f"{k}={v}" for k, v in ours.items() if shown(k, v))
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
