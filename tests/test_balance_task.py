@@ -14,7 +14,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from tensordict import TensorDict
 
-import ballbot_lab.balance.gym_env as gym_env
+import ballbot_lab
 from ballbot_lab.balance.lqr import ACTION_MARGIN, lqr_controller, lqr_design
 from ballbot_lab.balance.model import FLOOR_GEOM
 from ballbot_lab.balance.spec import BalanceInit, BalancePPOSpec, BalanceSimSpec, BalanceSpec
@@ -382,7 +382,7 @@ def test_gym_env_checker_passes_and_reward_is_the_sum_of_the_info_terms():
         check_env(gymnasium.make("BallbotBalance-v0", paradigm="planar").unwrapped)
     assert all("infinity" in str(w.message) for w in caught), [str(w.message) for w in caught]
 
-    gym_env.register_envs()
+    ballbot_lab.register_envs()
     env = gymnasium.make("ballbot_lab.balance.gym_env:BallbotBalance-v0", paradigm="planar", episode_s=0.2)
     assert env.observation_space.shape == (18,) and env.action_space.shape == (3,)
     obs, info = env.reset(seed=3)

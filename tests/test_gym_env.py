@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+import ballbot_lab
 import ballbot_lab.envs.gym_fall as gym_fall
 from ballbot_lab.envs.rewards import TERMS
 from ballbot_lab.errors import UserError
@@ -31,7 +32,7 @@ def test_env_checker_passes():
 
 
 def test_registration_is_idempotent_and_module_path_works():
-    gym_fall.register_envs()
+    ballbot_lab.register_envs()
     env = gymnasium.make("ballbot_lab.envs.gym_fall:BallbotFall-v0", arms="both_bent")
     assert isinstance(env.unwrapped, gym_fall.BallbotFallEnv)
     assert env.observation_space.shape == (52,) and env.action_space.shape == (14,)

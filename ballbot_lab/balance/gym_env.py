@@ -1,9 +1,9 @@
 """`BallbotBalance-v0`: one simplified ballbot balancing, as a gymnasium environment.
 
-`import ballbot_lab.balance.gym_env` registers the id (importing again is harmless), so
+`import ballbot_lab` registers the id (`ballbot_lab.GYM_ENVS`), so
 
     import gymnasium
-    import ballbot_lab.balance.gym_env  # noqa: F401
+    import ballbot_lab  # noqa: F401
     env = gymnasium.make("BallbotBalance-v0", paradigm="planar")
 
 or, without the import, `gymnasium.make("ballbot_lab.balance.gym_env:BallbotBalance-v0")`.
@@ -137,12 +137,3 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             flagged=bool(result.flagged[0]),
         )
         return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
-
-
-def register_envs() -> None:
-    """Register `BallbotBalance-v0` with gymnasium, once."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="ballbot_lab.balance.gym_env:BallbotBalanceEnv")
-
-
-register_envs()

@@ -1,9 +1,9 @@
 """`BallbotFall-v0`: one falling humanoid ballbot as a gymnasium environment.
 
-`import ballbot_lab.envs.gym_fall` registers the id (importing again is harmless), so
+`import ballbot_lab` registers the id (`ballbot_lab.GYM_ENVS`), so
 
     import gymnasium
-    import ballbot_lab.envs.gym_fall  # noqa: F401
+    import ballbot_lab  # noqa: F401
     env = gymnasium.make("BallbotFall-v0", arms="left_bent")
 
 or, without the import, `gymnasium.make("ballbot_lab.envs.gym_fall:BallbotFall-v0")`.
@@ -155,12 +155,3 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             flagged=bool(result.flagged[0]),
         )
         return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
-
-
-def register_envs() -> None:
-    """Register `BallbotFall-v0` with gymnasium, once."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="ballbot_lab.envs.gym_fall:BallbotFallEnv")
-
-
-register_envs()
