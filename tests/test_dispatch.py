@@ -198,12 +198,12 @@ def test_sigkilled_worker_fails_its_run_and_the_sweep_goes_on(workdir):
     proc = cli("sweep", "slow.toml", "--jobs", "1", cwd=workdir)
     victim, run = stop_a_worker_early_in_its_run(proc, db)
     os.kill(victim, signal.SIGKILL)
-    assert proc.wait(300) == 1  # the sweep finished, with one failure
+    assert proc.wait(300) == 1, proc.stderr.read()  # the sweep finished, with one failure
     final = statuses(db)
     assert final[run][0] == "failed" and "SIGKILL" in final[run][3]
     assert sum(s[0] == "done" for s in final.values()) == 4
     retry = cli("sweep", "slow.toml", "--retry-failed", cwd=workdir)
-    assert retry.wait(300) == 0
+    assert retry.wait(300) == 0, (retry.stderr.read(), statuses(db))
     assert all(s[0] == "done" for s in statuses(db).values())
 
 
