@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.jobs.freefall import simulate
 from ballbot_lab.report import thesis
 from ballbot_lab.report.metrics import five_metrics

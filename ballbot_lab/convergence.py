@@ -19,7 +19,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.store import repo
 from ballbot_lab.sweep import Sweep, sweep_from_text
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from ballbot_lab.calibration_file import default_init, default_physics
-from ballbot_lab.errors import UserError, closest
+from ballbot_lab.core.errors import UserError, closest
 
 ARM_CONFIGURATIONS = ("along", "left_bent", "right_bent", "both_bent")
 TRAIN_CONFIGURATIONS = ARM_CONFIGURATIONS + ("mixed",)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ballbot_lab.errors import UserError, closest
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.spec import SPEC_KINDS, field_names, run_id, spec_from_dict
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")

@@ -28,7 +28,7 @@ from ballbot_lab.balance.task import (
     run_balance_episodes,
 )
 from ballbot_lab.balance.vecenv import BalanceVecEnv
-from ballbot_lab.jobs.freefall import episode_seed
+from ballbot_lab.core.seeding import episode_seed
 
 PLANAR = BalanceSpec(paradigm="planar")
 

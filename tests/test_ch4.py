@@ -15,6 +15,8 @@ import pytest
 from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import build_dataset, dataset_id
 from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
+from ballbot_lab.core.env import DB_ENV
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.jobs import JOBS
 from ballbot_lab.dispatch.local import Task, run_tasks
 from ballbot_lab.envs.ch4_task import (
@@ -24,8 +26,7 @@ from ballbot_lab.envs.ch4_task import (
     uniform_arms,
 )
 from ballbot_lab.envs.fall_task import OBS_DIM
-from ballbot_lab.errors import UserError
-from ballbot_lab.jobs.ch4 import DB_ENV, chosen_clusters, load_clustering, run_ch4, summary_rows
+from ballbot_lab.jobs.ch4 import chosen_clusters, load_clustering, run_ch4, summary_rows
 from ballbot_lab.report import thesis
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table

@@ -26,7 +26,7 @@ from ballbot_lab.cluster.poses import (
     sample_pose,
     sample_poses,
 )
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.report.ch4_figures import ch4_figure, cluster_scatter_figure, silhouette_figure
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.model import load_fall_model

@@ -294,7 +294,7 @@ def test_status_shows_stale_runs_and_retry_stale_reruns_them_fencing_the_late_wo
         final = results(store)
         assert final[victim.run_id][:2] == ("done", 2)
         # The lost node comes back with its result: it is not stored over the finished run.
-        from ballbot_lab.jobs.freefall import JobResult
+        from ballbot_lab.core.results import JobResult
 
         assert not store_result(store, victim.run_id, JobResult(metrics=[("late", 0, 1.0)]), sweeps, attempt=attempt)
         assert results(store) == final

@@ -11,8 +11,8 @@ from gymnasium.utils.env_checker import check_env
 
 import ballbot_lab
 import ballbot_lab.envs.gym_fall as gym_fall
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.envs.rewards import TERMS
-from ballbot_lab.errors import UserError
 
 
 def run_episode(env: gymnasium.Env, seed: int, actions: np.random.Generator) -> list[tuple]:

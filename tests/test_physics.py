@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 from ballbot_lab import calibrate as cal
 from ballbot_lab.cli.main import app
 from ballbot_lab.convergence import TOLERANCE, convergence_sweep
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, target_schedule
-from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.freefall import simulate
 from ballbot_lab.jobs.policy import eval_starts, free_fall, rollout
 from ballbot_lab.spec import (

@@ -14,9 +14,9 @@ import torch
 from onnx.reference import ReferenceEvaluator
 from tensordict import TensorDict
 
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.envs.fall_task import FallTask
 from ballbot_lab.envs.rewards import TERMS
-from ballbot_lab.errors import UserError
 from ballbot_lab.rl.config import rsl_rl_config
 from ballbot_lab.rl.train import load_policy, make_runner, train
 from ballbot_lab.rl.vecenv import FallVecEnv

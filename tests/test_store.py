@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import text
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.store import (
     SCHEMA_VERSION,
     ArtifactRecord,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.spec import FreeFallSpec, SimSpec, canonical_json, run_id, spec_from_dict, spec_from_json
 from ballbot_lab.sweep import load_sweep
 

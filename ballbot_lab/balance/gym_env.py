@@ -82,7 +82,7 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | `tilt_max_deg`   | **float** | `3.0`              | largest initial tilt, degrees |
     | `rate_max_deg_s` | **float** | `5.0`              | largest initial tilt rate, deg/s |
 
-    Invalid values raise `ballbot_lab.errors.UserError`. Everything else keeps the defaults of
+    Invalid values raise `ballbot_lab.core.errors.UserError`. Everything else keeps the defaults of
     `BalanceSpec` (ballbot_lab/balance/spec.py).
 
     ## Version History

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from ballbot_lab.errors import UserError, closest
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.spec import SPEC_KINDS, PPOSpec, SimSpec
 
 PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from ballbot_lab.cli.common import user_errors
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 
 bench_app = typer.Typer(help="Measure throughput against a baseline in the same run.", no_args_is_help=True)
 

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.store import Store, normalize_url, open_store
 
 Db = Annotated[

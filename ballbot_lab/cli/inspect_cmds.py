@@ -12,8 +12,8 @@ import pandas as pd
 import typer
 
 from ballbot_lab.cli.common import Db, open_db, user_errors
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
-from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch3_data import ch3_results_of_tables, ch3_traces

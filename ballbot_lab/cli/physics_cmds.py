@@ -15,10 +15,10 @@ from ballbot_lab import calibrate as cal
 from ballbot_lab import calibration_file, convergence
 from ballbot_lab.cli.common import Db, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
 from ballbot_lab.cli.common import Progress as ProgressOption
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.dispatch.jobs import versions
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
-from ballbot_lab.errors import UserError, closest
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import calibration_table

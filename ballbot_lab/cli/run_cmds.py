@@ -19,13 +19,13 @@ from ballbot_lab.cli.common import (
     run_root_for,
     user_errors,
 )
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.local import Task, run_tasks
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
-from ballbot_lab.errors import UserError
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
 from ballbot_lab.spec import canonical_json, run_id, spec_from_dict

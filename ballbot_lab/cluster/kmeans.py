@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 from threadpoolctl import threadpool_limits
 
 from ballbot_lab.cluster.poses import N_POSES, pose_of
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.store import repo
 from ballbot_lab.store.repo import ClusteringRecord, PoseFeatureRow, ScanRow
 

@@ -20,7 +20,7 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.sim import constants as C
 
 GRID_SUFFIXES: tuple[str, ...] = ("shoulder_sagittal", "shoulder_frontal", "shoulder_transversal", "elbow")

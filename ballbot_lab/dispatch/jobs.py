@@ -9,9 +9,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ballbot_lab.core.results import JobResult
 from ballbot_lab.jobs.balance import run_balance
 from ballbot_lab.jobs.ch4 import run_ch4
-from ballbot_lab.jobs.freefall import JobResult, run_freefall
+from ballbot_lab.jobs.freefall import run_freefall
 from ballbot_lab.jobs.policy import run_policy
 
 JOBS: dict[str, Callable[..., JobResult]] = {

@@ -24,9 +24,9 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from ballbot_lab.core.env import DB_ENV
+from ballbot_lab.core.results import JobResult
 from ballbot_lab.dispatch.jobs import execute, versions
-from ballbot_lab.jobs.ch4 import DB_ENV
-from ballbot_lab.jobs.freefall import JobResult
 from ballbot_lab.store import Store, repo
 
 HEARTBEAT_S = 10.0

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ballbot_lab.core.env import DB_ENV
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.jobs import execute
 from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Claims, Coordination, Outcome, Task, store_result
-from ballbot_lab.errors import UserError
-from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, repo
 
 Job = Callable[[Any, Path, int], Any]

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ballbot_lab.core.env import DB_ENV
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.jobs import execute
 from ballbot_lab.dispatch.local import (
     HEARTBEAT_S,
@@ -40,8 +42,6 @@ from ballbot_lab.dispatch.local import (
     recover_orphans,
     store_result,
 )
-from ballbot_lab.errors import UserError
-from ballbot_lab.jobs.ch4 import DB_ENV
 from ballbot_lab.store import Store, open_store, repo
 
 Job = Callable[[Any, Path, int], Any]

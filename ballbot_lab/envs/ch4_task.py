@@ -35,8 +35,8 @@ from ballbot_lab.cluster.poses import (
     pose_of,
     sample_poses,
 )
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.envs.fall_task import OBS_DIM, FallTask, StepResult
-from ballbot_lab.errors import UserError
 from ballbot_lab.sim.engine import tilt_state
 from ballbot_lab.spec import Ch4PolicySpec
 

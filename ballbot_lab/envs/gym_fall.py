@@ -98,7 +98,7 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     The position target moves sim_hz / control_hz times per `step`; the physics runs at
     `PolicySpec().physics.hz` whatever the rates.
 
-    Invalid values raise `ballbot_lab.errors.UserError`. Everything else keeps the defaults of
+    Invalid values raise `ballbot_lab.core.errors.UserError`. Everything else keeps the defaults of
     `PolicySpec` (ballbot_lab/spec.py).
 
     ## Version History

@@ -27,7 +27,8 @@ import numpy as np
 
 from ballbot_lab.balance.metrics import TRACE_ARTIFACT, episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
-from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
+from ballbot_lab.core.results import Artifact, JobResult
+from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.jobs.policy import artifact_of, training_rows
 
 if TYPE_CHECKING:

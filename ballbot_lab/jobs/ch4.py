@@ -33,17 +33,17 @@ from pathlib import Path
 import numpy as np
 
 from ballbot_lab.cluster.poses import get_pose
+from ballbot_lab.core.env import DB_ENV
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.results import Artifact, JobResult
+from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.envs.ch4_task import Ch4FallTask, scope_poses
 from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
-from ballbot_lab.errors import UserError
-from ballbot_lab.jobs.freefall import Artifact, JobResult, episode_seed
 from ballbot_lab.jobs.policy import artifact_of
 from ballbot_lab.sim.engine import tilt_state
 from ballbot_lab.spec import Ch4PolicySpec
 from ballbot_lab.store.repo import ClusteringRecord
 
-DB_ENV = "BALLBOT_LAB_DB"
-"""Database a worker reads the clustering from when none is passed (default: ./results.sqlite)."""
 EVAL_BATCH = 256
 """Test falls stepped together."""
 

@@ -7,42 +7,19 @@ process stores. The worst episode's per-step, per-body F_z trace is written unde
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ballbot_lab.core.results import Artifact, EpisodeRow, JobResult
+from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.report.metrics import five_metrics
 from ballbot_lab.sim.engine import arm_targets, free_falls, tilt_state
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import FreeFallSpec
-from ballbot_lab.store.repo import EpisodeRow
 
 BATCH_SIMS = 64
 """Falls stepped together; bounds the memory of the per-step traces (64 x 1000 steps x 35 bodies)."""
-
-
-@dataclass(frozen=True)
-class Artifact:
-    name: str
-    path: Path
-    sha256: str
-    size: int
-
-
-@dataclass(frozen=True)
-class JobResult:
-    """What a finished job hands back to the coordinator."""
-
-    metrics: list[tuple[str, int, float]] = field(default_factory=list)
-    episodes: list[EpisodeRow] = field(default_factory=list)
-    artifacts: list[Artifact] = field(default_factory=list)
-    sim_steps: int = 0
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """A stable 63-bit seed for episode `episode` of a run seeded with `seed`."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(2, np.uint64)[0] >> np.uint64(1))
 
 
 def initial_states(spec: FreeFallSpec, episodes: range) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,11 +17,11 @@ from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
 from ballbot_lab.cluster.poses import pose_of
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.envs.ch4_task import Ch4FallTask
 from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
-from ballbot_lab.errors import UserError
 from ballbot_lab.jobs.ch4 import training_spec
-from ballbot_lab.jobs.freefall import episode_seed
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.engine import tilt_state
 from ballbot_lab.spec import Ch4PolicySpec, stored_spec

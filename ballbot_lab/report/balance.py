@@ -28,7 +28,7 @@ from ballbot_lab.balance.spec import (
     BalanceEvalSpec,
     BalanceSpec,
 )
-from ballbot_lab.errors import UserError, closest
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.store import repo
 
 BALANCE_SWEEP = "sweeps/ch5-quick.toml"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 
 from ballbot_lab.calibrate import PARAMETERS, Residual, targets_met
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.report.metrics import HEADERS
 from ballbot_lab.store.calibrations import CalibrationRecord
 

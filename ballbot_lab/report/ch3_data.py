@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
 from ballbot_lab.report.metrics import METRICS, metric_arrays
 from ballbot_lab.report.stats import metric_intervals

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
 from ballbot_lab.cluster.kmeans import BEST_COUNT, best_ks, feature_matrix
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.store import repo
 from ballbot_lab.store.repo import ScanRow
 

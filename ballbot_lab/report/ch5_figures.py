@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.balance.metrics import ALLOWABLE_TILT_DEG
 from ballbot_lab.balance.spec import BALANCE_CONTROLLERS, LQR_PARADIGMS, PARADIGMS
-from ballbot_lab.errors import UserError, closest
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.report.balance import (
     CONTROLLER_LABELS,
     BalanceTrace,

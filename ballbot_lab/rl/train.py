@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.envs.fall_task import FallTask
-from ballbot_lab.errors import UserError
 from ballbot_lab.rl.config import TrainSpec, learning_rate_at, rsl_rl_config, schedule
 from ballbot_lab.rl.vecenv import FallVecEnv
 from ballbot_lab.spec import spec_to_dict

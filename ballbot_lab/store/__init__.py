@@ -4,6 +4,7 @@ Open it with :func:`open_store`, work inside ``with store.session() as s:`` and 
 repository functions with that session; they return plain frozen records.
 """
 
+from ballbot_lab.core.results import EpisodeRow
 from ballbot_lab.store.db import (
     DEFAULT_URL,
     DbInfo,
@@ -19,7 +20,6 @@ from ballbot_lab.store.models import RUN_STATUSES, SCHEMA_VERSION
 from ballbot_lab.store.repo import (
     ArtifactRecord,
     ClusteringRecord,
-    EpisodeRow,
     PoseDatasetRecord,
     PoseFeatureRow,
     RunRecord,

@@ -26,7 +26,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import Session
 from sqlalchemy.pool import NullPool, StaticPool
 
-from ballbot_lab.errors import UserError
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.store.models import (
     RUN_STATUSES,
     SCHEMA_VERSION,

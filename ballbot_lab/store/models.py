@@ -199,7 +199,7 @@ class FreefallEpisode(Base):
 
     run_id: Mapped[str] = mapped_column(String(16), ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
     episode: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
-    # 63-bit episode seeds (jobs/freefall.episode_seed).
+    # 63-bit episode seeds (core/seeding.episode_seed).
     seed: Mapped[int] = mapped_column(INT64)
     arms: Mapped[str] = mapped_column(String)
     duration: Mapped[float] = mapped_column(NanDouble, nullable=True)

@@ -18,7 +18,8 @@ from typing import Any, TypeVar
 from sqlalchemy import CursorResult, Insert, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
-from ballbot_lab.errors import UserError, closest
+from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.core.results import EpisodeRow
 from ballbot_lab.store.models import (
     RUN_STATUSES,
     Artifact,
@@ -78,29 +79,6 @@ class SweepRecord:
     source_path: str
     created_at: datetime
     counts: dict[str, int]
-
-
-@dataclass(frozen=True)
-class EpisodeRow:
-    """Summary of one free-fall episode; ``body_max_fz`` maps body name to its peak Fz."""
-
-    episode: int
-    seed: int
-    arms: str
-    duration: float
-    on_ground: bool
-    flagged: bool
-    flag_reason: str | None
-    max_force_norm: float
-    max_fz: float
-    max_fz_body: str
-    max_fz_body_id: int
-    max_fz_time: float
-    max_joint_yank: float
-    max_momentum_change: float
-    ball_max_fz: float
-    impact_time: float | None
-    body_max_fz: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
