@@ -17,7 +17,7 @@ from ballbot_lab.balance.metrics import TRACE_ARTIFACT
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
-from ballbot_lab.dispatch.local import store_result
+from ballbot_lab.dispatch.core import store_result
 from ballbot_lab.report import balance, ch5_figures
 from ballbot_lab.report.balance import (
     BALANCE_SWEEP,

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import JobResult
-from ballbot_lab.dispatch.local import store_result
+from ballbot_lab.dispatch.core import store_result
 from ballbot_lab.report import thesis
 from ballbot_lab.report.ch3 import (
     EXTRA_METHODS,

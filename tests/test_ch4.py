@@ -17,8 +17,9 @@ from ballbot_lab.cluster.dataset import build_dataset, dataset_id
 from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.jobs import JOBS
-from ballbot_lab.dispatch.local import Task, run_tasks
+from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.envs.ch4_task import (
     Ch4FallTask,
     Curriculum,

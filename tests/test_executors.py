@@ -16,8 +16,9 @@ from sqlalchemy import update
 from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
+from ballbot_lab.dispatch.core import Task, store_result
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import Task, run_tasks, store_result
+from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
 from ballbot_lab.store import Store, open_store, repo
 from ballbot_lab.store.models import Run

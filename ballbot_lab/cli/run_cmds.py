@@ -20,9 +20,10 @@ from ballbot_lab.cli.common import (
     user_errors,
 )
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
-from ballbot_lab.dispatch.local import Task, run_tasks
+from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.dispatch.local import Outcome, Task, run_tasks
+from ballbot_lab.dispatch.core import Outcome, Task
+from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
 from ballbot_lab.store import Store

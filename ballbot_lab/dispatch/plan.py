@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from ballbot_lab.dispatch.local import HEARTBEAT_S, Task, recover_orphans
+from ballbot_lab.dispatch.core import HEARTBEAT_S, Task, recover_orphans
 from ballbot_lab.spec import canonical_json
 from ballbot_lab.store import Store, repo
 from ballbot_lab.sweep import Sweep

@@ -23,8 +23,8 @@ from typing import Any
 
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.dispatch.core import HEARTBEAT_S, POLL_S, Claims, Coordination, Outcome, Task, store_result
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import HEARTBEAT_S, POLL_S, Claims, Coordination, Outcome, Task, store_result
 from ballbot_lab.store import Store, repo
 
 Job = Callable[[Any, Path, int], Any]

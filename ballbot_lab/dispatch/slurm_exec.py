@@ -31,8 +31,7 @@ from typing import Any
 
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.dispatch.local import (
+from ballbot_lab.dispatch.core import (
     HEARTBEAT_S,
     POLL_S,
     Coordination,
@@ -42,6 +41,7 @@ from ballbot_lab.dispatch.local import (
     recover_orphans,
     store_result,
 )
+from ballbot_lab.dispatch.jobs import execute
 from ballbot_lab.store import Store, open_store, repo
 
 Job = Callable[[Any, Path, int], Any]
