@@ -622,6 +622,12 @@ class Ch4PolicySpec:
         return "ppo"
 
 
+def training_spec(spec: Ch4PolicySpec) -> Ch4PolicySpec:
+    """The spec a training is keyed by: evaluation settings reset, so changing them resumes it."""
+    defaults = Ch4PolicySpec()
+    return dataclasses.replace(spec, eval_episodes=defaults.eval_episodes, eval_seed=defaults.eval_seed)
+
+
 SPEC_KINDS: dict[str, type] = {
     FreeFallSpec.kind: FreeFallSpec,
     PolicySpec.kind: PolicySpec,

@@ -33,8 +33,8 @@ from ballbot_lab.report.ch3_data import ch3_results
 from ballbot_lab.report.ch3_figures import SUMMARY_TABLES, ch3_summary_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.format import FORMATS, Report, render, render_report
-from ballbot_lab.report.metrics import HEADERS, METRICS
 from ballbot_lab.report.tables import build_table
+from ballbot_lab.sim.metrics import HEADERS, METRICS
 from ballbot_lab.spec import canonical_json, physics_id, run_id, spec_from_dict, spec_to_dict
 from ballbot_lab.store import open_store, repo
 

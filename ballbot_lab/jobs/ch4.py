@@ -41,7 +41,7 @@ from ballbot_lab.envs.ch4_task import Ch4FallTask, scope_poses
 from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
 from ballbot_lab.jobs.policy import artifact_of
 from ballbot_lab.sim.engine import tilt_state
-from ballbot_lab.spec import Ch4PolicySpec
+from ballbot_lab.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.store.repo import ClusteringRecord
 
 EVAL_BATCH = 256
@@ -61,12 +61,6 @@ def load_clustering(name: str, url: str | None = None) -> ClusteringRecord:
         k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"
         raise UserError(f"no clustering {name!r} in {url}: run `ballbot-lab cluster --k {k}` first")
     return record
-
-
-def training_spec(spec: Ch4PolicySpec) -> Ch4PolicySpec:
-    """The spec a training is keyed by: evaluation settings reset, so changing them resumes it."""
-    defaults = Ch4PolicySpec()
-    return dataclasses.replace(spec, eval_episodes=defaults.eval_episodes, eval_seed=defaults.eval_seed)
 
 
 def chosen_clusters(spec: Ch4PolicySpec, clustering: ClusteringRecord) -> tuple[int, ...]:

@@ -13,8 +13,8 @@ import numpy as np
 
 from ballbot_lab.core.results import Artifact, EpisodeRow, JobResult
 from ballbot_lab.core.seeding import episode_seed
-from ballbot_lab.report.metrics import five_metrics
 from ballbot_lab.sim.engine import arm_targets, free_falls, tilt_state
+from ballbot_lab.sim.metrics import five_metrics
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import FreeFallSpec
 

@@ -22,8 +22,8 @@ import numpy as np
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.envs.fall_task import FallTask, run_episodes, scripted_reflex
-from ballbot_lab.report.metrics import METRICS, five_metrics, reduction
 from ballbot_lab.sim.engine import free_falls
+from ballbot_lab.sim.metrics import METRICS, five_metrics, reduction
 from ballbot_lab.spec import PolicySpec
 
 if TYPE_CHECKING:

@@ -6,7 +6,7 @@ import pandas as pd
 
 from ballbot_lab.calibrate import PARAMETERS, Residual, targets_met
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.report.metrics import HEADERS
+from ballbot_lab.sim.metrics import HEADERS
 from ballbot_lab.store.calibrations import CalibrationRecord
 
 TABLE_ID = "calibration"

@@ -19,8 +19,8 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
-from ballbot_lab.report.metrics import METRICS, metric_arrays
 from ballbot_lab.report.stats import metric_intervals
+from ballbot_lab.sim.metrics import METRICS, metric_arrays
 from ballbot_lab.spec import PolicySpec, describe_physics, physics_id, spec_to_dict, stored_spec
 from ballbot_lab.store import repo
 

@@ -21,7 +21,7 @@ from ballbot_lab.report.ch3_data import ch3_results
 from ballbot_lab.report.ch4 import TABLE_IDS as CH4_TABLE_IDS
 from ballbot_lab.report.ch4 import ch4_results, ch4_table
 from ballbot_lab.report.format import Report, newtons
-from ballbot_lab.report.metrics import HEADERS, METRICS, five_metrics
+from ballbot_lab.sim.metrics import HEADERS, METRICS, five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS, FreeFallSpec, describe_physics, physics_id, spec_to_dict
 from ballbot_lab.store import repo
 from ballbot_lab.store.calibrations import get_calibration, list_calibrations
