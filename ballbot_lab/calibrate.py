@@ -30,9 +30,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.jobs.freefall import simulate
-from ballbot_lab.report import thesis
 from ballbot_lab.sim.metrics import five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS, FallInit, FreeFallSpec, PhysicsSpec
 

@@ -16,10 +16,10 @@ from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
+from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import JobResult
 from ballbot_lab.dispatch.core import store_result
-from ballbot_lab.report import thesis
 from ballbot_lab.report.ch3 import (
     EXTRA_METHODS,
     METHODS,

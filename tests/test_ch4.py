@@ -15,6 +15,7 @@ import pytest
 from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import build_dataset, dataset_id
 from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
+from ballbot_lab.core import thesis
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.core import Task
@@ -28,7 +29,6 @@ from ballbot_lab.envs.ch4_task import (
 )
 from ballbot_lab.envs.fall_task import OBS_DIM
 from ballbot_lab.jobs.ch4 import chosen_clusters, load_clustering, run_ch4, summary_rows
-from ballbot_lab.report import thesis
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table
 from ballbot_lab.report.figures import save_figure

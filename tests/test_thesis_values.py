@@ -1,4 +1,4 @@
-"""The transcribed thesis values (`report/thesis.py`) against the thesis text, cell by cell.
+"""The transcribed thesis values (`core/thesis.py`) against the thesis text, cell by cell.
 
 The text is parsed here, in the test, never at import time of the package: the transcription is
 written by hand and this test is what keeps it honest.
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from ballbot_lab.report import thesis
+from ballbot_lab.core import thesis
 from ballbot_lab.sim.metrics import METRICS
 
 THESIS = Path(__file__).resolve().parents[2] / "shared" / "seeds" / "000_db02c05c04cbd4fd.txt"

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.report import thesis
 from ballbot_lab.report.format import Report, newtons
 from ballbot_lab.sim.metrics import HEADERS, METRICS
 

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from ballbot_lab.report import thesis
+from ballbot_lab.core import thesis
 from ballbot_lab.report.ch3 import EXTRA_METHODS, INTERVAL, METHODS, one_physics, table_train_test
 from ballbot_lab.sim.metrics import METRICS
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import pandas as pd
 from sqlalchemy.orm import Session
 
+from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.report import thesis
 from ballbot_lab.spec import Ch4PolicySpec, stored_spec
 from ballbot_lab.store import repo
 

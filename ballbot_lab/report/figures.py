@@ -15,8 +15,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.report import thesis
 from ballbot_lab.report.ch3 import EXTRA_METHODS, FREE_FALL, METHODS
 
 FIGURE_IDS = tuple(thesis.APPENDIX_A_CAPTIONS)

@@ -10,8 +10,8 @@ import dataclasses
 import pandas as pd
 from sqlalchemy.orm import Session
 
+from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.report import thesis
 from ballbot_lab.report.balance import BALANCE_SWEEP, balance_results, balance_table
 from ballbot_lab.report.balance import TABLE_ID as BALANCE_TABLE
 from ballbot_lab.report.calibration import TABLE_ID as CALIBRATION_TABLE

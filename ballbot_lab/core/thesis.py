@@ -1,7 +1,8 @@
 """Values published in the thesis, transcribed for `report --paper`.
 
-Free Fall rows of Tables 3.5-3.8 (newtons), columns in the order of `metrics.METRICS`. Tables 3.9-3.12
-repeat the same free-fall rows for the mixed policy.
+Free Fall rows of Tables 3.5-3.8 (newtons), columns in the order of `sim.metrics.METRICS`. Tables
+3.9-3.12 repeat the same free-fall rows for the mixed policy. Here in core/ since both the
+calibration (`calibrate.py`) and the report compare against these values.
 
 `CH3_TABLES` holds every cell of Tables 3.5-3.12 (section 3.3): per row the five values in newtons as
 printed (three significant figures) and the printed reductions P in percent (eq. 3.11; None for the
@@ -23,7 +24,7 @@ FREE_FALL_TABLES = {"along": "3.5", "left_bent": "3.6", "right_bent": "3.7", "bo
 CH3_ROWS = ("Free Fall", "Baseline", "Momentum-Based", "Mean-Based", "Dense", "Policy 25 Hz", "Policy 12.5 Hz")
 """Row labels of Tables 3.5-3.12, in the thesis' order."""
 
-# Tables 3.5-3.12, transcribed by hand from section 3.3; columns in the order of `metrics.METRICS`.
+# Tables 3.5-3.12, transcribed by hand from section 3.3; columns in the order of `sim.metrics.METRICS`.
 CH3_TABLES: dict[str, dict] = {
     "3.5": {
         "train": "along",
