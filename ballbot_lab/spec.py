@@ -8,10 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import json
 import math
-import sys
 import types
 import typing
 from dataclasses import dataclass, field
@@ -628,25 +626,6 @@ def training_spec(spec: Ch4PolicySpec) -> Ch4PolicySpec:
     return dataclasses.replace(spec, eval_episodes=defaults.eval_episodes, eval_seed=defaults.eval_seed)
 
 
-SPEC_KINDS: dict[str, type] = {
-    FreeFallSpec.kind: FreeFallSpec,
-    PolicySpec.kind: PolicySpec,
-    PoseDatasetSpec.kind: PoseDatasetSpec,
-    Ch4PolicySpec.kind: Ch4PolicySpec,
-}
-
-
-def _register_balance() -> None:
-    """The chapter 5 kind lives in `ballbot_lab.balance.spec` (it builds on SimSpec and PPOSpec
-    above) and adds itself to SPEC_KINDS when imported; import it unless it is the module being
-    imported right now (it then registers itself once it is complete)."""
-    if "ballbot_lab.balance.spec" not in sys.modules:
-        importlib.import_module("ballbot_lab.balance.spec")
-
-
-_register_balance()
-
-
 def spec_to_dict(spec: Any) -> dict[str, Any]:
     """The spec as plain JSON-able data (nested dicts), every field included."""
     return dataclasses.asdict(spec)
@@ -660,24 +639,6 @@ def canonical_json(spec: Any) -> str:
 def run_id(spec: Any) -> str:
     """16 hex digits of the SHA-256 of the canonical spec: same resolved spec, same id."""
     return hashlib.sha256(canonical_json(spec).encode()).hexdigest()[:16]
-
-
-def spec_from_dict(kind: str, data: dict[str, Any], where: str = "spec") -> Any:
-    """Build and validate a spec of `kind` from (possibly partial) nested data.
-
-    Unknown keys name the closest valid one; wrong types name the key and the expected type.
-    """
-    if kind not in SPEC_KINDS:
-        raise UserError(f"unknown run kind {kind!r}; choose one of {', '.join(SPEC_KINDS)}{closest(kind, SPEC_KINDS)}")
-    spec = _build(SPEC_KINDS[kind], data, where)
-    spec.validate(where)
-    return spec.normalized() if hasattr(spec, "normalized") else spec
-
-
-def spec_from_json(text: str) -> Any:
-    """Inverse of `canonical_json`: the spec stored with a run."""
-    payload = json.loads(text)
-    return stored_spec(payload["kind"], payload["spec"])
 
 
 HUMANOID_KINDS = (FreeFallSpec.kind, PolicySpec.kind, PoseDatasetSpec.kind, Ch4PolicySpec.kind)
@@ -696,37 +657,15 @@ def upgraded(kind: str, data: dict[str, Any]) -> dict[str, Any]:
     return {**data, "physics": {"hz": hz, **contact}}
 
 
-def stored_spec(kind: str, data: dict[str, Any]) -> Any:
-    """The spec of a stored run (see `upgraded`)."""
-    return spec_from_dict(kind, upgraded(kind, data), where="stored spec")
+def build_spec(cls: type, data: dict[str, Any], where: str = "spec") -> Any:
+    """Build and validate a spec of class `cls` from (possibly partial) nested data.
 
-
-def physics_id(kind: str, data: dict[str, Any]) -> str:
-    """A short id of what makes two free falls from the same seed the same: the physics (rate and
-    contact), the fall start, the ground rule and whether the ball counts. Rows of a table must
-    share it; `data` is a stored (possibly pre-physics) spec."""
-    if kind not in HUMANOID_KINDS:
-        raise ValueError(f"runs of kind {kind!r} have no humanoid physics")
-    spec = stored_spec(kind, data)
-    key = {
-        "physics": spec_to_dict(spec.physics),
-        "init": spec_to_dict(spec.init),
-        "ground": spec_to_dict(spec.ground),
-        "count_ball": spec.count_ball,
-    }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-    return f"ph-{digest[:8]}"
-
-
-def describe_physics(kind: str, data: dict[str, Any]) -> str:
-    """One line naming a stored spec's physics: "400 Hz, contact 0.012 s / 1.0, heading 240-300 deg"."""
-    spec = stored_spec(kind, data)
-    p, i = spec.physics, spec.init
-    return (
-        f"{p.hz:g} Hz physics, contact {p.contact_timeconst:.4g} s / {p.contact_dampratio:.3g}, "
-        f"tilt {i.tilt_min_deg:.3g}-{i.tilt_max_deg:.3g} deg, heading {i.heading_min_deg:.4g}-"
-        f"{i.heading_max_deg:.4g} deg"
-    )
+    Unknown keys name the closest valid one; wrong types name the key and the expected type.
+    `kinds.spec_from_dict` is the same by kind name.
+    """
+    spec = _build(cls, data, where)
+    spec.validate(where)
+    return spec.normalized() if hasattr(spec, "normalized") else spec
 
 
 def field_names(cls: type, prefix: str = "") -> list[str]:

@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.spec import SPEC_KINDS, field_names, run_id, spec_from_dict
+from ballbot_lab.kinds import SPEC_KINDS, spec_from_dict
+from ballbot_lab.spec import field_names, run_id
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")
 SWEEP_KINDS = ("freefall", "policy", "ch4_policy", "balance")

@@ -14,7 +14,7 @@ from ballbot_lab.balance.metrics import TRACE_ARTIFACT, episode_metrics, summary
 from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.cli.main import app
 from ballbot_lab.jobs.balance import run_balance
-from ballbot_lab.spec import spec_from_dict
+from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.sweep import load_sweep
 
 REPO = Path(__file__).resolve().parents[1]

@@ -18,6 +18,7 @@ from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.dispatch.core import store_result
+from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.report import balance, ch5_figures
 from ballbot_lab.report.balance import (
     BALANCE_SWEEP,
@@ -35,7 +36,7 @@ from ballbot_lab.report.ch5_figures import (
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import TABLES, build_table
-from ballbot_lab.spec import canonical_json, run_id, spec_from_dict
+from ballbot_lab.spec import canonical_json, run_id
 from ballbot_lab.store import open_store, repo
 
 THESIS = Path(__file__).resolve().parents[2] / "shared" / "seeds" / "000_db02c05c04cbd4fd.txt"

@@ -20,6 +20,7 @@ from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import JobResult
 from ballbot_lab.dispatch.core import store_result
+from ballbot_lab.kinds import physics_id, spec_from_dict
 from ballbot_lab.report.ch3 import (
     EXTRA_METHODS,
     METHODS,
@@ -35,7 +36,7 @@ from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_tra
 from ballbot_lab.report.format import FORMATS, Report, render, render_report
 from ballbot_lab.report.tables import build_table
 from ballbot_lab.sim.metrics import HEADERS, METRICS
-from ballbot_lab.spec import canonical_json, physics_id, run_id, spec_from_dict, spec_to_dict
+from ballbot_lab.spec import canonical_json, run_id, spec_to_dict
 from ballbot_lab.store import open_store, repo
 
 HINT = "sweeps/ch3-quick.toml"

@@ -29,17 +29,12 @@ from ballbot_lab.envs.ch4_task import (
 )
 from ballbot_lab.envs.fall_task import OBS_DIM
 from ballbot_lab.jobs.ch4 import chosen_clusters, load_clustering, run_ch4, summary_rows
+from ballbot_lab.kinds import spec_from_dict, spec_from_json
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
-from ballbot_lab.spec import (
-    PoseDatasetSpec,
-    canonical_json,
-    run_id,
-    spec_from_dict,
-    spec_from_json,
-)
+from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id
 from ballbot_lab.store import open_store, repo
 from ballbot_lab.store.repo import ClusteringRecord
 from ballbot_lab.sweep import SWEEP_KINDS, load_sweep

@@ -27,10 +27,11 @@ from ballbot_lab.cluster.poses import (
     sample_poses,
 )
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.kinds import spec_from_dict, spec_from_json
 from ballbot_lab.report.ch4_figures import ch4_figure, cluster_scatter_figure, silhouette_figure
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import PhysicsSpec, PoseDatasetSpec, canonical_json, run_id, spec_from_dict, spec_from_json
+from ballbot_lab.spec import PhysicsSpec, PoseDatasetSpec, canonical_json, run_id
 from ballbot_lab.store import SCHEMA_VERSION, Store, info, normalize_url, open_store, repo
 
 SPREAD = (0, 131, 262, 393, 524, 624)

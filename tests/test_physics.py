@@ -17,18 +17,8 @@ from ballbot_lab.core.errors import UserError
 from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, target_schedule
 from ballbot_lab.jobs.freefall import simulate
 from ballbot_lab.jobs.policy import eval_starts, free_fall, rollout
-from ballbot_lab.spec import (
-    FallInit,
-    FreeFallSpec,
-    PhysicsSpec,
-    PolicySpec,
-    SimSpec,
-    physics_id,
-    run_id,
-    spec_from_dict,
-    spec_to_dict,
-    stored_spec,
-)
+from ballbot_lab.kinds import physics_id, spec_from_dict, stored_spec
+from ballbot_lab.spec import FallInit, FreeFallSpec, PhysicsSpec, PolicySpec, SimSpec, run_id, spec_to_dict
 from ballbot_lab.store import open_store
 from ballbot_lab.store.calibrations import CalibrationRecord, get_calibration, list_calibrations, now, save_calibration
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.spec import SPEC_KINDS, PPOSpec, SimSpec
+from ballbot_lab.spec import PPOSpec, SimSpec
 
 PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")
 BALANCE_CONTROLLERS = ("ppo", "lqr")
@@ -183,6 +183,3 @@ class BalanceSpec:
         import dataclasses
 
         return dataclasses.replace(self, ppo=BalancePPOSpec(), reward=BalanceRewardSpec())
-
-
-SPEC_KINDS[BalanceSpec.kind] = BalanceSpec

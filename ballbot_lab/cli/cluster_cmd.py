@@ -19,8 +19,9 @@ from ballbot_lab.cluster import kmeans
 from ballbot_lab.cluster.dataset import BuildResult, ProgressCallback, build_dataset
 from ballbot_lab.cluster.poses import GRID_SUFFIXES, N_POSES, get_pose, grid_values
 from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
-from ballbot_lab.spec import PoseDatasetSpec, spec_from_dict
+from ballbot_lab.spec import PoseDatasetSpec
 from ballbot_lab.store import DEFAULT_URL, Store, repo
 
 _TITLE = "Clusters of {}, highest contact force first"

@@ -12,7 +12,7 @@ import typer
 
 from ballbot_lab.cli.common import Db, RunRoot, open_db, run_root_for, user_errors
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.spec import spec_from_json
+from ballbot_lab.kinds import spec_from_json
 from ballbot_lab.store import DEFAULT_URL, repo
 
 FPS = 30.0

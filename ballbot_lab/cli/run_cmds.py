@@ -27,9 +27,10 @@ from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
+from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
-from ballbot_lab.spec import canonical_json, run_id, spec_from_dict
+from ballbot_lab.spec import canonical_json, run_id
 from ballbot_lab.store import DEFAULT_URL, repo
 from ballbot_lab.sweep import load_spec_file, load_sweep
 
@@ -309,7 +310,7 @@ def evaluate(
     from ballbot_lab.balance.metrics import TRACE_ARTIFACT
     from ballbot_lab.jobs.balance import evaluate_balance
     from ballbot_lab.jobs.policy import evaluate_controller
-    from ballbot_lab.spec import spec_from_json
+    from ballbot_lab.kinds import spec_from_json
 
     store = open_db(db, create=False)
     with store.session() as s:

@@ -21,9 +21,10 @@ from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.envs.ch4_task import Ch4FallTask
 from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
+from ballbot_lab.kinds import stored_spec
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.engine import tilt_state
-from ballbot_lab.spec import Ch4PolicySpec, stored_spec, training_spec
+from ballbot_lab.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.store import repo
 
 FIGURES = {"B.1": None, "B.2": "multi", "B.3": "cluster_obs", "B.4": "single", "B.5": "curriculum"}

@@ -1,6 +1,6 @@
 """Chapter 3 results out of the database: the frames the table and figure builders take.
 
-Per (method, training configuration, test configuration), on one physics (`spec.physics_id`): the
+Per (method, training configuration, test configuration), on one physics (`kinds.physics_id`): the
 latest finished policy run of each training seed; each of its test falls paired with the free fall
 from the same start (the same step of `eval/<test>/episode_*` and `free/<test>/episode_*`); the five
 metrics and reductions averaged over seeds with their 95 % bootstrap intervals (`stats`).
@@ -18,10 +18,11 @@ import pandas as pd
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.kinds import describe_physics, physics_id, stored_spec
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
 from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.sim.metrics import METRICS, metric_arrays
-from ballbot_lab.spec import PolicySpec, describe_physics, physics_id, spec_to_dict, stored_spec
+from ballbot_lab.spec import PolicySpec, spec_to_dict
 from ballbot_lab.store import repo
 
 _FALL_KEYS = (
@@ -42,7 +43,7 @@ def method_of(record: repo.RunRecord) -> str:
 
 
 def _physics_of(record: repo.RunRecord) -> str:
-    """The run's physics id (`spec.physics_id`): runs of one id have the same free falls."""
+    """The run's physics id (`kinds.physics_id`): runs of one id have the same free falls."""
     return physics_id(record.kind, record.spec["spec"])
 
 

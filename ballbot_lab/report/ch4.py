@@ -13,7 +13,8 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.spec import Ch4PolicySpec, stored_spec
+from ballbot_lab.kinds import stored_spec
+from ballbot_lab.spec import Ch4PolicySpec
 from ballbot_lab.store import repo
 
 TABLE_IDS = ("4.3", "4.4")
