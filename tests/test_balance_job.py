@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ballbot_lab.balance.metrics import TRACE_ARTIFACT, episode_metrics, summary_rows
+from ballbot_lab.balance import trace
+from ballbot_lab.balance.metrics import episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
+from ballbot_lab.balance.trace import TRACE_ARTIFACT
 from ballbot_lab.cli.main import app
 from ballbot_lab.jobs.balance import run_balance
 from ballbot_lab.kinds import spec_from_dict
@@ -66,12 +68,12 @@ def test_lqr_run_balances_the_planar_model_and_stores_its_trace(tmp_path):
     assert not any(k.startswith("train/") for k in rows)
     (artifact,) = result.artifacts
     assert artifact.name == TRACE_ARTIFACT
-    with np.load(artifact.path) as data:
-        assert data["tilt_deg"].shape == (2, 501) and data["qpos"].shape[:2] == (2, 501)
-        assert list(data["length"]) == [500, 500]
-        assert str(data["paradigm"]) == "planar"
-        # the tilt the metrics summarise is the one stored
-        assert np.nanmax(data["tilt_deg"][:, 250:], axis=1).mean() == pytest.approx(rows["eval/max_tilt_deg"])
+    stored = trace.load(artifact.path)
+    assert stored.tilt_deg.shape == (2, 501) and stored.qpos.shape[:2] == (2, 501)
+    assert list(stored.length) == [500, 500] and stored.ended == ("time_out", "time_out")
+    assert stored.paradigm == "planar"
+    # the tilt the metrics summarise is the one stored
+    assert np.nanmax(stored.tilt_deg[:, 250:], axis=1).mean() == pytest.approx(rows["eval/max_tilt_deg"])
 
 
 def test_same_seed_same_test_episode(tmp_path):

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ballbot_lab.balance.metrics import TRACE_ARTIFACT
+from ballbot_lab.balance import trace
+from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
@@ -121,21 +122,27 @@ def _trace(path: Path, paradigm: str, seed: int) -> None:
 
     actions = np.clip(rng.normal(0, 0.3, (e, t, 3)), -1, 1)
     commanded = 20.0 * actions
-    names = ["ball_roll", "ball_pitch", "ball_yaw"] if paradigm == "planar" else ["wheel_0", "wheel_1", "wheel_2"]
-    np.savez(
+    names = ("ball_roll", "ball_pitch", "ball_yaw") if paradigm == "planar" else ("wheel_0", "wheel_1", "wheel_2")
+    trace.save(
         path,
-        t=time,
-        tilt_deg=nan_past(5 + rng.normal(0, 1, (e, t))),
-        speed_xy=nan_past(np.abs(rng.normal(0, 0.1, (e, t)))),
-        yaw_rate=nan_past(rng.normal(0, 0.2, (e, t))),
-        actions=nan_past(actions),
-        commanded=nan_past(commanded),
-        measured=nan_past(commanded + rng.normal(0, 0.5, (e, t, 3))),
-        ball_xy=nan_past(rng.normal(0, 0.1, (e, t, 2))),
-        length=length,
-        action_names=np.array(names),
-        paradigm=np.array(paradigm),
-        control_dt=np.float64(DT),
+        BalanceTrace(
+            t=time,
+            tilt_deg=nan_past(5 + rng.normal(0, 1, (e, t))),
+            speed_xy=nan_past(np.abs(rng.normal(0, 0.1, (e, t)))),
+            yaw_rate=nan_past(rng.normal(0, 0.2, (e, t))),
+            actions=nan_past(actions),
+            commanded=nan_past(commanded),
+            measured=nan_past(commanded + rng.normal(0, 0.5, (e, t, 3))),
+            ball_xy=nan_past(rng.normal(0, 0.1, (e, t, 2))),
+            gravity=nan_past(np.broadcast_to([0.0, 0.0, -1.0], (e, t, 3))),
+            qpos=nan_past(rng.normal(0, 0.1, (e, t, 7))),
+            reward=nan_past(rng.normal(0, 1, (e, t))),
+            length=length,
+            ended=("time_out", "fell"),
+            action_names=names,
+            paradigm=paradigm,
+            control_dt=DT,
+        ),
     )
 
 
@@ -338,29 +345,28 @@ def test_every_thesis_figure_builds_and_saves(stored, figure_id, tmp_path):
         np.testing.assert_array_equal(raw.get_ydata(), [10.0 + i + (paradigm == "planar") for i in range(3, 60)])
         assert "mean of the last 25" in ax.get_ylabel() and "episode return" in ax.get_ylabel()
     else:
-        with np.load(root / "runs" / source / f"{TRACE_ARTIFACT}.npz") as data:
-            trace = {k: data[k] for k in data}
+        stored_trace = trace.load(root / "runs" / source / f"{TRACE_ARTIFACT}.npz")
         main = [_lines(ax, "episode 0")[0] for ax in axes]
         assert all(len(_lines(ax, "other episodes")) == 1 for ax in axes)  # episode 1, lighter
         if panel == "tilt":
             limit = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "--"]
             assert len(limit) == 1 and set(limit[0].get_ydata()) == {10.0}
-            np.testing.assert_array_equal(main[0].get_ydata(), trace["tilt_deg"][0])
+            np.testing.assert_array_equal(main[0].get_ydata(), stored_trace.tilt_deg[0])
         if panel == "tracking":
-            error = trace["commanded"][0] - trace["measured"][0]
+            error = stored_trace.commanded[0] - stored_trace.measured[0]
             for j in range(3):
                 np.testing.assert_allclose(main[j].get_ydata(), error[:, j])
             np.testing.assert_allclose(main[3].get_ydata(), np.linalg.norm(error, axis=1))
             short = _lines(axes[0], "other episodes")[0]
             assert len(short.get_xdata()) == STEPS // 2  # episode 1 ended half way
         if panel == "actions":
-            np.testing.assert_allclose(main[0].get_ydata(), trace["commanded"][0, :, 0])
+            np.testing.assert_allclose(main[0].get_ydata(), stored_trace.commanded[0, :, 0])
             limits = [ln for ln in axes[0].get_lines() if ln.get_label() == "action limit (|a| = 1)"]
             assert len(limits) == 1 and np.allclose(limits[0].get_ydata(), 20.0)
             assert ("ball roll" if paradigm == "planar" else "wheel 0") in axes[0].get_title()
         if panel == "motion":
-            np.testing.assert_array_equal(main[0].get_ydata(), trace["speed_xy"][0])
-            np.testing.assert_array_equal(main[1].get_ydata(), trace["yaw_rate"][0])
+            np.testing.assert_array_equal(main[0].get_ydata(), stored_trace.speed_xy[0])
+            np.testing.assert_array_equal(main[1].get_ydata(), stored_trace.yaw_rate[0])
     paths = save_figure(fig, tmp_path / f"figure_{figure_id}")
     assert [p.suffix for p in paths] == [".png", ".pdf"] and all(p.stat().st_size > 0 for p in paths)
 

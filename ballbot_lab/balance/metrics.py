@@ -15,9 +15,6 @@ ALLOWABLE_TILT_DEG = 10.0
 """The thesis' allowable tilt: `first_10deg_s` is when the tilt first reached it, the tilt figures
 draw it dashed (an episode ends at `max_tilt_deg`, 20 deg)."""
 ENDINGS = ("time_out", "fell", "saturated", "flagged")
-TRACE_ARTIFACT = "eval_trace"
-"""The artifact holding every control step of a run's test episodes (written by jobs/balance.py,
-read by the chapter 5 report and `render`)."""
 
 
 def episode_metrics(

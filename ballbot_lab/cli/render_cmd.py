@@ -51,7 +51,7 @@ def render(
     if record.kind == "balance":
         if record.status != "done":
             raise UserError(f"run {record.id} is {record.status}: no stored test episode to draw")
-        from ballbot_lab.balance.metrics import TRACE_ARTIFACT
+        from ballbot_lab.balance.trace import TRACE_ARTIFACT
 
         with store.session() as s:
             stored = {a.name: a.path for a in repo.list_artifacts(s, record.id)}
@@ -79,11 +79,12 @@ def render(
 def _balance_qpos(spec, trace: Path, episode: int) -> tuple[mujoco.MjModel, np.ndarray, int]:
     """A stored balancing test episode's states at the control rate (its `eval_trace` file)."""
     from ballbot_lab.balance.model import load_balance_model
+    from ballbot_lab.balance.trace import load as load_trace
 
     if not trace.is_file():
         raise UserError(f"the run's test trace {trace} is missing; `ballbot-lab evaluate` writes it again")
-    with np.load(trace) as data:
-        qpos, length = data["qpos"], data["length"]
+    stored = load_trace(trace)
+    qpos, length = stored.qpos, stored.length
     if episode >= len(qpos):
         raise UserError(f"--episode {episode}: the run has test episodes 0..{len(qpos) - 1}")
     bm = load_balance_model(spec.paradigm)

@@ -307,7 +307,7 @@ def evaluate(
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
-    from ballbot_lab.balance.metrics import TRACE_ARTIFACT
+    from ballbot_lab.balance.trace import TRACE_ARTIFACT
     from ballbot_lab.jobs.balance import evaluate_balance
     from ballbot_lab.jobs.policy import evaluate_controller
     from ballbot_lab.kinds import spec_from_json

@@ -4,14 +4,7 @@ Test (thesis section 5.3): `eval.episodes` seeded episodes of `eval.duration_s` 
 the deterministic controller; episode e starts from the perturbation drawn from
 (eval.seed, e). Stored: the metric rows of `balance/metrics.py` (`eval/...`), the training curves
 (`train/...`), and one `eval_trace` .npz holding every control step of every test episode (the
-figures' and `render`'s source):
-
-    t (T,) s, tilt_deg / speed_xy (m/s) / yaw_rate (rad/s) (E, T), actions (E, T, 3) in [-1, 1],
-    commanded / measured (E, T, 3) actuator velocities in rad/s, ball_xy (E, T, 2), gravity (E, T, 3),
-    qpos (E, T, nq), reward (E, T), length (E,) control steps taken, ended (E,) str,
-    action_names (3,), paradigm, control_dt
-
-Entries past an episode's end are NaN.
+figures' and `render`'s source; its format is `balance/trace.py`'s).
 """
 
 from __future__ import annotations
@@ -25,8 +18,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ballbot_lab.balance.metrics import TRACE_ARTIFACT, episode_metrics, summary_rows
+from ballbot_lab.balance import trace
+from ballbot_lab.balance.metrics import episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
+from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.jobs.policy import artifact_of, training_rows
@@ -112,24 +107,8 @@ def evaluate_balance(
     ]
     rows = summary_rows(per_episode, list(traces.ended), spec.eval.duration_s)
     path = run_dir / f"{TRACE_ARTIFACT}.npz"
-    np.savez_compressed(
-        path,
-        t=traces.t,
-        tilt_deg=traces.tilt_deg,
-        speed_xy=traces.speed_xy,
-        yaw_rate=traces.yaw_rate,
-        actions=traces.actions,
-        commanded=traces.commanded,
-        measured=traces.measured,
-        ball_xy=traces.ball_xy,
-        gravity=traces.gravity,
-        qpos=traces.qpos,
-        reward=traces.reward,
-        length=traces.length,
-        ended=np.array(traces.ended),
-        action_names=np.array(task.bm.action_names),
-        paradigm=np.array(spec.paradigm),
-        control_dt=control_dt,
+    trace.save(
+        path, BalanceTrace.of(traces, action_names=task.bm.action_names, paradigm=spec.paradigm, control_dt=control_dt)
     )
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
     return rows, [artifact_of(TRACE_ARTIFACT, path)]

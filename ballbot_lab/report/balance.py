@@ -21,13 +21,14 @@ import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
-from ballbot_lab.balance.metrics import TRACE_ARTIFACT
+from ballbot_lab.balance import trace
 from ballbot_lab.balance.spec import (
     LQR_PARADIGMS,
     PARADIGMS,
     BalanceEvalSpec,
     BalanceSpec,
 )
+from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.store import repo
 
@@ -211,93 +212,6 @@ def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = N
     return max(runs, key=lambda r: (r.ended_at or r.created_at, r.id))
 
 
-@dataclass(frozen=True)
-class BalanceTrace:
-    """The stored test episodes of one run (artifact `eval_trace`): E episodes, T control steps.
-
-    Entries of an episode past its `length` are NaN (it ended there)."""
-
-    t: np.ndarray
-    """(T,) seconds at each control step."""
-    tilt_deg: np.ndarray
-    """(E, T) trunk tilt from upright, degrees."""
-    speed_xy: np.ndarray
-    """(E, T) trunk horizontal speed, m/s."""
-    yaw_rate: np.ndarray
-    """(E, T) trunk angular velocity about the vertical, rad/s."""
-    actions: np.ndarray
-    """(E, T, 3) policy actions in [-1, 1]."""
-    commanded: np.ndarray
-    """(E, T, 3) commanded actuator velocities, rad/s."""
-    measured: np.ndarray
-    """(E, T, 3) measured actuator velocities, rad/s."""
-    ball_xy: np.ndarray
-    """(E, T, 2) ball position, m."""
-    length: np.ndarray
-    """(E,) valid control steps per episode."""
-    action_names: tuple[str, ...]
-    paradigm: str
-    control_dt: float
-
-    @property
-    def episodes(self) -> int:
-        return int(self.tilt_deg.shape[0])
-
-    @classmethod
-    def from_npz(cls, path: str | Path) -> BalanceTrace:
-        """Read a trace file; a missing array or a shape that does not fit is a UserError naming the file."""
-        with np.load(path, allow_pickle=False) as data:
-            missing = [
-                k
-                for k in (
-                    "t",
-                    "tilt_deg",
-                    "speed_xy",
-                    "yaw_rate",
-                    "actions",
-                    "commanded",
-                    "measured",
-                    "ball_xy",
-                    "length",
-                    "action_names",
-                    "paradigm",
-                    "control_dt",
-                )
-                if k not in data
-            ]
-            if missing:
-                raise UserError(f"trace file {path} lacks {', '.join(missing)}")
-            trace = cls(
-                t=np.asarray(data["t"], float),
-                tilt_deg=np.atleast_2d(np.asarray(data["tilt_deg"], float)),
-                speed_xy=np.atleast_2d(np.asarray(data["speed_xy"], float)),
-                yaw_rate=np.atleast_2d(np.asarray(data["yaw_rate"], float)),
-                actions=np.asarray(data["actions"], float),
-                commanded=np.asarray(data["commanded"], float),
-                measured=np.asarray(data["measured"], float),
-                ball_xy=np.asarray(data["ball_xy"], float),
-                length=np.atleast_1d(np.asarray(data["length"], int)),
-                action_names=tuple(str(n) for n in data["action_names"]),
-                paradigm=str(data["paradigm"]),
-                control_dt=float(data["control_dt"]),
-            )
-        e, t = trace.tilt_deg.shape
-        shapes = {
-            "t": (trace.t.shape, (t,)),
-            "speed_xy": (trace.speed_xy.shape, (e, t)),
-            "yaw_rate": (trace.yaw_rate.shape, (e, t)),
-            "actions": (trace.actions.shape, (e, t, 3)),
-            "commanded": (trace.commanded.shape, (e, t, 3)),
-            "measured": (trace.measured.shape, (e, t, 3)),
-            "length": (trace.length.shape, (e,)),
-            "action_names": ((len(trace.action_names),), (3,)),
-        }
-        wrong = [f"{k} {got} (expected {want})" for k, (got, want) in shapes.items() if got != want]
-        if wrong:
-            raise UserError(f"trace file {path}: {', '.join(wrong)}")
-        return trace
-
-
 def load_trace(s: Session, record: repo.RunRecord) -> BalanceTrace:
     """The `eval_trace` artifact of a run, read from the file the database lists; a missing file, or one
     whose checksum differs from the stored one, is a UserError naming the run."""
@@ -312,7 +226,7 @@ def load_trace(s: Session, record: repo.RunRecord) -> BalanceTrace:
         raise UserError(f"trace file {path} of run {record.id} is missing")
     if hashlib.sha256(path.read_bytes()).hexdigest() != art.sha256:
         raise UserError(f"trace file {path} of run {record.id} does not match its stored checksum")
-    return BalanceTrace.from_npz(path)
+    return trace.load(path)
 
 
 REWARD_KEYS = {"train/episode/return": "mean episode return", "train/reward/mean": "mean reward per step"}

@@ -22,10 +22,10 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.balance.metrics import ALLOWABLE_TILT_DEG
 from ballbot_lab.balance.spec import BALANCE_CONTROLLERS, LQR_PARADIGMS, PARADIGMS
+from ballbot_lab.balance.trace import BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.report.balance import (
     CONTROLLER_LABELS,
-    BalanceTrace,
     latest_run,
     load_trace,
     reward_curve,
