@@ -1,4 +1,4 @@
-"""Train a chapter 3 policy with rsl-rl's OnPolicyRunner; resume, export, load (docs/training.md).
+"""Train a policy (chapters 3-5) with rsl-rl's OnPolicyRunner; resume, export, load (docs/training.md).
 
 Layout of a training directory `run_dir`:
 
@@ -78,6 +78,48 @@ class _Found:
     state: dict[str, Any]
 
 
+@dataclass
+class _Session:
+    """One call of `train`: what it resumes and the history it extends (what its checkpoints store).
+
+    `history` holds `curves` (rows of every iteration done so far) and the totals `wall_s`, `sim_s`,
+    `learn_s`; `wall0` is `wall_s` as the resumed checkpoint left it, `start` this call's start."""
+
+    spec: TrainSpec
+    ckpt_dir: Path
+    key: dict
+    resume_from: Path | None
+    """The runner state (`model_<done>.pt`) to load, None for a fresh training."""
+    done: int
+    history: dict[str, Any]
+    wall0: float
+    start: float
+    progress: bool
+    on_iteration: Callable[[int, dict[str, float]], None] | None
+
+    @property
+    def total(self) -> int:
+        return self.spec.ppo.iterations
+
+    @property
+    def sets_rate(self) -> bool:
+        """Fixed or linear schedule: rsl-rl leaves the learning rate to us."""
+        return schedule(self.spec) != "adaptive"
+
+    def wall_s(self) -> float:
+        return self.wall0 + time.perf_counter() - self.start
+
+    def record(self, it: int, values: dict[str, float]) -> None:
+        """Iteration `it`'s curve values into the history."""
+        self.history["curves"] += [(name, it, float(v)) for name, v in values.items()]
+        self.history["sim_s"] += values["time/collection_s"]
+        self.history["learn_s"] += values["time/learning_s"]
+
+    def checkpoint_due(self, n: int) -> bool:
+        """After n completed iterations: every save_interval-th, and the last."""
+        return n % self.spec.ppo.save_interval == 0 or n == self.total
+
+
 def train(
     spec: TrainSpec,
     run_dir: Path,
@@ -100,90 +142,120 @@ def train(
     4 passes its `Ch4FallTask`). env_factory(spec, num_envs, nthread=, seed=): instead, the whole
     rsl-rl VecEnv (with a `pop_stats()`), for tasks that are not falls (chapter 5's balancing).
     """
-    start = time.perf_counter()
     run_dir = Path(run_dir)
-    ckpt_dir = run_dir / CHECKPOINTS
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    total = spec.ppo.iterations
-    key = _resume_key(spec)
-    found = _latest_checkpoint(ckpt_dir, key, total)
-    done = found.iterations if found else 0
-    history: dict[str, Any] = found.state if found else {"curves": [], "wall_s": 0.0, "sim_s": 0.0, "learn_s": 0.0}
-    wall0 = history["wall_s"]
-    torchscript, onnx = ckpt_dir / TORCHSCRIPT, ckpt_dir / ONNX
-
+    session = _resume(spec, run_dir / CHECKPOINTS, progress=progress, on_iteration=on_iteration)
     threads = torch.get_num_threads()
     torch.set_num_threads(_torch_threads())
     try:
-        seed = _stream_seed(spec.seed, done)
-        torch.manual_seed(seed)
-        np.random.seed(seed % 2**32)
-        if env_factory is None:
-            # without an env_factory the spec is a fall task's (PolicySpec or Ch4PolicySpec)
-            make_task: Callable[..., FallTask] = FallTask if task_factory is None else task_factory
-            env = FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
-        else:
-            env = env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
-        with _quiet(progress):
-            runner = _new_runner(_train_runner_class(), spec, env, run_dir / TENSORBOARD)
-        if found:
-            runner.load(str(found.path.with_suffix(".pt")), map_location="cpu")
-        runner.current_learning_iteration = done
-        set_rate = schedule(spec) != "adaptive"  # fixed or linear: rsl-rl leaves the rate to us
-        if set_rate:
-            _set_learning_rate(runner, learning_rate_at(spec, done))
-
-        def on_log(**kw: Any) -> None:
-            with _quiet(progress):
-                log(**kw)
-            it = kw["it"]
-            values = env.pop_stats()
-            values["time/collection_s"] = float(kw["collect_time"])
-            values["time/learning_s"] = float(kw["learn_time"])
-            values["learning_rate"] = float(kw["learning_rate"])
-            values.update({f"loss/{name}": float(v) for name, v in kw["loss_dict"].items()})
-            values["policy/action_std"] = float(kw["action_std"].detach().mean())
-            history["curves"] += [(name, it, float(v)) for name, v in values.items()]
-            history["sim_s"] += values["time/collection_s"]
-            history["learn_s"] += values["time/learning_s"]
-            n = it + 1
-            runner.current_learning_iteration = n  # stored as the checkpoint's "iter": iterations done
-            if set_rate:
-                _set_learning_rate(runner, learning_rate_at(spec, n))
-            if n % spec.ppo.save_interval == 0 or n == total:
-                history["wall_s"] = wall0 + time.perf_counter() - start
-                _write_checkpoint(runner, ckpt_dir, n, key, history)
-            if on_iteration is not None:
-                on_iteration(it, values)
-
-        log = runner.logger.log
-        runner.logger.log = on_log
-        if done < total:
-            torchscript.unlink(missing_ok=True)  # a shorter training's policy, stale from now on
-            onnx.unlink(missing_ok=True)
-            try:
-                runner.learn(total - done, init_at_random_ep_len=getattr(env, "stagger_episodes", False))
-            finally:
-                if runner.logger.writer is not None:
-                    runner.logger.writer.close()
-                with contextlib.suppress(OSError):
-                    (run_dir / TENSORBOARD / "git").rmdir()  # rsl-rl's git-diff folder, left empty
-        with _quiet(progress), _jit_deprecation_ignored():
-            runner.export_policy_to_jit(str(ckpt_dir), TORCHSCRIPT)
-            _export_onnx(runner.alg.get_policy(), onnx)
+        seed = _seed_everything(spec.seed, session.done)
+        env = _make_env(spec, nthread, seed, task_factory, env_factory)
+        runner = _train_runner(session, env, run_dir / TENSORBOARD)
+        if session.done < session.total:
+            _learn(runner, session, run_dir / TENSORBOARD)
+        _export(runner, session.ckpt_dir, progress)
     finally:
         torch.set_num_threads(threads)
-    wall_s = wall0 + time.perf_counter() - start
     return TrainResult(
-        checkpoint=ckpt_dir / f"model_{total}.pt",
-        torchscript=torchscript,
-        onnx=onnx,
-        iterations=total,
-        curves=[tuple(row) for row in history["curves"]],
-        wall_s=wall_s,
-        sim_s=history["sim_s"],
-        learn_s=history["learn_s"],
+        checkpoint=session.ckpt_dir / f"model_{session.total}.pt",
+        torchscript=session.ckpt_dir / TORCHSCRIPT,
+        onnx=session.ckpt_dir / ONNX,
+        iterations=session.total,
+        curves=[tuple(row) for row in session.history["curves"]],
+        wall_s=session.wall_s(),
+        sim_s=session.history["sim_s"],
+        learn_s=session.history["learn_s"],
     )
+
+
+def _resume(
+    spec: TrainSpec,
+    ckpt_dir: Path,
+    *,
+    progress: bool,
+    on_iteration: Callable[[int, dict[str, float]], None] | None,
+) -> _Session:
+    """This call's session: from the latest checkpoint of the same training in `ckpt_dir`, if any."""
+    start = time.perf_counter()
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    key = _resume_key(spec)
+    found = _latest_checkpoint(ckpt_dir, key, spec.ppo.iterations)
+    history: dict[str, Any] = found.state if found else {"curves": [], "wall_s": 0.0, "sim_s": 0.0, "learn_s": 0.0}
+    return _Session(
+        spec=spec,
+        ckpt_dir=ckpt_dir,
+        key=key,
+        resume_from=found.path.with_suffix(".pt") if found else None,
+        done=found.iterations if found else 0,
+        history=history,
+        wall0=history["wall_s"],
+        start=start,
+        progress=progress,
+        on_iteration=on_iteration,
+    )
+
+
+def _seed_everything(seed: int, done: int) -> int:
+    """Seed torch and numpy for a training `done` iterations in; the seed the env gets too."""
+    stream = _stream_seed(seed, done)
+    torch.manual_seed(stream)
+    np.random.seed(stream % 2**32)
+    return stream
+
+
+def _make_env(
+    spec: TrainSpec,
+    nthread: int,
+    seed: int,
+    task_factory: Callable[..., FallTask] | None,
+    env_factory: Callable[..., Any] | None,
+) -> Any:
+    """The rsl-rl VecEnv of `spec.ppo.num_envs` robots: `env_factory`'s, else a fall task's."""
+    if env_factory is not None:
+        return env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
+    # without an env_factory the spec is a fall task's (PolicySpec or Ch4PolicySpec)
+    make_task: Callable[..., FallTask] = FallTask if task_factory is None else task_factory
+    return FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
+
+
+def _train_runner(session: _Session, env: Any, log_dir: Path) -> Any:
+    """A `TrainRunner` on `env`, loaded from the session's checkpoint if it resumes one, hooked to it."""
+    with _quiet(session.progress):
+        runner = _new_runner(_train_runner_class(), session.spec, env, log_dir)
+    if session.resume_from is not None:
+        runner.load(str(session.resume_from), map_location="cpu")
+    runner.begin(session)
+    return runner
+
+
+def _learn(runner: Any, session: _Session, log_dir: Path) -> None:
+    """The iterations still to run; the stale exports of a shorter training removed first."""
+    (session.ckpt_dir / TORCHSCRIPT).unlink(missing_ok=True)
+    (session.ckpt_dir / ONNX).unlink(missing_ok=True)
+    try:
+        runner.learn(session.total - session.done, init_at_random_ep_len=getattr(runner.env, "stagger_episodes", False))
+    finally:
+        if runner.logger.writer is not None:
+            runner.logger.writer.close()
+        with contextlib.suppress(OSError):
+            (log_dir / "git").rmdir()  # rsl-rl's git-diff folder, left empty
+
+
+def _export(runner: Any, ckpt_dir: Path, progress: bool) -> None:
+    """The deterministic policy as TorchScript and ONNX beside the checkpoints."""
+    with _quiet(progress), _jit_deprecation_ignored():
+        runner.export_policy_to_jit(str(ckpt_dir), TORCHSCRIPT)
+        _export_onnx(runner.alg.get_policy(), ckpt_dir / ONNX)
+
+
+def _curve_values(stats: dict[str, float], kw: dict[str, Any]) -> dict[str, float]:
+    """One iteration's curve values: the env's statistics, then what rsl-rl's log call reports."""
+    values = dict(stats)
+    values["time/collection_s"] = float(kw["collect_time"])
+    values["time/learning_s"] = float(kw["learn_time"])
+    values["learning_rate"] = float(kw["learning_rate"])
+    values.update({f"loss/{name}": float(v) for name, v in kw["loss_dict"].items()})
+    values["policy/action_std"] = float(kw["action_std"].detach().mean())
+    return values
 
 
 def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
@@ -233,7 +305,41 @@ def _train_runner_class() -> type:
 
     class TrainRunner(base):  # type: ignore[misc, valid-type]
         """learn()'s own saves (after iterations 1, save_interval + 1, ... into the TensorBoard folder)
-        are skipped: train() checkpoints after every save_interval-th iteration itself."""
+        are skipped: after `begin(session)`, each iteration's log call records the iteration into the
+        session and checkpoints after every save_interval-th iteration and the last."""
+
+        session: _Session | None = None
+
+        def begin(self, session: _Session) -> None:
+            """Continue `session` (its `done` iterations already in the loaded state) and hook the
+            per-iteration log call."""
+            self.session = session
+            self.current_learning_iteration = session.done
+            if session.sets_rate:
+                _set_learning_rate(self, learning_rate_at(session.spec, session.done))
+            self._report = self.logger.log
+            self.logger.log = self.after_iteration
+
+        def after_iteration(self, **kw: Any) -> None:
+            """rsl-rl's log call after iteration `kw["it"]` (0-based): its report (shown with
+            `progress`), the iteration's curve values into the history, the next iteration's learning
+            rate, a checkpoint when due, then `on_iteration`."""
+            session = self.session
+            assert session is not None, "TrainRunner.begin(session) first"
+            with _quiet(session.progress):
+                self._report(**kw)
+            it = kw["it"]
+            values = _curve_values(self.env.pop_stats(), kw)
+            session.record(it, values)
+            n = it + 1
+            self.current_learning_iteration = n  # stored as the checkpoint's "iter": iterations done
+            if session.sets_rate:
+                _set_learning_rate(self, learning_rate_at(session.spec, n))
+            if session.checkpoint_due(n):
+                session.history["wall_s"] = session.wall_s()
+                _write_checkpoint(self, session.ckpt_dir, n, session.key, session.history)
+            if session.on_iteration is not None:
+                session.on_iteration(it, values)
 
         def save(self, path: str, infos: dict | None = None) -> None:
             pass
