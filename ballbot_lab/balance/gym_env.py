@@ -7,24 +7,24 @@
     env = gymnasium.make("BallbotBalance-v0", paradigm="planar")
 
 or, without the import, `gymnasium.make("ballbot_lab.balance.gym_env:BallbotBalance-v0")`.
-The env is a one-robot view of `BalanceTask`, the task the rsl-rl training runs in batch.
+The env is a one-robot view of `BalanceTask`, the task the rsl-rl training runs in batch (the
+reset / step skeleton is `envs/gym_base.py`'s, shared with `BallbotFall-v0`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
 import numpy as np
-from gymnasium import spaces
 
 from ballbot_lab.balance.spec import BalanceInit, BalanceSimSpec, BalanceSpec
-from ballbot_lab.balance.task import ACT_DIM, OBS_DIM, TERMS, BalanceTask
+from ballbot_lab.balance.task import ACT_DIM, OBS_DIM, TERMS, BalanceStep, BalanceTask
+from ballbot_lab.envs.gym_base import SingleRobotEnv
 
 ENV_ID = "BallbotBalance-v0"
 
 
-class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+class BallbotBalanceEnv(SingleRobotEnv):
     r"""
     ## Description
     A 30 kg ballbot simplified to a cylinder trunk (1 m, r 0.17 m) on a 0.115 m ball (thesis
@@ -89,7 +89,11 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     * v0: Initial version (ballbot-lab): the chapter 5 balancing task.
     """
 
-    metadata = {"render_modes": []}
+    env_id = ENV_ID
+    obs_dim = OBS_DIM
+    act_dim = ACT_DIM
+    terms = TERMS
+    task: BalanceTask
 
     def __init__(
         self,
@@ -99,8 +103,7 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         rate_max_deg_s: float = 5.0,
         render_mode: str | None = None,
     ):
-        if render_mode is not None:
-            raise ValueError(f"{ENV_ID} does not render (render_mode={render_mode!r})")
+        super().__init__(render_mode)
         self.balance_spec = BalanceSpec(
             paradigm=paradigm,
             sim=BalanceSimSpec(episode_s=float(episode_s)),
@@ -108,32 +111,15 @@ class BallbotBalanceEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         )
         self.balance_spec.validate("BallbotBalanceEnv")
         self.task = BalanceTask(self.balance_spec, 1, nthread=1)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
-        self.action_space = spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
-        self.render_mode = None
-        self._running = False
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
-        task = self.task
-        task.reset_to(np.array([0]), [task.draw_state(self.np_random)])
-        self._running = True
-        return np.nan_to_num(task.observe())[0], {"tilt_deg": float(task.tilt_deg()[0])}
+    def _start_episode(self) -> dict[str, Any]:
+        self.task.reset_to(np.array([0]), [self.task.draw_state(self.np_random)])
+        return {"tilt_deg": float(self.task.tilt_deg()[0])}
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if not self._running:
-            raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
-        task = self.task
-        result = task.step(np.asarray(action, dtype=np.float64).reshape(1, ACT_DIM))
-        done, time_out = bool(result.done[0]), bool(result.time_out[0])
-        self._running = not done
-        info: dict[str, Any] = {name: float(result.terms[name][0]) for name in TERMS}
-        info.update(
-            tilt_deg=float(task.tilt_deg()[0]),
-            fell=bool(result.fell[0]),
-            saturated=bool(result.saturated[0]),
-            flagged=bool(result.flagged[0]),
-        )
-        return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
+    def _step_info(self, result: BalanceStep) -> dict[str, Any]:
+        return {
+            "tilt_deg": float(self.task.tilt_deg()[0]),
+            "fell": bool(result.fell[0]),
+            "saturated": bool(result.saturated[0]),
+            "flagged": bool(result.flagged[0]),
+        }

@@ -7,25 +7,23 @@
     env = gymnasium.make("BallbotFall-v0", arms="left_bent")
 
 or, without the import, `gymnasium.make("ballbot_lab.envs.gym_fall:BallbotFall-v0")`.
-The env is a one-robot view of `FallTask`, the same task the rsl-rl training runs in batch.
+The env is a one-robot view of `FallTask`, the same task the rsl-rl training runs in batch (the
+reset / step skeleton is `envs/gym_base.py`'s, shared with `BallbotBalance-v0`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
-import numpy as np
-from gymnasium import spaces
-
-from ballbot_lab.envs.fall_task import ACT_DIM, OBS_DIM, FallTask
+from ballbot_lab.envs.fall_task import ACT_DIM, OBS_DIM, FallTask, StepResult
+from ballbot_lab.envs.gym_base import SingleRobotEnv
 from ballbot_lab.envs.rewards import TERMS
 from ballbot_lab.spec import PolicySpec, RewardSpec, SimSpec
 
 ENV_ID = "BallbotFall-v0"
 
 
-class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+class BallbotFallEnv(SingleRobotEnv):
     r"""
     ## Description
     A 30 kg, 1.15 m humanoid ballbot starts tilted by a few degrees from its unstable upright
@@ -107,7 +105,11 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
       `sim_hz`; before, MuJoCo stepped at `sim_hz` with its default contact.
     """
 
-    metadata = {"render_modes": []}
+    env_id = ENV_ID
+    obs_dim = OBS_DIM
+    act_dim = ACT_DIM
+    terms = TERMS
+    task: FallTask
 
     def __init__(
         self,
@@ -118,8 +120,7 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         episode_s: float = 5.0,
         render_mode: str | None = None,
     ):
-        if render_mode is not None:
-            raise ValueError(f"{ENV_ID} does not render (render_mode={render_mode!r})")
+        super().__init__(render_mode)
         self.policy_spec = PolicySpec(
             arms=arms,
             sim=SimSpec(sim_hz=float(sim_hz), control_hz=float(control_hz), episode_s=float(episode_s)),
@@ -127,31 +128,14 @@ class BallbotFallEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         )
         self.policy_spec.validate("BallbotFallEnv")
         self.task = FallTask(self.policy_spec, 1, nthread=1)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
-        self.action_space = spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
-        self.render_mode = None
-        self._running = False
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
-        task = self.task
-        task.reset(states=[task.draw_state(self.np_random, self.policy_spec.arms)])
-        self._running = True
-        return np.nan_to_num(task.observe())[0], {"arms": task.episode_arms[0]}
+    def _start_episode(self) -> dict[str, Any]:
+        self.task.reset(states=[self.task.draw_state(self.np_random, self.policy_spec.arms)])
+        return {"arms": self.task.episode_arms[0]}
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if not self._running:
-            raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
-        task = self.task
-        result = task.step(np.asarray(action, dtype=np.float64).reshape(1, ACT_DIM))
-        done, time_out = bool(result.done[0]), bool(result.time_out[0])
-        self._running = not done
-        info: dict[str, Any] = {name: float(result.terms[name][0]) for name in TERMS}
-        info.update(
-            max_fz=float(task.acc.max_fz[0]),
-            max_force_norm=float(task.acc.max_norm[0]),
-            flagged=bool(result.flagged[0]),
-        )
-        return result.obs[0], float(result.reward[0]), done and not time_out, time_out, info
+    def _step_info(self, result: StepResult) -> dict[str, Any]:
+        return {
+            "max_fz": float(self.task.acc.max_fz[0]),
+            "max_force_norm": float(self.task.acc.max_norm[0]),
+            "flagged": bool(result.flagged[0]),
+        }
