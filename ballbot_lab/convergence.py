@@ -20,7 +20,8 @@ from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.store import repo
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import Sweep, sweep_from_text
 
 TOLERANCE = 0.05
@@ -61,8 +62,8 @@ def convergence_sweep(
 
 def convergence_results(s: Session, arms: str) -> pd.DataFrame:
     """Per stored (rate, time constant) of the study: falls, mean, p95, worst and best peak F_z (N)."""
-    runs = repo.list_runs(s, sweep=sweep_name(arms), status="done", kind="freefall")
-    episodes = repo.freefall_episodes(s, [r.id for r in runs])
+    runs = store_runs.list_runs(s, sweep=sweep_name(arms), status="done", kind="freefall")
+    episodes = store_results.freefall_episodes(s, [r.id for r in runs])
     rows = []
     for r in runs:
         physics = r.spec["spec"]["physics"]

@@ -38,7 +38,8 @@ from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import TABLES, build_table
 from ballbot_lab.spec import canonical_json, run_id
-from ballbot_lab.store import open_store, repo
+from ballbot_lab.store import open_store
+from ballbot_lab.store import runs as store_runs
 
 THESIS = Path(__file__).resolve().parents[2] / "shared" / "seeds" / "000_db02c05c04cbd4fd.txt"
 SWEEP = "ch5-quick"
@@ -154,13 +155,15 @@ def _store_runs(url: str, root: Path, runs: dict, sweep: str = SWEEP) -> dict[tu
             key: spec_from_dict("balance", {"paradigm": key[0], "controller": key[1], "seed": key[2]}) for key in runs
         }
         with store.session() as s:
-            sweep_id = repo.upsert_sweep(s, sweep, f"sweeps/{sweep}.toml", "")
-            repo.register_runs(s, sweep_id, [(run_id(sp), "balance", canonical_json(sp)) for sp in specs.values()])
+            sweep_id = store_runs.upsert_sweep(s, sweep, f"sweeps/{sweep}.toml", "")
+            store_runs.register_runs(
+                s, sweep_id, [(run_id(sp), "balance", canonical_json(sp)) for sp in specs.values()]
+            )
         for key, values in runs.items():
             paradigm, controller, seed = key
             rid = ids[key] = run_id(specs[key])
             with store.session() as s:
-                assert repo.claim_run(s, rid, host="test", pid=1)
+                assert store_runs.claim_run(s, rid, host="test", pid=1)
             run_dir = root / rid
             run_dir.mkdir(parents=True)
             path = run_dir / f"{TRACE_ARTIFACT}.npz"

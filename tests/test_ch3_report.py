@@ -37,7 +37,8 @@ from ballbot_lab.report.format import FORMATS, Report, render, render_report
 from ballbot_lab.report.tables import build_table
 from ballbot_lab.sim.metrics import HEADERS, METRICS
 from ballbot_lab.spec import canonical_json, run_id, spec_to_dict
-from ballbot_lab.store import open_store, repo
+from ballbot_lab.store import open_store
+from ballbot_lab.store import runs as store_runs
 
 HINT = "sweeps/ch3-quick.toml"
 FREE = (8000.0, 8000.0, 6000.0, 7000.0, 7500.0)
@@ -384,11 +385,11 @@ def _store(url: str, root: Path, runs: list[tuple[dict, np.ndarray, set[int]]]) 
             spec = spec_from_dict("policy", {"arms": "along", "eval": {"episodes": FALLS}, **overrides})
             rid = run_id(spec)
             with store.session() as s:
-                repo.register_runs(
-                    s, repo.upsert_sweep(s, "ch3", "sweeps/ch3.toml", ""), [(rid, "policy", canonical_json(spec))]
+                store_runs.register_runs(
+                    s, store_runs.upsert_sweep(s, "ch3", "sweeps/ch3.toml", ""), [(rid, "policy", canonical_json(spec))]
                 )
             with store.session() as s:
-                assert repo.claim_run(s, rid, host="test", pid=1)
+                assert store_runs.claim_run(s, rid, host="test", pid=1)
             metrics = []
             for prefix, fz, skip in (("free", FREE_FZ, set()), ("eval", policy_fz, flagged)):
                 metrics += [(f"{prefix}/along/episode_max_fz", i, v) for i, v in enumerate(fz) if i not in skip]

@@ -35,8 +35,10 @@ from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_t
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id
-from ballbot_lab.store import open_store, repo
-from ballbot_lab.store.repo import ClusteringRecord
+from ballbot_lab.store import open_store
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
+from ballbot_lab.store.poses import ClusteringRecord
 from ballbot_lab.sweep import SWEEP_KINDS, load_sweep
 
 SPREAD = (0, 131, 262, 393, 524, 624)
@@ -232,16 +234,16 @@ def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, mon
     ]
     with store.session() as s:
         for spec in specs:
-            repo.register_run(s, run_id(spec), spec.kind, canonical_json(spec))
+            store_runs.register_run(s, run_id(spec), spec.kind, canonical_json(spec))
     outcome = run_tasks(
         store, [Task(run_id(sp), sp) for sp in specs], tmp_path / "runs", jobs=1, nthread=1, progress=False
     )
     with store.session() as s:
         for spec in specs:
-            assert repo.get_run(s, run_id(spec)).status == "done", outcome
-        multi = {k: v for k, _, v in repo.get_metrics(s, run_id(specs[0]))}
+            assert store_runs.get_run(s, run_id(spec)).status == "done", outcome
+        multi = {k: v for k, _, v in store_results.get_metrics(s, run_id(specs[0]))}
         results = ch4_results(s, "4.4")
-        names = {a.name for a in repo.list_artifacts(s, run_id(specs[0]))}
+        names = {a.name for a in store_results.list_artifacts(s, run_id(specs[0]))}
     store.close()
     for p in SPREAD:
         free, ours = multi[f"pose/{p}/free_mcf"], multi[f"pose/{p}/mcf"]

@@ -32,7 +32,9 @@ from ballbot_lab.report.ch4_figures import ch4_figure, cluster_scatter_figure, s
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import PhysicsSpec, PoseDatasetSpec, canonical_json, run_id
-from ballbot_lab.store import SCHEMA_VERSION, Store, info, normalize_url, open_store, repo
+from ballbot_lab.store import SCHEMA_VERSION, Store, info, normalize_url, open_store
+from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store import runs as store_runs
 
 SPREAD = (0, 131, 262, 393, 524, 624)
 """Six poses far apart in the grid: arms overhead, forward, out to the side, bent, behind."""
@@ -142,22 +144,22 @@ def test_interrupted_build_resumes_and_matches_an_uninterrupted_one(tmp_path: Pa
         build_dataset(store, spec, on_chunk=stop_after_first_chunk, chunk_poses=2)
     assert calls == [(0, 6), (2, 6)]
     with store.session() as s:
-        assert repo.stored_pose_ids(s, dataset_id(spec)) == set(SPREAD[:2])
-        assert not repo.get_pose_dataset(s, dataset_id(spec)).complete
+        assert store_poses.stored_pose_ids(s, dataset_id(spec)) == set(SPREAD[:2])
+        assert not store_poses.get_pose_dataset(s, dataset_id(spec)).complete
 
     resumed = build_dataset(store, spec, chunk_poses=2)
     assert (resumed.simulated, resumed.episodes, resumed.poses) == (4, 8, 6)
     assert build_dataset(store, spec).simulated == 0  # complete: nothing left to do
     with store.session() as s:
-        record = repo.get_pose_dataset(s, dataset_id(spec))
+        record = store_poses.get_pose_dataset(s, dataset_id(spec))
         assert record.complete and record.poses_stored == 6
-        features = repo.pose_features(s, dataset_id(spec))
+        features = store_poses.pose_features(s, dataset_id(spec))
 
     # Other chunks, other batch sizes, another file: the same numbers (each episode has its own seed).
     with open_store(str(tmp_path / "other.sqlite")) as other:
         assert build_dataset(other, spec, chunk_poses=4).simulated == 6
         with other.session() as s:
-            assert repo.pose_features(s, dataset_id(spec)) == features
+            assert store_poses.pose_features(s, dataset_id(spec)) == features
 
     fm = load_fall_model(spec.physics)
     assert [f.pose_id for f in features] == list(SPREAD)
@@ -174,8 +176,8 @@ def test_interrupted_build_resumes_and_matches_an_uninterrupted_one(tmp_path: Pa
     rebuilt = build_dataset(store, spec, rebuild=True)
     assert rebuilt.simulated == 6
     with store.session() as s:
-        assert repo.get_clustering(s, "k2") is None
-        assert repo.pose_features(s, dataset_id(spec)) == features
+        assert store_poses.get_clustering(s, "k2") is None
+        assert store_poses.pose_features(s, dataset_id(spec)) == features
 
 
 # --------------------------------------------------------------------------- K-means
@@ -191,7 +193,7 @@ def synthetic_dataset(store: Store) -> str:
     for p in pose_grid():
         t, b, f = centres[p.id % 4] + rng.normal(0, [0.03, 1.0, 150.0])
         rows.append(
-            repo.PoseFeatureRow(
+            store_poses.PoseFeatureRow(
                 pose_id=p.id,
                 values=p.values,
                 episodes=20,
@@ -205,9 +207,9 @@ def synthetic_dataset(store: Store) -> str:
             )
         )
     with store.session() as s:
-        repo.upsert_pose_dataset(s, did, canonical_json(spec))
-        repo.add_pose_features(s, did, rows)
-        repo.set_pose_dataset_complete(s, did)
+        store_poses.upsert_pose_dataset(s, did, canonical_json(spec))
+        store_poses.add_pose_features(s, did, rows)
+        store_poses.set_pose_dataset_complete(s, did)
     return did
 
 
@@ -216,7 +218,7 @@ def test_clustering_is_stored_deterministic_and_looked_up_by_pose(store: Store):
     with store.session() as s:
         first = kmeans.cluster(s, did, 4, seed=7)
         again = kmeans.cluster(s, did, 4, seed=7)
-        assert [c.name for c in repo.list_clusterings(s)] == ["k4"]  # replaced, not duplicated
+        assert [c.name for c in store_poses.list_clusterings(s)] == ["k4"]  # replaced, not duplicated
     assert first.labels == again.labels and first.centroids == again.centroids
     assert sorted(first.labels) == list(range(625)) and set(first.labels.values()) == {0, 1, 2, 3}
     assert (first.name, first.k, first.seed, first.dataset_id) == ("k4", 4, 7, did)
@@ -239,7 +241,7 @@ def test_scan_stores_a_silhouette_per_k_and_names_the_best(store: Store):
     did = synthetic_dataset(store)
     with store.session() as s:
         result = kmeans.scan(s, did, ks=range(2, 12, 2), seed=0)
-        stored_id, rows = repo.silhouette_scan(s)
+        stored_id, rows = store_poses.silhouette_scan(s)
     assert stored_id == did and rows == result.rows
     assert [r.k for r in rows] == [2, 4, 6, 8, 10]
     assert all(-1.0 <= r.silhouette <= 1.0 for r in rows)
@@ -266,7 +268,7 @@ def test_figures_from_the_store(store: Store):
         with pytest.raises(UserError, match="silhouette or clusters-kK"):
             ch4_figure(s, "clusters")
     for fig in figures + [
-        silhouette_figure([repo.ScanRow(2, 0.3, 0)]),
+        silhouette_figure([store_poses.ScanRow(2, 0.3, 0)]),
         cluster_scatter_figure(np.random.default_rng(0).random((40, 3)), np.arange(40) % 30, 30),
     ]:
         assert isinstance(fig, Figure) and fig.axes
@@ -366,8 +368,8 @@ def test_a_version_1_database_is_upgraded_to_2(tmp_path: Path):
         facts = info(st)
         assert (facts.schema_version, facts.alembic_revision) == (SCHEMA_VERSION, f"{SCHEMA_VERSION:04d}")
         with st.session() as s:
-            assert repo.get_run(s, "r1").status == "done"  # old rows survive
-            assert repo.silhouette_scan(s) == (None, [])
+            assert store_runs.get_run(s, "r1").status == "done"  # old rows survive
+            assert store_poses.silhouette_scan(s) == (None, [])
     con = sqlite3.connect(path)
     tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     con.close()

@@ -20,7 +20,9 @@ from ballbot_lab.dispatch.core import Task, store_result
 from ballbot_lab.dispatch.jobs import execute
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
-from ballbot_lab.store import Store, open_store, repo
+from ballbot_lab.store import Store, open_store
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.models import Run
 from ballbot_lab.sweep import load_sweep
 
@@ -59,7 +61,7 @@ def planned(store: Store, path: Path) -> list[Task]:
 def results(store: Store) -> dict[str, tuple[str, int, list[tuple[str, int, float]]]]:
     """Status, attempts and metrics of every run (host-dependent timings left out)."""
     with store.session() as s:
-        return {r.id: (r.status, r.attempts, repo.get_metrics(s, r.id)) for r in repo.list_runs(s)}
+        return {r.id: (r.status, r.attempts, store_results.get_metrics(s, r.id)) for r in store_runs.list_runs(s)}
 
 
 def cli(*args: str, cwd: Path) -> subprocess.Popen:
@@ -101,7 +103,7 @@ def test_every_executor_stores_the_same_numbers(sweeps: Path, ray_cluster) -> No
             assert (out.done, out.failed, out.skipped) == (4, 0, 0), name
             stored[name] = results(store)
             with store.session() as s:
-                assert all(r.heartbeat_at and r.run_dir for r in repo.list_runs(s))
+                assert all(r.heartbeat_at and r.run_dir for r in store_runs.list_runs(s))
     assert len(stored["local"]) == 4 and all(v[:2] == ("done", 1) for v in stored["local"].values())
     assert stored["ray"] == stored["local"]
     assert stored["slurm-local"] == stored["local"]
@@ -133,7 +135,7 @@ def test_ray_retries_a_crashed_worker_then_fails_the_run_with_the_cause(sweeps: 
         out = run_tasks_ray(store, tasks, root, RayOptions(max_retries=1), progress=False, job=crashing)
         assert (out.done, out.failed) == (1, 2)
         with store.session() as s:
-            retried, crashed, raised = (repo.get_run(s, t.run_id) for t in tasks)
+            retried, crashed, raised = (store_runs.get_run(s, t.run_id) for t in tasks)
     assert retried.status == "done" and (root / f"{retried.id}.tries").read_text() == "2"
     assert crashed.status == "failed" and "Ray worker died 2 time(s)" in crashed.error
     assert (root / f"{crashed.id}.tries").read_text() == "2"  # the first try and one retry
@@ -163,9 +165,9 @@ def test_slurm_job_timed_out_is_requeued_and_finishes_from_its_run_dir(sweeps: P
         out = run_tasks_slurm(store, tasks, sweeps / "runs", options, progress=False, job=slow_first)
         assert out.done == 1
         with store.session() as s:
-            run = repo.get_run(s, tasks[0].run_id)
+            run = store_runs.get_run(s, tasks[0].run_id)
             assert (run.status, run.attempts) == ("done", 2)
-            assert repo.get_metrics(s, run.id)
+            assert store_results.get_metrics(s, run.id)
     log = "\n".join(p.read_text() for p in (sweeps / "runs" / "_submitit").rglob("*.out"))
     assert "Requeued job" in log or "requeue" in log.lower()
 
@@ -176,13 +178,14 @@ def test_a_running_run_keeps_sending_heartbeats(sweeps: Path, executor: str, req
     url = str(sweeps / "results.sqlite")
 
     def watching(spec, run_dir, nthread):
-        from ballbot_lab.store import open_store, repo
+        from ballbot_lab.store import open_store
+        from ballbot_lab.store import runs as store_runs
 
         seen = []
         with open_store(url, create=False) as st:
             for _ in range(3):
                 with st.session() as s:
-                    seen.append(repo.get_run(s, run_dir.name).heartbeat_at.isoformat())
+                    seen.append(store_runs.get_run(s, run_dir.name).heartbeat_at.isoformat())
                 time.sleep(1.0)
         (run_dir.parent / f"{run_dir.name}.beats").write_text("\n".join(seen))
         return execute(spec, run_dir, nthread)
@@ -231,7 +234,7 @@ def test_two_coordinators_never_run_one_run_twice(sweeps: Path, db_url: str) -> 
 def test_coordinator_killed_on_postgresql_restarts_with_nothing_lost_or_run_twice(sweeps: Path, pg_url: str) -> None:
     def runs():
         with open_store(pg_url, create=False) as store, store.session() as s:
-            return {r.id: r for r in repo.list_runs(s)}
+            return {r.id: r for r in store_runs.list_runs(s)}
 
     proc = cli("sweep", "slow.toml", "--db", pg_url, "--no-progress", cwd=sweeps)
     wait_for(lambda: proc.poll() is None and _safe(runs) and {"done", "running"} <= {r.status for r in runs().values()})
@@ -251,8 +254,8 @@ def test_coordinator_killed_on_postgresql_restarts_with_nothing_lost_or_run_twic
     for i in killed:  # claimed once more after the crash, and stored once
         assert after[i].attempts == before[i].attempts + 1
     with open_store(pg_url, create=False) as store, store.session() as s:
-        keys = {i: [k for k, _, _ in repo.get_metrics(s, i)] for i in after}
-        episodes = repo.freefall_episodes(s, list(after))
+        keys = {i: [k for k, _, _ in store_results.get_metrics(s, i)] for i in after}
+        episodes = store_results.freefall_episodes(s, list(after))
     assert len({len(k) for k in keys.values()}) == 1 and all(len(e) == 48 for e in episodes.values())
 
 
@@ -269,7 +272,7 @@ def test_status_shows_stale_runs_and_retry_stale_reruns_them_fencing_the_late_wo
         tasks = planned(store, sweeps / "fast.toml")
         victim = tasks[0]
         with store.session() as s:
-            attempt = repo.claim_run(s, victim.run_id, host="lost-node", pid=1)
+            attempt = store_runs.claim_run(s, victim.run_id, host="lost-node", pid=1)
             # Its node went silent a minute ago.
             s.execute(
                 update(Run).where(Run.id == victim.run_id).values(heartbeat_at=datetime.now(UTC) - timedelta(minutes=1))

@@ -20,7 +20,9 @@ from ballbot_lab.dispatch.executors import ExecutorChoice, prepare, run
 from ballbot_lab.dispatch.plan import tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
-from ballbot_lab.store import open_store, repo
+from ballbot_lab.store import open_store
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import load_sweep
 
 
@@ -69,7 +71,7 @@ def bench_executors(
                     out = run(choice, store, tasks, Path(tmp) / name / "runs", progress=False, label=plan.name)
                     seconds = time.perf_counter() - start
                     with store.session() as s:
-                        stored = {r.id: repo.get_metrics(s, r.id) for r in repo.list_runs(s)}
+                        stored = {r.id: store_results.get_metrics(s, r.id) for r in store_runs.list_runs(s)}
             finally:
                 if pg_server is not None:
                     _drop(pg_server, url)

@@ -22,7 +22,8 @@ from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.spec import PoseDatasetSpec
-from ballbot_lab.store import DEFAULT_URL, Store, repo
+from ballbot_lab.store import DEFAULT_URL, Store
+from ballbot_lab.store import poses as store_poses
 
 _TITLE = "Clusters of {}, highest contact force first"
 
@@ -110,7 +111,7 @@ def cluster(
     if k is not None:
         with store.session() as s:
             record = kmeans.cluster(s, built.dataset_id, k, seed)
-            rows = repo.pose_features(s, built.dataset_id)
+            rows = store_poses.pose_features(s, built.dataset_id)
         typer.echo(
             f"clustering {record.name}: k = {record.k}, seed {record.seed}, "
             f"silhouette {record.silhouette:.3f}, stored in {store.url}"
@@ -192,7 +193,7 @@ def _progress_bar(enabled: bool, episodes: int) -> Iterator[ProgressCallback | N
         yield on_chunk
 
 
-def _cluster_table(record: repo.ClusteringRecord, rows: list[repo.PoseFeatureRow]) -> pd.DataFrame:
+def _cluster_table(record: store_poses.ClusteringRecord, rows: list[store_poses.PoseFeatureRow]) -> pd.DataFrame:
     """One row per cluster: size and mean features, the clusters by decreasing mean force."""
     by_pose = {r.pose_id: r for r in rows}
     out = []
@@ -222,15 +223,15 @@ def _cluster_table(record: repo.ClusteringRecord, rows: list[repo.PoseFeatureRow
 
 def _show(store: Store, name: str, fmt: str) -> None:
     with store.session() as s:
-        record = repo.get_clustering(s, name)
+        record = store_poses.get_clustering(s, name)
         if record is None:
-            names = [c.name for c in repo.list_clusterings(s)]
+            names = [c.name for c in store_poses.list_clusterings(s)]
             stored = f"; stored: {', '.join(names)}" if names else ""
             raise UserError(
                 f"no clustering {name} in {store.url}{closest(name, names)}{stored}; "
                 f"make it with `ballbot-lab cluster --k {name[1:]}`"
             )
-        rows = repo.pose_features(s, record.dataset_id)
+        rows = store_poses.pose_features(s, record.dataset_id)
     typer.echo(
         f"clustering {record.name}: k = {record.k}, seed {record.seed}, silhouette {record.silhouette:.3f}, "
         f"dataset {record.dataset_id} ({len(rows)} poses), made {record.created_at:%Y-%m-%d %H:%M} UTC"

@@ -24,8 +24,10 @@ from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.format import FORMATS, render, render_report
 from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table, check_table
-from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url, repo, upgrade
+from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url, upgrade
 from ballbot_lab.store import info as db_info_of
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 
 STATUSES = ("queued", "running", "done", "failed", "interrupted")
 db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is_help=True)
@@ -52,7 +54,7 @@ def runs(
     _check_choice("--format", fmt, ("table", "json", "csv"))
     store = open_db(db, create=False)
     with store.session() as s:
-        records = repo.list_runs(s, sweep=sweep, status=status, kind=kind)
+        records = store_runs.list_runs(s, sweep=sweep, status=status, kind=kind)
     rows = [
         {
             "id": r.id,
@@ -87,10 +89,10 @@ def show(
     """
     store = open_db(db, create=False)
     with store.session() as s:
-        record = repo.resolve_run(s, run)
-        metrics = repo.get_metrics(s, record.id)
-        artifacts = repo.list_artifacts(s, record.id)
-        episodes = repo.freefall_episodes(s, [record.id]).get(record.id, [])
+        record = store_runs.resolve_run(s, run)
+        metrics = store_results.get_metrics(s, record.id)
+        artifacts = store_results.list_artifacts(s, record.id)
+        episodes = store_results.freefall_episodes(s, [record.id]).get(record.id, [])
     typer.echo(f"run {record.id}  kind {record.kind}  status {record.status}  attempts {record.attempts}")
     typer.echo(f"sweeps: {', '.join(record.sweeps) or '-'}   host: {record.host or '-'}   pid: {record.pid or '-'}")
     typer.echo(
@@ -136,13 +138,13 @@ def status(
     store = open_db(db, create=False)
     since = silent_since(stale_after)
     with store.session() as s:
-        sweeps = [w for w in repo.list_sweeps(s) if sweep is None or w.name == sweep]
+        sweeps = [w for w in store_runs.list_sweeps(s) if sweep is None or w.name == sweep]
         if sweep is not None and not sweeps:
             raise UserError(f"no sweep named {sweep!r} in {store.url}")
-        total = repo.status_counts(s)
-        failed = repo.list_runs(s, sweep=sweep, status="failed")
-        stale = repo.stale_runs(s, since, sweep=sweep)
-        stale_of = {w.name: len(repo.stale_runs(s, since, sweep=w.name)) for w in sweeps}
+        total = store_runs.status_counts(s)
+        failed = store_runs.list_runs(s, sweep=sweep, status="failed")
+        stale = store_runs.stale_runs(s, since, sweep=sweep)
+        stale_of = {w.name: len(store_runs.stale_runs(s, since, sweep=w.name)) for w in sweeps}
     columns = [*STATUSES, "stale"]
 
     def row(name: str, counts: dict[str, int], n_stale: int) -> dict[str, object]:

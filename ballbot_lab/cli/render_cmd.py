@@ -13,7 +13,9 @@ import typer
 from ballbot_lab.cli.common import Db, RunRoot, open_db, run_root_for, user_errors
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.kinds import spec_from_json
-from ballbot_lab.store import DEFAULT_URL, repo
+from ballbot_lab.store import DEFAULT_URL
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 
 FPS = 30.0
 
@@ -45,7 +47,7 @@ def render(
         raise UserError(f"--out {out}: give a .mp4 path (the film strip is written beside it as .png)")
     store = open_db(db, create=False)
     with store.session() as s:
-        record = repo.resolve_run(s, run)
+        record = store_runs.resolve_run(s, run)
     spec = spec_from_json(json.dumps(record.spec))
     trunk_body = None
     if record.kind == "balance":
@@ -54,7 +56,7 @@ def render(
         from ballbot_lab.balance.trace import TRACE_ARTIFACT
 
         with store.session() as s:
-            stored = {a.name: a.path for a in repo.list_artifacts(s, record.id)}
+            stored = {a.name: a.path for a in store_results.list_artifacts(s, record.id)}
         if TRACE_ARTIFACT not in stored:
             raise UserError(f"run {record.id} has no stored test trace; `ballbot-lab evaluate {record.id}` writes one")
         model, qpos, trunk_body = _balance_qpos(spec, run_root_for(db, run_root) / stored[TRACE_ARTIFACT], episode)

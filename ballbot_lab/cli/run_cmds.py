@@ -31,7 +31,10 @@ from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
 from ballbot_lab.spec import canonical_json, run_id
-from ballbot_lab.store import DEFAULT_URL, repo
+from ballbot_lab.store import DEFAULT_URL
+from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import load_spec_file, load_sweep
 
 
@@ -217,22 +220,22 @@ def freefall(
     store = open_db(db, create=True)
     rid = run_id(spec)
     with store.session() as s:
-        repo.register_run(s, rid, spec.kind, canonical_json(spec))
-        stored = repo.resolve_run(s, rid)
+        store_runs.register_run(s, rid, spec.kind, canonical_json(spec))
+        stored = store_runs.resolve_run(s, rid)
     if stored.status != "done":
         if stored.status == "failed":
             with store.session() as s:
-                repo.requeue(s, [rid])
+                store_runs.requeue(s, [rid])
         try:
             run_tasks(store, [Task(rid, spec)], run_root_for(db, run_root), jobs=1, progress=False)
         except KeyboardInterrupt:
             exit_interrupted("interrupted: the run is marked interrupted; run the same command to redo it")
             return
     with store.session() as s:
-        record = repo.resolve_run(s, rid)
+        record = store_runs.resolve_run(s, rid)
         if record.status != "done":
             raise typer.Exit(_fail(record))
-        episodes_rows = repo.freefall_episodes(s, [rid])[rid]
+        episodes_rows = store_results.freefall_episodes(s, [rid])[rid]
     typer.echo(f"run {rid}: {len(episodes_rows)} episodes stored in {store.url}")
     for e in episodes_rows:
         typer.echo(
@@ -268,10 +271,10 @@ def train(
     store = open_db(db, create=True)
     rid = run_id(spec)
     with store.session() as s:
-        repo.register_run(s, rid, spec.kind, canonical_json(spec))
-        stored = repo.resolve_run(s, rid)
+        store_runs.register_run(s, rid, spec.kind, canonical_json(spec))
+        stored = store_runs.resolve_run(s, rid)
         if stored.status == "failed":
-            repo.requeue(s, [rid])
+            store_runs.requeue(s, [rid])
     if stored.status != "done":
         doing = _doing(spec)
         typer.echo(f"run {rid}: {doing}", err=True)
@@ -283,10 +286,10 @@ def train(
     else:
         typer.echo(f"run {rid} is already stored (done); `ballbot-lab evaluate {rid}` evaluates it again", err=True)
     with store.session() as s:
-        record = repo.resolve_run(s, rid)
+        record = store_runs.resolve_run(s, rid)
         if record.status != "done":
             raise typer.Exit(_fail(record))
-        typer.echo(_evaluation_summary(rid, repo.get_metrics(s, rid)))
+        typer.echo(_evaluation_summary(rid, store_results.get_metrics(s, rid)))
 
 
 @user_errors
@@ -314,7 +317,7 @@ def evaluate(
 
     store = open_db(db, create=False)
     with store.session() as s:
-        record = repo.resolve_run(s, run)
+        record = store_runs.resolve_run(s, run)
     if record.kind not in ("policy", "balance"):
         raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy and balance runs")
     if record.status != "done":
@@ -335,11 +338,11 @@ def evaluate(
         rows, files = evaluate_controller(spec, run_dir)
         prefixes = ["eval/", "free/", "reduction/", "eval_traces/"]
     with store.session() as s:
-        repo.delete_results_with_prefix(s, record.id, prefixes)
-        repo.add_metrics(s, record.id, rows)
+        store_results.delete_results_with_prefix(s, record.id, prefixes)
+        store_results.add_metrics(s, record.id, rows)
         for a in files:
-            repo.add_artifact(s, record.id, a.name, str(a.path.relative_to(root)), a.sha256, a.size)
-        typer.echo(_evaluation_summary(record.id, repo.get_metrics(s, record.id)))
+            store_results.add_artifact(s, record.id, a.name, str(a.path.relative_to(root)), a.sha256, a.size)
+        typer.echo(_evaluation_summary(record.id, store_results.get_metrics(s, record.id)))
 
 
 def _doing(spec: Any) -> str:
@@ -425,7 +428,7 @@ def _check_inputs(store, plan) -> None:
     """What a sweep's runs read from the database must be there before any of them starts."""
     names = sorted({r.spec.clustering for r in plan.runs if getattr(r.spec, "clustering", None)})
     with store.session() as s:
-        missing = [n for n in names if repo.get_clustering(s, n) is None]
+        missing = [n for n in names if store_poses.get_clustering(s, n) is None]
     if missing:
         commands = "; ".join(f"ballbot-lab cluster --k {n.removeprefix('k')}" for n in missing)
         raise UserError(
@@ -434,7 +437,7 @@ def _check_inputs(store, plan) -> None:
         )
 
 
-def _fail(record: repo.RunRecord) -> int:
+def _fail(record: store_runs.RunRecord) -> int:
     typer.echo(f"run {record.id} {record.status}: {record.error}", err=True)
     return 1
 

@@ -4,7 +4,7 @@ Every pose falls `episodes_per_pose` times with no policy, its arms held in the 
 servos, from a tilt drawn per episode (`FallInit`). Per episode we keep the time of impact (when
 the largest vertical contact force F_z occurs, the thesis' definition), the body of impact (the
 MuJoCo body id carrying that maximum) and the maximum F_z itself; per pose, the mean and median
-time and body and the mean and 95th percentile of the force (`repo.PoseFeatureRow`).
+time and body and the mean and 95th percentile of the force (`store_poses.PoseFeatureRow`).
 
 All episodes of `CHUNK_POSES` poses step together in one `sim.engine.free_falls` batch (500 robots with the
 defaults). Each chunk is stored as soon as it is simulated, through its own short session, so an
@@ -25,8 +25,9 @@ from ballbot_lab.cluster.poses import N_POSES, get_pose
 from ballbot_lab.sim.engine import free_falls, tilt_state
 from ballbot_lab.sim.model import load_fall_model
 from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id
-from ballbot_lab.store import Store, repo
-from ballbot_lab.store.repo import PoseFeatureRow
+from ballbot_lab.store import Store
+from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store.poses import PoseFeatureRow
 
 ProgressCallback = Callable[[int, int], None]
 """Called as (poses stored, poses in the dataset): once before the first chunk, then after each."""
@@ -179,10 +180,10 @@ def build_dataset(
     did = dataset_id(spec)
     wanted = dataset_poses(spec)
     with store.session() as s:
-        repo.upsert_pose_dataset(s, did, canonical_json(spec))
+        store_poses.upsert_pose_dataset(s, did, canonical_json(spec))
         if rebuild:
-            repo.clear_pose_dataset(s, did)
-        stored = repo.stored_pose_ids(s, did)
+            store_poses.clear_pose_dataset(s, did)
+        stored = store_poses.stored_pose_ids(s, did)
     missing = [p for p in wanted if p not in stored]
     done = len(wanted) - len(missing)
     if on_chunk is not None:
@@ -193,12 +194,12 @@ def build_dataset(
         rows, n = features_of_poses(spec, chunk, nthread)
         steps += n
         with store.session() as s:
-            repo.add_pose_features(s, did, rows)
+            store_poses.add_pose_features(s, did, rows)
         done += len(chunk)
         if on_chunk is not None:
             on_chunk(done, len(wanted))
     with store.session() as s:
-        repo.set_pose_dataset_complete(s, did, True)
+        store_poses.set_pose_dataset_complete(s, did, True)
     return BuildResult(
         dataset_id=did,
         poses=len(wanted),

@@ -25,11 +25,11 @@ from threadpoolctl import threadpool_limits
 
 from ballbot_lab.cluster.poses import N_POSES, pose_of
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.store import repo
-from ballbot_lab.store.repo import ClusteringRecord, PoseFeatureRow, ScanRow
+from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store.poses import ClusteringRecord, PoseFeatureRow, ScanRow
 
 FEATURES: tuple[str, ...] = ("time_median", "body_median", "force_p95")
-"""The clustering features, attributes of `repo.PoseFeatureRow`."""
+"""The clustering features, attributes of `store_poses.PoseFeatureRow`."""
 SCAN_KS: tuple[int, ...] = tuple(range(2, 70, 2))
 """k = 2, 4, ..., 68 (thesis)."""
 N_INIT = 10
@@ -133,7 +133,7 @@ def cluster(session: Session, dataset_id: str, k: int, seed: int = 0, name: str 
     rows = _complete_rows(session, dataset_id)
     result = fit(rows, k, seed)
     name = name or clustering_name(k)
-    repo.save_clustering(
+    store_poses.save_clustering(
         session,
         name,
         dataset_id=dataset_id,
@@ -146,7 +146,7 @@ def cluster(session: Session, dataset_id: str, k: int, seed: int = 0, name: str 
         centroids=result.centroids.tolist(),
         labels={int(p): int(lab) for p, lab in zip(result.pose_ids, result.labels, strict=True)},
     )
-    stored = repo.get_clustering(session, name)
+    stored = store_poses.get_clustering(session, name)
     assert stored is not None
     return stored
 
@@ -166,7 +166,7 @@ def scan(session: Session, dataset_id: str, ks: Iterable[int] = SCAN_KS, seed: i
     if not usable:
         raise UserError(f"no k of {ks} fits a dataset of {len(rows)} poses (need 2 <= k <= {len(rows) - 1})")
     scan_rows = [ScanRow(k=k, silhouette=fit(rows, k, seed).silhouette, seed=seed) for k in usable]
-    repo.save_silhouette_scan(session, dataset_id, scan_rows)
+    store_poses.save_silhouette_scan(session, dataset_id, scan_rows)
     return ScanResult(
         dataset_id=dataset_id, rows=scan_rows, best=best_ks(scan_rows), skipped=[k for k in ks if k not in usable]
     )
@@ -193,7 +193,7 @@ def cluster_of(clustering: ClusteringRecord, angles14: np.ndarray) -> int | np.n
 
 
 def _complete_rows(session: Session, dataset_id: str) -> list[PoseFeatureRow]:
-    record = repo.get_pose_dataset(session, dataset_id)
+    record = store_poses.get_pose_dataset(session, dataset_id)
     if record is None:
         raise UserError(f"no pose dataset {dataset_id} stored; build it with `ballbot-lab cluster --k K`")
     if not record.complete:
@@ -201,4 +201,4 @@ def _complete_rows(session: Session, dataset_id: str) -> list[PoseFeatureRow]:
             f"pose dataset {dataset_id} is incomplete ({record.poses_stored} poses stored); "
             "run `ballbot-lab cluster --k K` to finish it"
         )
-    return repo.pose_features(session, dataset_id)
+    return store_poses.pose_features(session, dataset_id)

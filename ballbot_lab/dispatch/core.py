@@ -19,7 +19,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from ballbot_lab.core.results import JobResult
 from ballbot_lab.dispatch.jobs import versions
-from ballbot_lab.store import Store, repo
+from ballbot_lab.store import Store
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 
 HEARTBEAT_S = 10.0
 """How often the coordinator (or, on Slurm, the job itself) stamps its running runs as alive; a
@@ -50,17 +52,17 @@ def recover_orphans(store: Store) -> int:
     with store.session() as s:
         stale = [
             r.id
-            for r in repo.list_runs(s, status="running")
+            for r in store_runs.list_runs(s, status="running")
             if r.host == host and r.pid is not None and not _alive(r.pid)
         ]
-        return repo.interrupt_runs(s, stale) if stale else 0
+        return store_runs.interrupt_runs(s, stale) if stale else 0
 
 
 def beat(store: Store, claims: dict[str, int]) -> None:
     """One heartbeat for each claimed run (run id -> attempt), in one transaction."""
     with store.session() as s:
         for run_id, attempt in claims.items():
-            repo.heartbeat(s, [run_id], attempt=attempt)
+            store_runs.heartbeat(s, [run_id], attempt=attempt)
 
 
 def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *, attempt: int | None = None) -> bool:
@@ -72,13 +74,13 @@ def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *
     with store.session() as s:
         # The conditional status change first: it locks the run's row (PostgreSQL; SQLite holds
         # the whole database), so no other claim or result can slip in before our results.
-        if not repo.finish_run(s, run_id, versions=versions(), run_dir=str(run_root / run_id), attempt=attempt):
+        if not store_runs.finish_run(s, run_id, versions=versions(), run_dir=str(run_root / run_id), attempt=attempt):
             return False  # requeued or finished elsewhere meanwhile: a late duplicate never overwrites
-        repo.add_metrics(s, run_id, result.metrics + [("sim_steps", 0, float(result.sim_steps))])
+        store_results.add_metrics(s, run_id, result.metrics + [("sim_steps", 0, float(result.sim_steps))])
         if result.episodes:
-            repo.add_freefall_episodes(s, run_id, result.episodes)
+            store_results.add_freefall_episodes(s, run_id, result.episodes)
         for a in result.artifacts:
-            repo.add_artifact(s, run_id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)
+            store_results.add_artifact(s, run_id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)
     return True
 
 
@@ -104,7 +106,7 @@ class Claims:
     def claim(self, run_id: str) -> int:
         """The attempt number (fencing token) of the claim, or 0 if another coordinator has the run."""
         with self.store.session() as s:
-            return repo.claim_run(s, run_id, host=self.host, pid=self.pid)
+            return store_runs.claim_run(s, run_id, host=self.host, pid=self.pid)
 
     def keep_alive(self, attempts: dict[str, int]) -> None:
         """Beat for `attempts` (run id -> attempt) if the last beat is `heartbeat_s` old."""

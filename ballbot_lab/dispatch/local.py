@@ -22,7 +22,8 @@ from typing import Any
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.dispatch.core import POLL_S, Claims, Coordination, Outcome, Task, store_result
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.store import Store, repo
+from ballbot_lab.store import Store
+from ballbot_lab.store import runs as store_runs
 
 
 @dataclass
@@ -166,12 +167,12 @@ def _record(store: Store, w: _Worker, run_root: Path) -> bool:
             else f"worker process exited with code {code} without a result"
         )
         with store.session() as s:
-            repo.fail_run(s, run_id, cause, attempt=w.attempt)
+            store_runs.fail_run(s, run_id, cause, attempt=w.attempt)
         return False
     status, payload = w.message
     if status != "ok":
         with store.session() as s:
-            repo.fail_run(s, run_id, payload, attempt=w.attempt)
+            store_runs.fail_run(s, run_id, payload, attempt=w.attempt)
         return False
     store_result(store, run_id, payload, run_root, attempt=w.attempt)
     return True
@@ -196,5 +197,5 @@ def _interrupt(store: Store, workers: dict[str, _Worker], run_root: Path, outcom
             w.process.join()
     if stopped:
         with store.session() as s:
-            repo.interrupt_runs(s, stopped)
+            store_runs.interrupt_runs(s, stopped)
     return len(stopped)

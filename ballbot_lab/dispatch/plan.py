@@ -9,7 +9,8 @@ from pathlib import Path
 
 from ballbot_lab.dispatch.core import HEARTBEAT_S, Task, recover_orphans
 from ballbot_lab.spec import canonical_json
-from ballbot_lab.store import Store, repo
+from ballbot_lab.store import Store
+from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import Sweep
 
 RUNNABLE = ("queued", "interrupted")
@@ -35,8 +36,8 @@ class PlanRow:
 def register(store: Store, sweep: Sweep) -> None:
     """Record the sweep and its runs; runs already stored keep their status and results."""
     with store.session() as s:
-        sweep_id = repo.upsert_sweep(s, sweep.name, sweep.path, sweep.text)
-        repo.register_runs(s, sweep_id, [(r.id, sweep.kind, canonical_json(r.spec)) for r in sweep.runs])
+        sweep_id = store_runs.upsert_sweep(s, sweep.name, sweep.path, sweep.text)
+        store_runs.register_runs(s, sweep_id, [(r.id, sweep.kind, canonical_json(r.spec)) for r in sweep.runs])
 
 
 def preview(store: Store, sweep: Sweep) -> list[PlanRow]:
@@ -44,7 +45,7 @@ def preview(store: Store, sweep: Sweep) -> list[PlanRow]:
     with store.session() as s:
         rows = []
         for r in sweep.runs:
-            stored = repo.get_run(s, r.id)
+            stored = store_runs.get_run(s, r.id)
             rows.append(PlanRow(r.id, r.position, stored.status if stored else "new", r.spec))
     return rows
 
@@ -69,15 +70,15 @@ def tasks_to_run(
     ids = [r.id for r in sweep.runs]
     if retry_stale:
         with store.session() as s:
-            stale = [r.id for r in repo.stale_runs(s, silent_since(stale_after_s), sweep=sweep.name)]
-            repo.requeue_stale(s, stale, silent_since(stale_after_s))
+            stale = [r.id for r in store_runs.stale_runs(s, silent_since(stale_after_s), sweep=sweep.name)]
+            store_runs.requeue_stale(s, stale, silent_since(stale_after_s))
     with store.session() as s:
-        status = {r.id: r.status for r in repo.list_runs(s, sweep=sweep.name)}
+        status = {r.id: r.status for r in store_runs.list_runs(s, sweep=sweep.name)}
         again = [
             i for i in ids if (force and status[i] in ("done", "failed")) or (retry_failed and status[i] == "failed")
         ]
         if again:
-            repo.requeue(s, again)
+            store_runs.requeue(s, again)
             status.update({i: "queued" for i in again})
     if force and run_root is not None:
         for i in again:

@@ -25,7 +25,8 @@ from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.core import HEARTBEAT_S, POLL_S, Claims, Coordination, Outcome, Task, store_result
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.store import Store, repo
+from ballbot_lab.store import Store
+from ballbot_lab.store import runs as store_runs
 
 Job = Callable[[Any, Path, int], Any]
 
@@ -176,11 +177,11 @@ def _record(ray: Any, store: Store, ref: Any, task: Task, attempt: int, run_root
     except ray.exceptions.RayError as exc:
         cause = f"Ray worker died {options.max_retries + 1} time(s) running this run ({type(exc).__name__}): {exc}"
         with store.session() as s:
-            repo.fail_run(s, task.run_id, cause, attempt=attempt)
+            store_runs.fail_run(s, task.run_id, cause, attempt=attempt)
         return False
     if status != "ok":
         with store.session() as s:
-            repo.fail_run(s, task.run_id, payload, attempt=attempt)
+            store_runs.fail_run(s, task.run_id, payload, attempt=attempt)
         return False
     return store_result(store, task.run_id, payload, run_root, attempt=attempt)
 
@@ -201,5 +202,5 @@ def _interrupt(
         ray.cancel(ref, force=True)
     with store.session() as s:
         for task, attempt in inflight.values():
-            repo.interrupt_runs(s, [task.run_id], attempt=attempt)
+            store_runs.interrupt_runs(s, [task.run_id], attempt=attempt)
     return len(inflight)

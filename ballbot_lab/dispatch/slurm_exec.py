@@ -42,7 +42,8 @@ from ballbot_lab.dispatch.core import (
     store_result,
 )
 from ballbot_lab.dispatch.jobs import execute
-from ballbot_lab.store import Store, open_store, repo
+from ballbot_lab.store import Store, open_store
+from ballbot_lab.store import runs as store_runs
 
 Job = Callable[[Any, Path, int], Any]
 
@@ -117,7 +118,7 @@ class RunJob:
         store = open_store(self.db_url, create=False)
         try:
             with store.session() as s:
-                attempt = repo.claim_run(s, task.run_id, host=socket.gethostname(), pid=os.getpid())
+                attempt = store_runs.claim_run(s, task.run_id, host=socket.gethostname(), pid=os.getpid())
             if not attempt:
                 return "skipped"
             self._claim = (task.run_id, attempt)
@@ -128,11 +129,11 @@ class RunJob:
                     result = (self.job or execute)(task.spec, root / task.run_id, self.nthread)
                 except Exception:  # noqa: BLE001 - the job's whole failure goes to the database
                     with store.session() as s:
-                        repo.fail_run(s, task.run_id, traceback.format_exc(), attempt=attempt)
+                        store_runs.fail_run(s, task.run_id, traceback.format_exc(), attempt=attempt)
                     return "failed"
                 except KeyboardInterrupt:  # scancel, or the local executor's cancel
                     with store.session() as s:
-                        repo.interrupt_runs(s, [task.run_id], attempt=attempt)
+                        store_runs.interrupt_runs(s, [task.run_id], attempt=attempt)
                     raise
             self._claim = None
             return "done" if store_result(store, task.run_id, result, root, attempt=attempt) else "superseded"
@@ -146,7 +147,7 @@ class RunJob:
         if self._claim is not None:
             run_id, attempt = self._claim
             with open_store(self.db_url, create=False) as store, store.session() as s:
-                repo.interrupt_runs(s, [run_id], attempt=attempt)
+                store_runs.interrupt_runs(s, [run_id], attempt=attempt)
             self._claim = None
         return submitit.helpers.DelayedSubmission(self, task)
 
@@ -291,9 +292,9 @@ def _tally(store: Store, ended: Sequence[tuple[Any, Task]]) -> Outcome:
         except Exception as exc:  # noqa: BLE001 - a job that failed outside the run: say why
             said = "failed"
             with store.session() as s:
-                record = repo.get_run(s, task.run_id)
+                record = store_runs.get_run(s, task.run_id)
                 if record is not None and record.status == "queued":
-                    repo.fail_run(s, task.run_id, f"job {submitted.job_id} failed: {exc}")
+                    store_runs.fail_run(s, task.run_id, f"job {submitted.job_id} failed: {exc}")
         if said == "done":
             outcome.done += 1
         elif said == "failed":

@@ -42,7 +42,7 @@ from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
 from ballbot_lab.jobs.policy import artifact_of
 from ballbot_lab.sim.engine import tilt_state
 from ballbot_lab.spec import Ch4PolicySpec, training_spec
-from ballbot_lab.store.repo import ClusteringRecord
+from ballbot_lab.store.poses import ClusteringRecord
 
 EVAL_BATCH = 256
 """Test falls stepped together."""
@@ -52,11 +52,12 @@ Policy = Callable[[np.ndarray], np.ndarray]
 
 def load_clustering(name: str, url: str | None = None) -> ClusteringRecord:
     """The stored clustering `name`; UserError naming the command that stores it if it is absent."""
-    from ballbot_lab.store import DEFAULT_URL, open_store, repo
+    from ballbot_lab.store import DEFAULT_URL, open_store
+    from ballbot_lab.store import poses as store_poses
 
     url = url or os.environ.get(DB_ENV) or DEFAULT_URL
     with open_store(url, create=False) as store, store.session() as session:
-        record = repo.get_clustering(session, name)
+        record = store_poses.get_clustering(session, name)
     if record is None:
         k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"
         raise UserError(f"no clustering {name!r} in {url}: run `ballbot-lab cluster --k {k}` first")

@@ -25,7 +25,8 @@ from ballbot_lab.kinds import stored_spec
 from ballbot_lab.sim import constants as C
 from ballbot_lab.sim.engine import tilt_state
 from ballbot_lab.spec import Ch4PolicySpec, training_spec
-from ballbot_lab.store import repo
+from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store import runs as store_runs
 
 FIGURES = {"B.1": None, "B.2": "multi", "B.3": "cluster_obs", "B.4": "single", "B.5": "curriculum"}
 CAPTIONS = {
@@ -54,7 +55,7 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     method = FIGURES[figure_id]
     record = _latest_run(s, method, sweep)
     spec = stored_spec("ch4_policy", record.spec["spec"]) if record else Ch4PolicySpec(method="single")
-    clustering = repo.get_clustering(s, spec.clustering)
+    clustering = store_poses.get_clustering(s, spec.clustering)
     if clustering is None:
         raise UserError(
             f"no clustering {spec.clustering!r} stored; run `ballbot-lab cluster --k "
@@ -95,10 +96,10 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     return fig
 
 
-def _latest_run(s: Session, method: str | None, sweep: str | None) -> repo.RunRecord | None:
+def _latest_run(s: Session, method: str | None, sweep: str | None) -> store_runs.RunRecord | None:
     runs = [
         r
-        for r in repo.list_runs(s, sweep=sweep, status="done", kind="ch4_policy")
+        for r in store_runs.list_runs(s, sweep=sweep, status="done", kind="ch4_policy")
         if method is None or r.spec["spec"]["method"] == method
     ]
     if not runs:

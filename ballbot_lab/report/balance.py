@@ -30,7 +30,8 @@ from ballbot_lab.balance.spec import (
 )
 from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.store import repo
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 
 BALANCE_SWEEP = "sweeps/ch5-quick.toml"
 TABLE_ID = "balance"
@@ -151,9 +152,9 @@ THESIS_OUTCOMES: dict[str, ThesisOutcome | None] = {
 
 def balance_runs(
     s: Session, sweep: str | None = None, *, paradigm: str | None = None, controller: str | None = None
-) -> list[repo.RunRecord]:
+) -> list[store_runs.RunRecord]:
     """Finished `balance` runs (of `sweep`, if given), optionally of one paradigm and controller."""
-    runs = repo.list_runs(s, sweep=sweep, status="done", kind=BalanceSpec.kind)
+    runs = store_runs.list_runs(s, sweep=sweep, status="done", kind=BalanceSpec.kind)
     return [
         r
         for r in runs
@@ -166,8 +167,8 @@ def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
     """One row per finished `balance` run (columns `RESULT_COLUMNS`), from its spec and metrics."""
     runs = balance_runs(s, sweep)
     ids = [r.id for r in runs]
-    evals = repo.metrics_of_runs(s, ids, prefix="eval/")
-    walls = repo.metrics_of_runs(s, ids, prefix="train/wall_s")
+    evals = store_results.metrics_of_runs(s, ids, prefix="eval/")
+    walls = store_results.metrics_of_runs(s, ids, prefix="train/wall_s")
     rows = []
     for r in runs:
         spec = r.spec["spec"]
@@ -195,7 +196,7 @@ def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(RESULT_COLUMNS))
 
 
-def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = None) -> repo.RunRecord:
+def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = None) -> store_runs.RunRecord:
     """The most recently finished `balance` run of `paradigm` and `controller`; a UserError naming the
     sweep to run when there is none."""
     if paradigm not in PARADIGMS:
@@ -212,10 +213,10 @@ def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = N
     return max(runs, key=lambda r: (r.ended_at or r.created_at, r.id))
 
 
-def load_trace(s: Session, record: repo.RunRecord) -> BalanceTrace:
+def load_trace(s: Session, record: store_runs.RunRecord) -> BalanceTrace:
     """The `eval_trace` artifact of a run, read from the file the database lists; a missing file, or one
     whose checksum differs from the stored one, is a UserError naming the run."""
-    art = next((a for a in repo.list_artifacts(s, record.id) if a.name == TRACE_ARTIFACT), None)
+    art = next((a for a in store_results.list_artifacts(s, record.id) if a.name == TRACE_ARTIFACT), None)
     if art is None or not record.run_dir:
         raise UserError(
             f"run {record.id} stored no {TRACE_ARTIFACT!r} artifact; run it again "
@@ -233,13 +234,13 @@ REWARD_KEYS = {"train/episode/return": "mean episode return", "train/reward/mean
 """Training curves the reward figure plots, the first one stored (label on its axis)."""
 
 
-def reward_curve(s: Session, record: repo.RunRecord) -> tuple[np.ndarray, np.ndarray, str]:
+def reward_curve(s: Session, record: store_runs.RunRecord) -> tuple[np.ndarray, np.ndarray, str]:
     """(iterations, values, what) of a run's training curve: the mean return of the episodes that ended
     in each iteration, else the mean reward per step; a UserError when the run stored neither."""
     if record.spec["spec"]["controller"] != "ppo":
         raise UserError(f"run {record.id} is an LQR baseline: it has no training curve")
     for key, what in REWARD_KEYS.items():
-        rows = repo.get_metrics(s, record.id, key=key)
+        rows = store_results.get_metrics(s, record.id, key=key)
         if rows:
             return np.array([r[1] for r in rows], float), np.array([r[2] for r in rows], float), what
     raise UserError(f"run {record.id} stored no training curve ({', '.join(REWARD_KEYS)})")

@@ -23,7 +23,8 @@ from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
 from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.sim.metrics import METRICS, metric_arrays
 from ballbot_lab.spec import PolicySpec, spec_to_dict
-from ballbot_lab.store import repo
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 
 _FALL_KEYS = (
     "free/{}/episode_max_force_norm",
@@ -34,15 +35,15 @@ _FALL_KEYS = (
 """The per-fall metric keys of one test configuration, in the argument order of `stats`."""
 
 
-def policy_runs(s: Session, sweep: str | None) -> list[repo.RunRecord]:
-    return repo.list_runs(s, sweep=sweep, status="done", kind="policy")
+def policy_runs(s: Session, sweep: str | None) -> list[store_runs.RunRecord]:
+    return store_runs.list_runs(s, sweep=sweep, status="done", kind="policy")
 
 
-def method_of(record: repo.RunRecord) -> str:
+def method_of(record: store_runs.RunRecord) -> str:
     return stored_spec("policy", record.spec["spec"]).method
 
 
-def _physics_of(record: repo.RunRecord) -> str:
+def _physics_of(record: store_runs.RunRecord) -> str:
     """The run's physics id (`kinds.physics_id`): runs of one id have the same free falls."""
     return physics_id(record.kind, record.spec["spec"])
 
@@ -71,7 +72,7 @@ def ch3_results_of_tables(
     return _results(s, [table_train_test(t) for t in table_ids], sweep, physics)
 
 
-def _choose_physics(runs: Sequence[repo.RunRecord], physics: str | None) -> tuple[str | None, list[str]]:
+def _choose_physics(runs: Sequence[store_runs.RunRecord], physics: str | None) -> tuple[str | None, list[str]]:
     """The physics id to report (`physics`; else the default specs' physics where runs of it exist,
     else the most recently finished run's) and notes naming it and the runs of other physics left out."""
     if not runs:
@@ -106,7 +107,7 @@ def _results(
     chosen, notes = _choose_physics(runs, physics)
     runs = [r for r in runs if _physics_of(r) == chosen]
     ids = [r.id for r in runs]
-    evals, frees = repo.metrics_of_runs(s, ids, "eval/"), repo.metrics_of_runs(s, ids, "free/")
+    evals, frees = store_results.metrics_of_runs(s, ids, "eval/"), store_results.metrics_of_runs(s, ids, "free/")
     metrics = {rid: evals[rid] + frees[rid] for rid in ids}
     rows = []
     for train, test in pairs:
@@ -116,20 +117,20 @@ def _results(
     return pd.DataFrame(rows, columns=list(RESULT_COLUMNS)), notes
 
 
-def _finished(r: repo.RunRecord) -> tuple:
+def _finished(r: store_runs.RunRecord) -> tuple:
     """Sort key: when the run finished (ties by id)."""
     return (r.ended_at or r.created_at, r.id)
 
 
 def _method_rows(
-    runs: list[repo.RunRecord],
+    runs: list[store_runs.RunRecord],
     metrics: dict[str, list[tuple[str, int, float]]],
     train: str,
     test: str,
     physics: str | None,
 ) -> tuple[list[dict], list[str]]:
     """Result rows of (train, test) from runs of one physics, and notes on what was left out."""
-    latest: dict[str, dict[int, repo.RunRecord]] = defaultdict(dict)
+    latest: dict[str, dict[int, store_runs.RunRecord]] = defaultdict(dict)
     superseded = 0
     for r in sorted(runs, key=_finished):
         seeds = latest[method_of(r)]
@@ -213,7 +214,7 @@ def ch3_traces(
     for r in runs:
         if _physics_of(r) != chosen or not r.run_dir:
             continue
-        art = next((a for a in repo.list_artifacts(s, r.id) if a.name == f"eval_traces/{test}"), None)
+        art = next((a for a in store_results.list_artifacts(s, r.id) if a.name == f"eval_traces/{test}"), None)
         if art is None:
             continue
         path = Path(r.run_dir).parent / art.path

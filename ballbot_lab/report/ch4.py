@@ -15,7 +15,8 @@ from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.kinds import stored_spec
 from ballbot_lab.spec import Ch4PolicySpec
-from ballbot_lab.store import repo
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 
 TABLE_IDS = ("4.3", "4.4")
 SIZE_ROWS = {"Large": "k4", "Medium": "k12", "Small": "k52"}
@@ -50,11 +51,11 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
     """One row per table row with results (columns `RESULT_COLUMNS`): the summary of the latest
     finished run that fills it (of `sweep`, if given)."""
     rows: dict[str, dict] = {}
-    runs = repo.list_runs(session, sweep=sweep, status="done", kind=Ch4PolicySpec.kind)
+    runs = store_runs.list_runs(session, sweep=sweep, status="done", kind=Ch4PolicySpec.kind)
     specs = [(r, stored_spec(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
     rows_of = [(r, s, row_of(table_id, s)) for r, s in specs]
     found = [(r, s, row) for r, s, row in rows_of if row is not None]
-    metrics = repo.metrics_of_runs(session, [r.id for r, _, _ in found], prefix="summary/")
+    metrics = store_results.metrics_of_runs(session, [r.id for r, _, _ in found], prefix="summary/")
     for r, spec, row in found:
         values = {key.removeprefix("summary/"): value for key, _, value in metrics[r.id]}
         if "t_delta_m" not in values:

@@ -18,8 +18,8 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.cluster.kmeans import BEST_COUNT, best_ks, feature_matrix
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.store import repo
-from ballbot_lab.store.repo import ScanRow
+from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store.poses import ScanRow
 
 FIGURE_NAMES = ("silhouette", "clusters-k<K>")
 """What `ch4_figure` draws: the stored scan, or the stored clustering kK (clusters-k12)."""
@@ -92,7 +92,7 @@ def ch4_figure(session: Session, name: str) -> Figure:
     """The figure `name` from the store: "silhouette" (the latest stored scan) or "clusters-kK"
     (the stored clustering kK over its dataset's features)."""
     if name == "silhouette":
-        dataset_id, rows = repo.silhouette_scan(session)
+        dataset_id, rows = store_poses.silhouette_scan(session)
         if not rows:
             raise UserError("no silhouette scan stored; run `ballbot-lab cluster --scan`")
         return silhouette_figure(rows)
@@ -100,9 +100,9 @@ def ch4_figure(session: Session, name: str) -> Figure:
     if match is None:
         raise UserError(f"unknown chapter 4 figure {name!r}; choose silhouette or clusters-kK (e.g. clusters-k12)")
     k = int(match.group(1))
-    record = repo.get_clustering(session, f"k{k}")
+    record = store_poses.get_clustering(session, f"k{k}")
     if record is None:
         raise UserError(f"no clustering k{k} stored; run `ballbot-lab cluster --k {k}`")
-    features = [r for r in repo.pose_features(session, record.dataset_id) if r.pose_id in record.labels]
+    features = [r for r in store_poses.pose_features(session, record.dataset_id) if r.pose_id in record.labels]
     ids, x = feature_matrix(features)
     return cluster_scatter_figure(x, np.array([record.labels[int(p)] for p in ids]), record.k)

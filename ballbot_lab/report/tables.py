@@ -24,7 +24,8 @@ from ballbot_lab.report.ch4 import ch4_results, ch4_table
 from ballbot_lab.report.format import Report, newtons
 from ballbot_lab.sim.metrics import HEADERS, METRICS, five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS, FreeFallSpec, spec_to_dict
-from ballbot_lab.store import repo
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.calibrations import get_calibration, list_calibrations
 
 FREEFALL_SWEEP = "sweeps/freefall.toml"
@@ -71,8 +72,8 @@ def freefall_table(s: Session, *, sweep: str | None = None, paper: bool = False)
     """The "Free Fall" rows of Tables 3.5-3.8: per arm configuration and physics (`kinds.physics_id`:
     rate, contact, fall start) the five metrics over every stored, unflagged free-fall episode; rows of
     different physics are never pooled."""
-    runs = repo.list_runs(s, sweep=sweep, status="done", kind="freefall")
-    episodes = repo.freefall_episodes(s, [r.id for r in runs])
+    runs = store_runs.list_runs(s, sweep=sweep, status="done", kind="freefall")
+    episodes = store_results.freefall_episodes(s, [r.id for r in runs])
     groups: dict[tuple, dict] = {}
     described: dict[str, str] = {}
     for r in runs:

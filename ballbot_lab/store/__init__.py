@@ -1,7 +1,7 @@
 """Results database: sweeps, runs and their results (SQLite by default, any SQLAlchemy URL).
 
 Open it with :func:`open_store`, work inside ``with store.session() as s:`` and call the
-repository functions with that session; they return plain frozen records.
+functions of its modules with that session; they return plain frozen records.
 """
 
 from ballbot_lab.core.results import EpisodeRow
@@ -17,47 +17,51 @@ from ballbot_lab.store.db import (
     upgrade,
 )
 from ballbot_lab.store.models import RUN_STATUSES, SCHEMA_VERSION
-from ballbot_lab.store.repo import (
-    ArtifactRecord,
+from ballbot_lab.store.poses import (
     ClusteringRecord,
     PoseDatasetRecord,
     PoseFeatureRow,
-    RunRecord,
     ScanRow,
-    SweepRecord,
+    add_pose_features,
+    clear_pose_dataset,
+    get_clustering,
+    get_pose_dataset,
+    list_clusterings,
+    pose_features,
+    save_clustering,
+    save_silhouette_scan,
+    set_pose_dataset_complete,
+    silhouette_scan,
+    stored_pose_ids,
+    upsert_pose_dataset,
+)
+from ballbot_lab.store.results import (
+    ArtifactRecord,
     add_artifact,
     add_freefall_episodes,
     add_metrics,
-    add_pose_features,
+    freefall_episodes,
+    get_metrics,
+    list_artifacts,
+)
+from ballbot_lab.store.runs import (
+    RunRecord,
+    SweepRecord,
     claim_run,
-    clear_pose_dataset,
     fail_run,
     finish_run,
-    freefall_episodes,
-    get_clustering,
-    get_metrics,
-    get_pose_dataset,
     get_run,
     heartbeat,
     interrupt_runs,
-    list_artifacts,
-    list_clusterings,
     list_runs,
     list_sweeps,
-    pose_features,
     register_run,
     register_runs,
     requeue,
     requeue_stale,
     resolve_run,
-    save_clustering,
-    save_silhouette_scan,
-    set_pose_dataset_complete,
-    silhouette_scan,
     stale_runs,
     status_counts,
-    stored_pose_ids,
-    upsert_pose_dataset,
     upsert_sweep,
 )
 
