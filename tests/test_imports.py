@@ -143,3 +143,25 @@ def test_report_reads_no_job_or_dispatcher_and_jobs_write_no_report():
 
 def test_the_cycle_finder_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_store_modules_import_only_the_layers_below_them():
+    # runs / results / poses / calibrations are siblings over the shared helpers, the tables and
+    # the engine; none reads another or the package facade that re-exports them.
+    below = {
+        "ballbot_lab.store.models": set(),
+        "ballbot_lab.store._common": {"ballbot_lab.store.models"},
+        "ballbot_lab.store.db": {"ballbot_lab.store.models"},
+    }
+    siblings = ("runs", "results", "poses", "calibrations")
+    below |= {
+        f"ballbot_lab.store.{m}": {"ballbot_lab.store._common", "ballbot_lab.store.models", "ballbot_lab.store.db"}
+        for m in siblings
+    }
+    graph = import_graph()
+    # Every store module but the facade and the Alembic scripts is placed in `below`.
+    layered = {m for m in imports_of(graph, "ballbot_lab.store") if m != "ballbot_lab.store"}
+    layered -= set(imports_of(graph, "ballbot_lab.store.migrations"))
+    assert layered == set(below)
+    upward = {(m, t) for m in layered for t in graph[m] if unit(t) == "ballbot_lab.store" and t not in below[m]}
+    assert upward == set()
