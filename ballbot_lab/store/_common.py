@@ -13,12 +13,7 @@ from typing import Any, TypeVar
 from sqlalchemy import CursorResult, Insert, delete, insert
 from sqlalchemy.orm import Session
 
-from ballbot_lab.store.models import (
-    Artifact,
-    EpisodeBodyForce,
-    FreefallEpisode,
-    Metric,
-)
+from ballbot_lab.store.models import Artifact, EpisodeBodyForce, FreefallEpisode, Metric
 
 # Ids per IN (...) list: well below the bound-parameter limit of older SQLite builds (999).
 _CHUNK = 500

@@ -14,18 +14,8 @@ from typing import Any
 from sqlalchemy import delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
-from ballbot_lab.store._common import (
-    _chunks,
-    _insert_ignoring_conflicts,
-    _now,
-)
-from ballbot_lab.store.models import (
-    Clustering,
-    ClusterLabel,
-    PoseDataset,
-    PoseFeature,
-    SilhouetteScan,
-)
+from ballbot_lab.store._common import _chunks, _insert_ignoring_conflicts, _now
+from ballbot_lab.store.models import Clustering, ClusterLabel, PoseDataset, PoseFeature, SilhouetteScan
 
 _POSE_JOINT_COLUMNS = ("shoulder_sagittal", "shoulder_frontal", "shoulder_transversal", "elbow")
 

@@ -12,16 +12,8 @@ from sqlalchemy import delete, insert, select
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.results import EpisodeRow
-from ballbot_lab.store._common import (
-    _chunks,
-    _now,
-)
-from ballbot_lab.store.models import (
-    Artifact,
-    EpisodeBodyForce,
-    FreefallEpisode,
-    Metric,
-)
+from ballbot_lab.store._common import _chunks, _now
+from ballbot_lab.store.models import Artifact, EpisodeBodyForce, FreefallEpisode, Metric
 
 
 @dataclass(frozen=True)

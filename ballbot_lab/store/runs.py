@@ -19,19 +19,8 @@ from sqlalchemy import delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.store._common import (
-    _chunks,
-    _delete_results,
-    _insert_ignoring_conflicts,
-    _now,
-    _rowcount,
-)
-from ballbot_lab.store.models import (
-    RUN_STATUSES,
-    Run,
-    Sweep,
-    SweepRun,
-)
+from ballbot_lab.store._common import _chunks, _delete_results, _insert_ignoring_conflicts, _now, _rowcount
+from ballbot_lab.store.models import RUN_STATUSES, Run, Sweep, SweepRun
 
 _RUN_ID_MAX = 16
 
