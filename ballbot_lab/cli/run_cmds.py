@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated, Any
@@ -20,17 +19,16 @@ from ballbot_lab.cli.common import (
     user_errors,
 )
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
-from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
+from ballbot_lab.dispatch.single import reevaluate, run_one
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
 from ballbot_lab.kinds import spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
-from ballbot_lab.spec import canonical_json, run_id
+from ballbot_lab.spec import canonical_json
 from ballbot_lab.store import DEFAULT_URL
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import results as store_results
@@ -218,23 +216,15 @@ def freefall(
         fields["physics"] = {"hz": physics_hz}
     spec = spec_from_dict("freefall", fields, where="freefall")
     store = open_db(db, create=True)
-    rid = run_id(spec)
+    try:
+        record = run_one(store, spec, run_root_for(db, run_root))
+    except KeyboardInterrupt:
+        exit_interrupted("interrupted: the run is marked interrupted; run the same command to redo it")
+        return
+    if record.status != "done":
+        raise typer.Exit(_fail(record))
+    rid = record.id
     with store.session() as s:
-        store_runs.register_run(s, rid, spec.kind, canonical_json(spec))
-        stored = store_runs.resolve_run(s, rid)
-    if stored.status != "done":
-        if stored.status == "failed":
-            with store.session() as s:
-                store_runs.requeue(s, [rid])
-        try:
-            run_tasks(store, [Task(rid, spec)], run_root_for(db, run_root), jobs=1, progress=False)
-        except KeyboardInterrupt:
-            exit_interrupted("interrupted: the run is marked interrupted; run the same command to redo it")
-            return
-    with store.session() as s:
-        record = store_runs.resolve_run(s, rid)
-        if record.status != "done":
-            raise typer.Exit(_fail(record))
         episodes_rows = store_results.freefall_episodes(s, [rid])[rid]
     typer.echo(f"run {rid}: {len(episodes_rows)} episodes stored in {store.url}")
     for e in episodes_rows:
@@ -269,27 +259,22 @@ def train(
     """
     spec = load_spec_file(path, ("policy", "balance"))
     store = open_db(db, create=True)
-    rid = run_id(spec)
+
+    def announce(rid: str, status: str) -> None:
+        if status == "done":
+            typer.echo(f"run {rid} is already stored (done); `ballbot-lab evaluate {rid}` evaluates it again", err=True)
+        else:
+            typer.echo(f"run {rid}: {_doing(spec)}", err=True)
+
+    try:
+        record = run_one(store, spec, run_root_for(db, run_root), on_start=announce)
+    except KeyboardInterrupt:
+        exit_interrupted("interrupted: the run is marked interrupted; the same command resumes its training")
+        return
+    if record.status != "done":
+        raise typer.Exit(_fail(record))
     with store.session() as s:
-        store_runs.register_run(s, rid, spec.kind, canonical_json(spec))
-        stored = store_runs.resolve_run(s, rid)
-        if stored.status == "failed":
-            store_runs.requeue(s, [rid])
-    if stored.status != "done":
-        doing = _doing(spec)
-        typer.echo(f"run {rid}: {doing}", err=True)
-        try:
-            run_tasks(store, [Task(rid, spec)], run_root_for(db, run_root), jobs=1, progress=False)
-        except KeyboardInterrupt:
-            exit_interrupted("interrupted: the run is marked interrupted; the same command resumes its training")
-            return
-    else:
-        typer.echo(f"run {rid} is already stored (done); `ballbot-lab evaluate {rid}` evaluates it again", err=True)
-    with store.session() as s:
-        record = store_runs.resolve_run(s, rid)
-        if record.status != "done":
-            raise typer.Exit(_fail(record))
-        typer.echo(_evaluation_summary(rid, store_results.get_metrics(s, rid)))
+        typer.echo(_evaluation_summary(record.id, store_results.get_metrics(s, record.id)))
 
 
 @user_errors
@@ -310,39 +295,9 @@ def evaluate(
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
-    from ballbot_lab.balance.trace import TRACE_ARTIFACT
-    from ballbot_lab.jobs.balance import evaluate_balance
-    from ballbot_lab.jobs.policy import evaluate_controller
-    from ballbot_lab.kinds import spec_from_json
-
     store = open_db(db, create=False)
-    with store.session() as s:
-        record = store_runs.resolve_run(s, run)
-    if record.kind not in ("policy", "balance"):
-        raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy and balance runs")
-    if record.status != "done":
-        raise UserError(f"run {record.id} is {record.status}; finish it first (ballbot-lab sweep or train)")
-    if record.kind == "balance" and test_arms:
-        raise UserError("--test-arms is for policy runs; a balance run has no arm configurations")
-    spec = spec_from_json(json.dumps(record.spec))
-    overrides = {k: v for k, v in {"episodes": episodes, "test_arms": tuple(test_arms or ())}.items() if v}
-    if overrides:
-        spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
-        spec.validate("evaluate")
-    root = run_root_for(db, run_root)
-    run_dir = Path(record.run_dir or root / record.id)
-    if record.kind == "balance":
-        rows, files = evaluate_balance(spec, run_dir)
-        prefixes = ["eval/", TRACE_ARTIFACT]
-    else:
-        rows, files = evaluate_controller(spec, run_dir)
-        prefixes = ["eval/", "free/", "reduction/", "eval_traces/"]
-    with store.session() as s:
-        store_results.delete_results_with_prefix(s, record.id, prefixes)
-        store_results.add_metrics(s, record.id, rows)
-        for a in files:
-            store_results.add_artifact(s, record.id, a.name, str(a.path.relative_to(root)), a.sha256, a.size)
-        typer.echo(_evaluation_summary(record.id, store_results.get_metrics(s, record.id)))
+    rid, metrics = reevaluate(store, run, run_root_for(db, run_root), episodes=episodes, test_arms=test_arms or ())
+    typer.echo(_evaluation_summary(rid, metrics))
 
 
 def _doing(spec: Any) -> str:

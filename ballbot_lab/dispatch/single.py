@@ -1,0 +1,90 @@
+"""One run now, in this process's own worker: the `freefall` and `train` commands' run, and a stored
+run's evaluation done again (`evaluate`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ballbot_lab.balance.trace import TRACE_ARTIFACT
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.dispatch.core import Task
+from ballbot_lab.dispatch.local import run_tasks
+from ballbot_lab.spec import canonical_json, run_id
+from ballbot_lab.store import Store
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
+
+# What an evaluation writes, per kind: the rows `reevaluate` replaces (training curves are kept).
+EVAL_PREFIXES: dict[str, tuple[str, ...]] = {
+    "policy": ("eval/", "free/", "reduction/", "eval_traces/"),
+    "balance": ("eval/", TRACE_ARTIFACT),
+}
+
+
+def run_one(
+    store: Store, spec: Any, run_root: Path, *, on_start: Callable[[str, str], None] | None = None
+) -> store_runs.RunRecord:
+    """Register `spec`'s run and run it now on one local worker unless it is stored done; a failed
+    run is requeued first. Returns the run as stored afterwards: `status` is "done", or tells why not
+    (`error`).
+
+    `on_start(run_id, status)` is called once the run is registered, with its stored status before
+    anything runs ("done": nothing will). Ctrl-C raises KeyboardInterrupt with the run marked interrupted.
+    """
+    rid = run_id(spec)
+    with store.session() as s:
+        store_runs.register_run(s, rid, spec.kind, canonical_json(spec))
+        status = store_runs.resolve_run(s, rid).status
+        if status == "failed":
+            store_runs.requeue(s, [rid])
+    if on_start is not None:
+        on_start(rid, status)
+    if status != "done":
+        run_tasks(store, [Task(rid, spec)], run_root, jobs=1, progress=False)
+    with store.session() as s:
+        return store_runs.resolve_run(s, rid)
+
+
+def reevaluate(
+    store: Store,
+    run: str,
+    run_root: Path,
+    *,
+    episodes: int | None = None,
+    test_arms: Sequence[str] = (),
+) -> tuple[str, list[tuple[str, int, float]]]:
+    """Evaluate a stored, done policy or balance run (id or unique prefix) again and replace its
+    evaluation rows and files in one transaction; its training curves are kept.
+
+    `episodes` and `test_arms` override the spec's evaluation settings. Returns the run id and
+    all of its metrics as stored afterwards.
+    """
+    from ballbot_lab.jobs.balance import evaluate_balance
+    from ballbot_lab.jobs.policy import evaluate_controller
+    from ballbot_lab.kinds import spec_from_json
+
+    with store.session() as s:
+        record = store_runs.resolve_run(s, run)
+    if record.kind not in EVAL_PREFIXES:
+        raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy and balance runs")
+    if record.status != "done":
+        raise UserError(f"run {record.id} is {record.status}; finish it first (ballbot-lab sweep or train)")
+    if record.kind == "balance" and test_arms:
+        raise UserError("--test-arms is for policy runs; a balance run has no arm configurations")
+    spec = spec_from_json(json.dumps(record.spec))
+    overrides = {k: v for k, v in {"episodes": episodes, "test_arms": tuple(test_arms)}.items() if v}
+    if overrides:
+        spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
+        spec.validate("evaluate")
+    run_dir = Path(record.run_dir or run_root / record.id)
+    rows, files = evaluate_balance(spec, run_dir) if record.kind == "balance" else evaluate_controller(spec, run_dir)
+    with store.session() as s:
+        store_results.delete_results_with_prefix(s, record.id, list(EVAL_PREFIXES[record.kind]))
+        store_results.add_metrics(s, record.id, rows)
+        for a in files:
+            store_results.add_artifact(s, record.id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)
+        return record.id, store_results.get_metrics(s, record.id)
