@@ -12,18 +12,12 @@ import pandas as pd
 import typer
 
 from ballbot_lab.cli.common import Db, open_db, user_errors
-from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
-from ballbot_lab.report.appendix_b import FIGURES as APPENDIX_B
-from ballbot_lab.report.appendix_b import appendix_b_figure
-from ballbot_lab.report.ch3_data import ch3_results_of_tables, ch3_traces
-from ballbot_lab.report.ch3_figures import SUMMARY_FIGURE, SUMMARY_TABLES, ch3_summary_figure
-from ballbot_lab.report.ch4_figures import ch4_figure
-from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
-from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
-from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
+from ballbot_lab.report.figure_registry import FIGURES_HELP, build_figure, check_figure
+from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render, render_report
-from ballbot_lab.report.tables import CH3_SWEEP, TABLES, build_table, check_table
+from ballbot_lab.report.tables import TABLES, build_table, check_table
 from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url, upgrade
 from ballbot_lab.store import info as db_info_of
 from ballbot_lab.store import results as store_results
@@ -175,10 +169,7 @@ def report(
         str | None,
         typer.Option(
             "--figure",
-            help=(
-                f"Figure: {SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, "
-                "5.5 ... 5.19, balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>."
-            ),
+            help=(f"Figure: {FIGURES_HELP}."),
         ),
     ] = None,
     fmt: Annotated[str, typer.Option("--format", help=f"Table output: {', '.join(FORMATS)}.")] = "table",
@@ -208,13 +199,8 @@ def report(
         raise UserError("give one of --table or --figure")
     if table is not None:
         check_table(table)
-    chapter4 = figure is not None and (
-        figure == "silhouette" or figure.startswith("clusters-k") or figure in APPENDIX_B
-    )
-    chapter5 = figure is not None and is_ch5_figure(figure)
-    if figure is not None and figure not in (SUMMARY_FIGURE, *FIGURE_IDS) and not chapter4 and not chapter5:
-        choices = (SUMMARY_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
-        raise UserError(f"unknown figure {figure!r}; choose one of {', '.join(choices)}{closest(figure, choices)}")
+    if figure is not None:
+        check_figure(figure)
     store = open_db(db, create=False)
     if table is not None:
         with store.session() as s:
@@ -222,33 +208,11 @@ def report(
         typer.echo(render_report(result, fmt))
         return
     assert figure is not None  # exactly one of --table and --figure, checked above
-    if figure == SUMMARY_FIGURE:
-        with store.session() as s:
-            results, notes = ch3_results_of_tables(s, SUMMARY_TABLES, sweep, physics=physics)
-        for note in notes:
-            typer.echo(note, err=True)
-        paths = save_figure(ch3_summary_figure(results), out or Path("figures") / f"figure_{figure}")
-        typer.echo("wrote " + ", ".join(str(p) for p in paths))
-        return
-    if chapter4 or chapter5:
-        with store.session() as s:
-            if chapter5:
-                fig = ch5_figure(s, figure, sweep)
-            elif figure in APPENDIX_B:
-                fig = appendix_b_figure(s, figure, sweep)
-            else:
-                fig = ch4_figure(s, figure)
-        paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
-        typer.echo("wrote " + ", ".join(str(p) for p in paths))
-        return
-    train, test = figure_train_test(figure)
     with store.session() as s:
-        traces, notes = ch3_traces(s, train, test, sweep, physics=physics)
+        fig, notes = build_figure(s, figure, sweep=sweep, physics=physics)
     for note in notes:
         typer.echo(note, err=True)
-    if not traces:
-        typer.echo(f"no evaluation traces stored for {train} -> {test}; run `ballbot-lab sweep {CH3_SWEEP}`", err=True)
-    paths = save_figure(appendix_a_figure(figure, traces), out or Path("figures") / f"figure_{figure}")
+    paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
     typer.echo("wrote " + ", ".join(str(p) for p in paths))
 
 
