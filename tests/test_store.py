@@ -150,7 +150,7 @@ def test_migrations_apply_to_postgresql(pg_url: str) -> None:
             mc = MigrationContext.configure(conn, opts={"compare_type": True})
             assert compare_metadata(mc, Base.metadata) == []
         facts = info(st)
-        assert (facts.dialect, facts.alembic_revision, facts.schema_version) == ("postgresql", "0003", SCHEMA_VERSION)
+        assert (facts.dialect, facts.alembic_revision, facts.schema_version) == ("postgresql", "0004", SCHEMA_VERSION)
 
 
 def test_postgresql_errors_name_the_problem(pg_url: str) -> None:
