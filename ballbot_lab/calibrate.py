@@ -33,7 +33,7 @@ import numpy as np
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.jobs.freefall import simulate
-from ballbot_lab.sim.metrics import five_metrics
+from ballbot_lab.sim.metrics import METRICS, five_metrics
 from ballbot_lab.spec import ARM_CONFIGURATIONS, FallInit, FreeFallSpec, PhysicsSpec
 
 CELL_METRICS = ("max_fz_worst_env", "max_fz_best_env", "mean_max_fz", "p95_max_fz")
@@ -70,8 +70,6 @@ Cells = dict[tuple[str, str], float]
 
 def thesis_cells() -> Cells:
     """The 16 cells of the thesis' Free Fall rows (Tables 3.5-3.8)."""
-    from ballbot_lab.sim.metrics import METRICS
-
     return {(arms, m): thesis.FREE_FALL[arms][METRICS.index(m)] for arms in ARM_CONFIGURATIONS for m in CELL_METRICS}
 
 

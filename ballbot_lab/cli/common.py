@@ -29,6 +29,14 @@ RunRoot = Annotated[
     ),
 ]
 Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
+StaleAfter = Annotated[
+    float,
+    typer.Option(
+        "--stale-after",
+        min=1,
+        help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
+    ),
+]
 
 
 def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -11,7 +11,7 @@ from typing import Annotated
 import pandas as pd
 import typer
 
-from ballbot_lab.cli.common import Db, open_db, user_errors
+from ballbot_lab.cli.common import Db, StaleAfter, open_db, user_errors
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
 from ballbot_lab.report.figure_registry import FIGURES_HELP, build_figure, check_figure
@@ -113,14 +113,7 @@ def show(
 @user_errors
 def status(
     sweep: Annotated[str | None, typer.Option(help="Only this sweep.")] = None,
-    stale_after: Annotated[
-        float,
-        typer.Option(
-            "--stale-after",
-            min=1,
-            help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
-        ),
-    ] = STALE_AFTER_S,
+    stale_after: StaleAfter = STALE_AFTER_S,
     db: Db = DEFAULT_URL,
 ) -> None:
     """Runs per status for each sweep, across every machine writing the database: a running run

@@ -13,6 +13,7 @@ from ballbot_lab.cli.common import (
     Db,
     Progress,
     RunRoot,
+    StaleAfter,
     exit_interrupted,
     open_db,
     run_root_for,
@@ -62,14 +63,7 @@ def sweep(
             "--retry-stale", help="Run stale runs again (running, but no heartbeat for --stale-after seconds)."
         ),
     ] = False,
-    stale_after: Annotated[
-        float,
-        typer.Option(
-            "--stale-after",
-            min=1,
-            help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
-        ),
-    ] = STALE_AFTER_S,
+    stale_after: StaleAfter = STALE_AFTER_S,
     force: Annotated[bool, typer.Option("--force", help="Run every run again, discarding stored results.")] = False,
     executor: Annotated[
         str, typer.Option("--executor", help=f"Where runs execute: {', '.join(EXECUTORS)} (docs/cluster.md).")
