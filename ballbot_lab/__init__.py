@@ -13,7 +13,7 @@ when `gymnasium.make` builds one.
 __version__ = "0.2.0"
 
 GYM_ENVS = (
-    ("BallbotFall-v0", "ballbot_lab.envs.gym_fall:BallbotFallEnv"),
+    ("BallbotFall-v0", "ballbot_lab.falls.gym_env:BallbotFallEnv"),
     ("BallbotBalance-v0", "ballbot_lab.balance.gym_env:BallbotBalanceEnv"),
 )
 """(id, entry point) of each gymnasium environment: chapter 3's fall, chapter 5's balance."""

@@ -47,7 +47,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ballbot_lab.sim import constants as C
+from ballbot_lab.humanoid import constants as C
 
 CAMERA_DISTANCE = 2.3
 """Metres from the camera to the point it looks at (the upper trunk)."""

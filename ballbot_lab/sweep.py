@@ -28,12 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.kinds import SPEC_KINDS, spec_from_dict
-from ballbot_lab.spec import field_names, run_id
+from ballbot_lab.core.spec import field_names, run_id
+from ballbot_lab.experiments import SPEC_KINDS, SWEEP_KINDS, spec_from_dict
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")
-SWEEP_KINDS = ("freefall", "policy", "ch4_policy", "balance")
-"""Kinds a sweep runs through an executor (the pose dataset is built by `ballbot-lab cluster`)."""
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,12 @@ import pytest
 from typer.testing import CliRunner
 
 from ballbot_lab.balance import trace
+from ballbot_lab.balance.job import run_balance
 from ballbot_lab.balance.metrics import episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.balance.trace import TRACE_ARTIFACT
 from ballbot_lab.cli.main import app
-from ballbot_lab.jobs.balance import run_balance
-from ballbot_lab.kinds import spec_from_dict
+from ballbot_lab.experiments import spec_from_dict
 from ballbot_lab.sweep import load_sweep
 
 REPO = Path(__file__).resolve().parents[1]
@@ -150,8 +150,8 @@ def test_bad_balance_input_names_the_field(tmp_path, monkeypatch):
 
 def test_learning_rate_schedule_reaches_rsl_rl_and_a_bad_one_is_named(tmp_path, monkeypatch):
     from ballbot_lab.balance.spec import BalancePPOSpec
+    from ballbot_lab.falls.spec import PolicySpec
     from ballbot_lab.rl.config import rsl_rl_config
-    from ballbot_lab.spec import PolicySpec
 
     default = rsl_rl_config(BalanceSpec())["algorithm"]
     assert (default["schedule"], default["learning_rate"]) == ("fixed", 3e-4)
@@ -167,8 +167,8 @@ def test_learning_rate_schedule_reaches_rsl_rl_and_a_bad_one_is_named(tmp_path, 
 
 
 def test_linear_schedule_decays_the_rate_each_iteration_and_resumes_on_it(tmp_path):
+    from ballbot_lab.balance.job import balance_env
     from ballbot_lab.balance.spec import BalancePPOSpec
-    from ballbot_lab.jobs.balance import balance_env
     from ballbot_lab.rl.train import train
 
     def rates(spec, run_dir):

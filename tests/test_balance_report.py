@@ -18,8 +18,9 @@ from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
+from ballbot_lab.core.spec import canonical_json, run_id
 from ballbot_lab.dispatch.core import store_result
-from ballbot_lab.kinds import spec_from_dict
+from ballbot_lab.experiments import spec_from_dict
 from ballbot_lab.report import balance, ch5_figures
 from ballbot_lab.report.balance import (
     BALANCE_SWEEP,
@@ -37,7 +38,6 @@ from ballbot_lab.report.ch5_figures import (
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import TABLES, build_table
-from ballbot_lab.spec import canonical_json, run_id
 from ballbot_lab.store import open_store
 from ballbot_lab.store import runs as store_runs
 

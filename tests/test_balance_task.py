@@ -350,7 +350,7 @@ def test_vecenv_terminal_ends_and_random_episode_lengths():
 def test_training_staggers_the_first_episodes(tmp_path):
     # The trainer asks rsl-rl for random first-episode lengths, so the fresh starts (and the time-outs)
     # are spread over the episode instead of arriving all together.
-    from ballbot_lab.jobs.balance import balance_env
+    from ballbot_lab.balance.job import balance_env
     from ballbot_lab.rl.train import train
 
     seen: list[np.ndarray] = []

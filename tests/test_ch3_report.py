@@ -19,8 +19,10 @@ from ballbot_lab.cli.main import app
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import JobResult
+from ballbot_lab.core.spec import canonical_json, run_id, spec_to_dict
 from ballbot_lab.dispatch.core import store_result
-from ballbot_lab.kinds import physics_id, spec_from_dict
+from ballbot_lab.experiments import physics_id, spec_from_dict
+from ballbot_lab.humanoid.metrics import HEADERS, METRICS
 from ballbot_lab.report.ch3 import (
     EXTRA_METHODS,
     METHODS,
@@ -35,8 +37,6 @@ from ballbot_lab.report.ch3_figures import SUMMARY_TABLES, ch3_summary_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test, save_figure
 from ballbot_lab.report.format import FORMATS, Report, render, render_report
 from ballbot_lab.report.tables import build_table
-from ballbot_lab.sim.metrics import HEADERS, METRICS
-from ballbot_lab.spec import canonical_json, run_id, spec_to_dict
 from ballbot_lab.store import open_store
 from ballbot_lab.store import runs as store_runs
 

@@ -12,29 +12,29 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ballbot_lab.cluster import kmeans
-from ballbot_lab.cluster.dataset import build_dataset, dataset_id
-from ballbot_lab.cluster.poses import interval_bounds, joint_ranges, pose_of
 from ballbot_lab.core import thesis
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import canonical_json, run_id
 from ballbot_lab.dispatch.core import Task
-from ballbot_lab.dispatch.jobs import JOBS
 from ballbot_lab.dispatch.local import run_tasks
-from ballbot_lab.envs.ch4_task import (
+from ballbot_lab.experiments import EXPERIMENTS, spec_from_dict, spec_from_json
+from ballbot_lab.falls.task import OBS_DIM
+from ballbot_lab.poses import kmeans
+from ballbot_lab.poses.dataset import build_dataset, dataset_id
+from ballbot_lab.poses.grid import interval_bounds, joint_ranges, pose_of
+from ballbot_lab.poses.job import chosen_clusters, load_clustering, run_ch4, summary_rows
+from ballbot_lab.poses.spec import PoseDatasetSpec
+from ballbot_lab.poses.task import (
     Ch4FallTask,
     Curriculum,
     curriculum_arms,
     uniform_arms,
 )
-from ballbot_lab.envs.fall_task import OBS_DIM
-from ballbot_lab.jobs.ch4 import chosen_clusters, load_clustering, run_ch4, summary_rows
-from ballbot_lab.kinds import spec_from_dict, spec_from_json
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
-from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id
 from ballbot_lab.store import open_store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -89,7 +89,7 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
     assert run_id(spec_from_dict("ch4_policy", {"clusters": [3, 1]})) == run_id(
         spec_from_dict("ch4_policy", {"clusters": [1, 3]})
     )
-    assert "ch4_policy" in SWEEP_KINDS and "ch4_policy" in JOBS
+    assert "ch4_policy" in SWEEP_KINDS and EXPERIMENTS["ch4_policy"].run is run_ch4
 
 
 @pytest.mark.parametrize(

@@ -13,9 +13,15 @@ from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
-from ballbot_lab.cluster import kmeans
-from ballbot_lab.cluster.dataset import build_dataset, dataset_id, dataset_poses
-from ballbot_lab.cluster.poses import (
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import canonical_json, run_id
+from ballbot_lab.experiments import spec_from_dict, spec_from_json
+from ballbot_lab.humanoid import constants as C
+from ballbot_lab.humanoid.model import load_fall_model
+from ballbot_lab.humanoid.spec import PhysicsSpec
+from ballbot_lab.poses import kmeans
+from ballbot_lab.poses.dataset import build_dataset, dataset_id, dataset_poses
+from ballbot_lab.poses.grid import (
     N_POSES,
     get_pose,
     grid_values,
@@ -26,12 +32,8 @@ from ballbot_lab.cluster.poses import (
     sample_pose,
     sample_poses,
 )
-from ballbot_lab.core.errors import UserError
-from ballbot_lab.kinds import spec_from_dict, spec_from_json
+from ballbot_lab.poses.spec import PoseDatasetSpec
 from ballbot_lab.report.ch4_figures import ch4_figure, cluster_scatter_figure, silhouette_figure
-from ballbot_lab.sim import constants as C
-from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import PhysicsSpec, PoseDatasetSpec, canonical_json, run_id
 from ballbot_lab.store import SCHEMA_VERSION, Store, info, normalize_url, open_store
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import runs as store_runs

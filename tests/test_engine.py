@@ -9,11 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from ballbot_lab.jobs.freefall import initial_states, simulate
-from ballbot_lab.sim import constants as C
-from ballbot_lab.sim.engine import FallEngine
-from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import FreeFallSpec, PhysicsSpec
+from ballbot_lab.falls.freefall_job import initial_states, simulate
+from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid import constants as C
+from ballbot_lab.humanoid.engine import FallEngine
+from ballbot_lab.humanoid.model import load_fall_model
+from ballbot_lab.humanoid.spec import PhysicsSpec
 
 G = 9.81
 MASS = 30.0

@@ -17,9 +17,9 @@ from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
 from ballbot_lab.dispatch.core import Task, store_result
-from ballbot_lab.dispatch.jobs import execute
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
+from ballbot_lab.dispatch.worker import execute
 from ballbot_lab.store import Store, open_store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs

@@ -10,9 +10,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ballbot_lab
-import ballbot_lab.envs.gym_fall as gym_fall
+import ballbot_lab.falls.gym_env as gym_fall
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.envs.rewards import TERMS
+from ballbot_lab.falls.rewards import TERMS
 
 
 def run_episode(env: gymnasium.Env, seed: int, actions: np.random.Generator) -> list[tuple]:
@@ -33,7 +33,7 @@ def test_env_checker_passes():
 
 def test_registration_is_idempotent_and_module_path_works():
     ballbot_lab.register_envs()
-    env = gymnasium.make("ballbot_lab.envs.gym_fall:BallbotFall-v0", arms="both_bent")
+    env = gymnasium.make("ballbot_lab.falls.gym_env:BallbotFall-v0", arms="both_bent")
     assert isinstance(env.unwrapped, gym_fall.BallbotFallEnv)
     assert env.observation_space.shape == (52,) and env.action_space.shape == (14,)
     assert env.reset(seed=0)[1]["arms"] == "both_bent"

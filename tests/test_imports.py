@@ -106,7 +106,7 @@ def test_the_graph_sees_imports_inside_functions_and_by_string():
         "ballbot_lab.store.db",
         "ballbot_lab.balance.spec",
     ]
-    assert "ballbot_lab.rl.train" in import_graph()["ballbot_lab.jobs.ch4"]  # imported inside run_ch4
+    assert "ballbot_lab.rl.train" in import_graph()["ballbot_lab.poses.job"]  # imported inside run_ch4
 
 
 def test_no_module_imports_itself_through_others():
@@ -133,12 +133,54 @@ def test_the_ray_and_slurm_executors_do_not_import_the_local_one():
         assert "ballbot_lab.dispatch.core" in graph[executor]
 
 
-def test_report_reads_no_job_or_dispatcher_and_jobs_write_no_report():
+# The layers, bottom first: a unit imports only units of lower layers (none of its own layer but
+# itself). cli -> bench / report -> dispatch -> sweep -> experiments -> the chapter packages ->
+# rl / humanoid -> store -> core. The report reads the store and the chapters' specs and metrics,
+# never an executor.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("core",),
+    ("store",),
+    ("humanoid", "rl"),
+    ("falls", "balance", "render"),
+    ("poses",),
+    ("experiments",),
+    ("sweep",),
+    ("studies",),
+    ("dispatch",),
+    ("bench", "report"),
+    ("cli",),
+    ("__main__",),
+)
+
+
+def _layer_of(unit_name: str) -> int:
+    short = unit_name.removeprefix("ballbot_lab.")
+    for rank, names in enumerate(LAYERS):
+        if short in names:
+            return rank
+    raise AssertionError(f"{unit_name} is in no layer of LAYERS: place it")
+
+
+def test_every_unit_imports_only_the_layers_below_it():
     graph = import_graph()
-    report = {(m, t) for m, targets in imports_of(graph, "ballbot_lab.report").items() for t in targets}
-    assert {(m, t) for m, t in report if unit(t) in ("ballbot_lab.jobs", "ballbot_lab.dispatch")} == set()
-    jobs = {(m, t) for m, targets in imports_of(graph, "ballbot_lab.jobs").items() for t in targets}
-    assert {(m, t) for m, t in jobs if unit(t) == "ballbot_lab.report"} == set()
+    wrong = set()
+    for module, targets in graph.items():
+        if module == "ballbot_lab":
+            continue  # the package facade registers the gym envs by entry-point string only
+        for target in targets:
+            if target == "ballbot_lab" or unit(target) == unit(module):
+                continue
+            if _layer_of(unit(target)) >= _layer_of(unit(module)):
+                wrong.add((module, target))
+    assert wrong == set()
+
+
+def test_the_chapter_packages_do_not_import_each_other_sideways():
+    graph = import_graph()
+    balance = {t for m, targets in imports_of(graph, "ballbot_lab.balance").items() for t in targets}
+    assert {t for t in balance if unit(t) in ("ballbot_lab.falls", "ballbot_lab.poses")} == set()
+    falls = {t for m, targets in imports_of(graph, "ballbot_lab.falls").items() for t in targets}
+    assert {t for t in falls if unit(t) in ("ballbot_lab.poses", "ballbot_lab.balance")} == set()
 
 
 def test_the_cycle_finder_finds_a_cycle():

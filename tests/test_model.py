@@ -1,7 +1,7 @@
 """Tests of the MJCF model ballbot_lab/assets/ballbot_humanoid.xml, with real MuJoCo.
 
 They check the model against the thesis figures (1.15 m, 30 kg, 2 x 7 arm DOF, 3 neck + 2 ear
-DOF held), the names in ballbot_lab.sim.constants, the contact filtering, the rest state, the
+DOF held), the names in ballbot_lab.humanoid.constants, the contact filtering, the rest state, the
 numerical stability of a fall at both simulator rates, the named arm poses and the servos.
 """
 
@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ballbot_lab.sim import constants as C
+from ballbot_lab.humanoid import constants as C
 
 G = 9.81
 STABLE_TIMESTEPS = (0.02, 0.005)  # 50 Hz and 200 Hz simulators of the thesis

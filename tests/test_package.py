@@ -19,7 +19,7 @@ def run_python(code: str) -> str:
 def test_import_registers_the_envs_and_imports_no_simulator_or_learner():
     out = run_python(
         "import sys, ballbot_lab, gymnasium\n"
-        "heavy = ('mujoco', 'torch', 'rsl_rl', 'ballbot_lab.envs.gym_fall', 'ballbot_lab.balance.gym_env')\n"
+        "heavy = ('mujoco', 'torch', 'rsl_rl', 'ballbot_lab.falls.gym_env', 'ballbot_lab.balance.gym_env')\n"
         "print([m for m in heavy if m in sys.modules])\n"
         "print(sorted(e for e in gymnasium.registry if e.startswith('Ballbot')))\n"
     )

@@ -10,17 +10,19 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ballbot_lab import calibrate as cal
 from ballbot_lab.cli.main import app
-from ballbot_lab.convergence import TOLERANCE, convergence_sweep
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.envs.fall_task import ACT_DIM, FallTask, target_schedule
-from ballbot_lab.jobs.freefall import simulate
-from ballbot_lab.jobs.policy import eval_starts, free_fall, rollout
-from ballbot_lab.kinds import physics_id, spec_from_dict, stored_spec
-from ballbot_lab.spec import FallInit, FreeFallSpec, PhysicsSpec, PolicySpec, SimSpec, run_id, spec_to_dict
+from ballbot_lab.core.spec import SimSpec, run_id, spec_to_dict
+from ballbot_lab.experiments import physics_id, spec_from_dict, stored_spec
+from ballbot_lab.falls import calibrate as cal
+from ballbot_lab.falls.freefall_job import simulate
+from ballbot_lab.falls.policy_job import eval_starts, free_fall, rollout
+from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec
+from ballbot_lab.falls.task import ACT_DIM, FallTask, target_schedule
+from ballbot_lab.humanoid.spec import FallInit, PhysicsSpec
 from ballbot_lab.store import open_store
 from ballbot_lab.store.calibrations import CalibrationRecord, get_calibration, list_calibrations, now, save_calibration
+from ballbot_lab.studies.convergence import TOLERANCE, convergence_sweep
 
 
 def _mean_peak(hz: float, timeconst: float, falls: int = 6) -> float:

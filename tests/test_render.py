@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from ballbot_lab import render
-from ballbot_lab.jobs.freefall import initial_states
-from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import FreeFallSpec
+from ballbot_lab.falls.freefall_job import initial_states
+from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid.model import load_fall_model
 
 W, H, T = 160, 120, 10
 FALL_S = 1.6

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ballbot_lab.envs.fall_task import FallTask, scripted_reflex
-from ballbot_lab.envs.rewards import TERMS, reward_terms, total
-from ballbot_lab.sim.damage import DamageAccumulator
-from ballbot_lab.spec import PolicySpec, RewardSpec, SimSpec
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.falls.rewards import TERMS, reward_terms, total
+from ballbot_lab.falls.spec import PolicySpec, RewardSpec
+from ballbot_lab.falls.task import FallTask, scripted_reflex
+from ballbot_lab.humanoid.damage import DamageAccumulator
 
 W_B, W_J, W_M, W_V, SCALE = -0.005, -0.05, -0.00005, -0.005, 1e-5
 
@@ -106,7 +107,7 @@ def test_task_reward_is_the_sum_of_its_terms_every_step(variant):
 
 
 def test_zero_actions_are_the_free_fall_and_the_reflex_helps():
-    from ballbot_lab.sim.engine import FallEngine
+    from ballbot_lab.humanoid.engine import FallEngine
 
     spec = PolicySpec(sim=SimSpec(sim_hz=200.0, control_hz=12.5))
     task = FallTask(spec, 6, nthread=1)

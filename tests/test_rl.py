@@ -15,12 +15,14 @@ from onnx.reference import ReferenceEvaluator
 from tensordict import TensorDict
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.envs.fall_task import FallTask
-from ballbot_lab.envs.rewards import TERMS
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.falls.rewards import TERMS
+from ballbot_lab.falls.spec import PolicySpec
+from ballbot_lab.falls.task import FallTask
+from ballbot_lab.falls.vecenv import FallVecEnv, fall_env
 from ballbot_lab.rl.config import rsl_rl_config
+from ballbot_lab.rl.spec import PPOSpec
 from ballbot_lab.rl.train import load_policy, make_runner, train
-from ballbot_lab.rl.vecenv import FallVecEnv
-from ballbot_lab.spec import PolicySpec, PPOSpec, SimSpec
 
 TINY = PPOSpec(num_envs=16, horizon=8, minibatch_size=32, hidden=(32, 32), total_steps=16 * 8 * 3, save_interval=2)
 SPEC = PolicySpec(sim=SimSpec(sim_hz=200.0, control_hz=12.5), ppo=TINY)
@@ -51,7 +53,7 @@ def actor_weights(path: Path) -> dict[str, torch.Tensor]:
 def trained(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("train")
     seen: list[int] = []
-    result = train(SPEC, run_dir, nthread=1, on_iteration=lambda it, values: seen.append(it))
+    result = train(SPEC, run_dir, nthread=1, env_factory=fall_env, on_iteration=lambda it, values: seen.append(it))
     return run_dir, result, seen
 
 
@@ -164,7 +166,7 @@ def test_tiny_training_writes_everything_and_logs_every_iteration(trained):
 
 def test_same_seed_same_weights(trained, tmp_path):
     _, first, _ = trained
-    again = train(SPEC, tmp_path, nthread=1)
+    again = train(SPEC, tmp_path, nthread=1, env_factory=fall_env)
     a, b = actor_weights(first.checkpoint), actor_weights(again.checkpoint)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert [r for r in first.curves if not r[0].startswith("time/")] == [
@@ -191,13 +193,13 @@ def test_exports_match_the_runners_inference_policy(trained):
 
 def test_interrupted_training_resumes_from_the_last_checkpoint(tmp_path):
     base = with_iterations(SPEC, 2, save_interval=1)
-    first = train(base, tmp_path, nthread=1)
+    first = train(base, tmp_path, nthread=1, env_factory=fall_env)
     meta = json.loads((tmp_path / "checkpoints" / "model_2.json").read_text())
     assert meta["iterations"] == 2 and len(meta["curves"]) == len(first.curves)
 
     longer = with_iterations(SPEC, 4, save_interval=1)
     seen: list[int] = []
-    second = train(longer, tmp_path, nthread=1, on_iteration=lambda it, v: seen.append(it))
+    second = train(longer, tmp_path, nthread=1, env_factory=fall_env, on_iteration=lambda it, v: seen.append(it))
     assert seen == [2, 3] and second.iterations == 4
     assert second.curves[: len(first.curves)] == first.curves
     assert sorted({it for _, it, _ in second.curves}) == [0, 1, 2, 3]
@@ -208,21 +210,21 @@ def test_interrupted_training_resumes_from_the_last_checkpoint(tmp_path):
     for name in ("model_4.pt", "model_4.json", "policy.pt", "policy.onnx"):
         (tmp_path / "checkpoints" / name).unlink()
     seen.clear()
-    third = train(longer, tmp_path, nthread=1, on_iteration=lambda it, v: seen.append(it))
+    third = train(longer, tmp_path, nthread=1, env_factory=fall_env, on_iteration=lambda it, v: seen.append(it))
     assert seen == [3] and third.torchscript.is_file() and third.checkpoint.is_file()
     assert sorted({it for _, it, _ in third.curves}) == [0, 1, 2, 3]
 
     seen.clear()
-    done = train(longer, tmp_path, nthread=1, on_iteration=lambda it, v: seen.append(it))
+    done = train(longer, tmp_path, nthread=1, env_factory=fall_env, on_iteration=lambda it, v: seen.append(it))
     assert seen == [] and done.curves == third.curves  # already complete: nothing to train
 
     with pytest.raises(UserError, match="another training"):
-        train(dataclasses.replace(longer, seed=1), tmp_path, nthread=1)
+        train(dataclasses.replace(longer, seed=1), tmp_path, nthread=1, env_factory=fall_env)
 
 
 def test_train_does_not_change_torch_threads(tmp_path):
     threads = torch.get_num_threads()
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # and emits no warnings of its own
-        train(with_iterations(SPEC, 1), tmp_path, nthread=1)
+        train(with_iterations(SPEC, 1), tmp_path, nthread=1, env_factory=fall_env)
     assert torch.get_num_threads() == threads

@@ -6,7 +6,7 @@ import pytest
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.single import reevaluate, run_one
-from ballbot_lab.spec import FreeFallSpec
+from ballbot_lab.falls.spec import FreeFallSpec
 from ballbot_lab.store import open_store
 from ballbot_lab.store import results as store_results
 

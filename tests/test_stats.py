@@ -8,8 +8,8 @@ import warnings
 import numpy as np
 import pytest
 
+from ballbot_lab.humanoid.metrics import METRICS, five_metrics, reduction
 from ballbot_lab.report.stats import metric_intervals, paired_intervals, seed_intervals
-from ballbot_lab.sim.metrics import METRICS, five_metrics, reduction
 
 
 def _falls(n: int = 60, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.kinds import spec_from_dict, spec_from_json
-from ballbot_lab.spec import FreeFallSpec, SimSpec, canonical_json, run_id
+from ballbot_lab.core.spec import SimSpec, canonical_json, run_id
+from ballbot_lab.experiments import spec_from_dict, spec_from_json
+from ballbot_lab.falls.spec import FreeFallSpec
 from ballbot_lab.sweep import load_sweep
 
 REPO = Path(__file__).resolve().parents[1]

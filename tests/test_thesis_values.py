@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from ballbot_lab.core import thesis
-from ballbot_lab.sim.metrics import METRICS
+from ballbot_lab.humanoid.metrics import METRICS
 
 THESIS = Path(__file__).resolve().parents[2] / "shared" / "seeds" / "000_db02c05c04cbd4fd.txt"
 

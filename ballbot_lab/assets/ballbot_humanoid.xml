@@ -2,7 +2,7 @@
   ballbot_humanoid.xml - a primitive-geom stand-in for Enchanted Tools' Miroki (thesis ch. 3):
   1.15 m tall, 30.0 kg, a trunk standing on one ball driven by three omniwheels, a 3-DOF neck,
   two 1-DOF ears and two 7-DOF arms. Every dimension, mass, range and gain is explained in
-  docs/model.md; every name used by code is listed in ballbot_lab/sim/constants.py.
+  docs/model.md; every name used by code is listed in ballbot_lab/humanoid/constants.py.
 
   Frame conventions: the robot faces +x, left = +y, z up. The base frame origin is the ball
   centre, so the upright standing pose has the root free joint at (0, 0, BALL_RADIUS = 0.115).

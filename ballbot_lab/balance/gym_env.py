@@ -8,7 +8,7 @@
 
 or, without the import, `gymnasium.make("ballbot_lab.balance.gym_env:BallbotBalance-v0")`.
 The env is a one-robot view of `BalanceTask`, the task the rsl-rl training runs in batch (the
-reset / step skeleton is `envs/gym_base.py`'s, shared with `BallbotFall-v0`).
+reset / step skeleton is `rl/gym_base.py`'s, shared with `BallbotFall-v0`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from ballbot_lab.balance.spec import BalanceInit, BalanceSimSpec, BalanceSpec
 from ballbot_lab.balance.task import ACT_DIM, OBS_DIM, TERMS, BalanceStep, BalanceTask
-from ballbot_lab.envs.gym_base import SingleRobotEnv
+from ballbot_lab.rl.gym_base import SingleRobotEnv
 
 ENV_ID = "BallbotBalance-v0"
 

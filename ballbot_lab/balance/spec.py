@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.spec import PPOSpec, SimSpec
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.rl.spec import PPOSpec
 
 PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")
 BALANCE_CONTROLLERS = ("ppo", "lqr")

@@ -1,6 +1,6 @@
 """The `eval_trace` file: every control step of a balance run's test episodes, one .npz.
 
-Written by the balance job (`jobs/balance.py`), read by the chapter 5 figures (`report/balance.py`)
+Written by the balance job (`balance/job.py`), read by the chapter 5 figures (`report/balance.py`)
 and `render`. Arrays (E test episodes, T control steps; entries past an episode's end are NaN):
 
     t (T,) s, tilt_deg / speed_xy (m/s) / yaw_rate (rad/s) (E, T), actions (E, T, 3) in [-1, 1],

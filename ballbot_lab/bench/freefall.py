@@ -13,10 +13,12 @@ from dataclasses import dataclass, replace
 
 from mujoco import batch as mjbatch
 
-from ballbot_lab.jobs.freefall import initial_states
-from ballbot_lab.sim.engine import FallEngine
-from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import FreeFallSpec, GroundRule, SimSpec
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.falls.freefall_job import initial_states
+from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid.engine import FallEngine
+from ballbot_lab.humanoid.model import load_fall_model
+from ballbot_lab.humanoid.spec import GroundRule
 
 NEVER_SETTLE = GroundRule(trunk_height_m=1e-9, max_speed_mps=1e-9, settle_s=0.0)
 

@@ -20,8 +20,10 @@ import numpy as np
 import torch
 from mujoco import batch as mjbatch
 
-from ballbot_lab.envs.fall_task import FallTask
-from ballbot_lab.spec import PolicySpec, PPOSpec, SimSpec
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.falls.spec import PolicySpec
+from ballbot_lab.falls.task import FallTask
+from ballbot_lab.rl.spec import PPOSpec
 
 
 @dataclass(frozen=True)
@@ -57,8 +59,8 @@ def bench_train(
     nthread: int = 0,
     repeats: int = 2,
 ) -> TrainBench:
+    from ballbot_lab.falls.vecenv import FallVecEnv, fall_env
     from ballbot_lab.rl.train import make_runner, train
-    from ballbot_lab.rl.vecenv import FallVecEnv
 
     spec = bench_spec(num_envs, horizon, control_hz)
     env = FallVecEnv(FallTask(spec, num_envs, nthread=nthread, seed=0))
@@ -93,7 +95,7 @@ def bench_train(
 
     run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
     with tempfile.TemporaryDirectory() as tmp:
-        result = train(run, Path(tmp), nthread=nthread)
+        result = train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
     return TrainBench(
         num_envs,
         dec,

@@ -15,13 +15,13 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ballbot_lab.cli.common import Db, exit_interrupted, open_db, user_errors
 from ballbot_lab.cli.common import Progress as ProgressOption
-from ballbot_lab.cluster import kmeans
-from ballbot_lab.cluster.dataset import BuildResult, ProgressCallback, build_dataset
-from ballbot_lab.cluster.poses import GRID_SUFFIXES, N_POSES, get_pose, grid_values
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.kinds import spec_from_dict
+from ballbot_lab.experiments import spec_from_dict
+from ballbot_lab.poses import kmeans
+from ballbot_lab.poses.dataset import BuildResult, ProgressCallback, build_dataset
+from ballbot_lab.poses.grid import GRID_SUFFIXES, N_POSES, get_pose, grid_values
+from ballbot_lab.poses.spec import PoseDatasetSpec
 from ballbot_lab.report.format import FORMATS, render
-from ballbot_lab.spec import PoseDatasetSpec
 from ballbot_lab.store import DEFAULT_URL, Store
 from ballbot_lab.store import poses as store_poses
 

@@ -11,20 +11,21 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ballbot_lab import calibrate as cal
-from ballbot_lab import calibration_file, convergence
 from ballbot_lab.cli.common import Db, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
 from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.dispatch.jobs import versions
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
+from ballbot_lab.dispatch.worker import versions
+from ballbot_lab.falls import calibrate as cal
+from ballbot_lab.humanoid import calibration_file
+from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, FallInit, PhysicsSpec
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import calibration_table
-from ballbot_lab.spec import ARM_CONFIGURATIONS, FallInit, PhysicsSpec
 from ballbot_lab.store import DEFAULT_URL
 from ballbot_lab.store.calibrations import CalibrationRecord, now, save_calibration
+from ballbot_lab.studies import convergence
 
 physics_app = typer.Typer(help="Studies of the simulated physics (timestep, contact softness).", no_args_is_help=True)
 
@@ -212,7 +213,7 @@ def calibrate(
                 header=[
                     f"Written by `ballbot-lab calibrate --to {to}` ({trials} trials, {falls} falls per configuration,",
                     f"{final_falls} to measure the best; physics {hz:g} Hz, seed {seed}). The default specs read it",
-                    "(ballbot_lab/calibration_file.py); docs/model.md explains the values.",
+                    "(ballbot_lab/humanoid/calibration_file.py); docs/model.md explains the values.",
                 ],
                 extra={"objective": result.objective},
             )

@@ -20,16 +20,16 @@ from ballbot_lab.cli.common import (
     user_errors,
 )
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import canonical_json
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.single import reevaluate, run_one
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
-from ballbot_lab.kinds import spec_from_dict
+from ballbot_lab.experiments import experiment, spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
-from ballbot_lab.spec import canonical_json
 from ballbot_lab.store import DEFAULT_URL
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import results as store_results
@@ -258,7 +258,7 @@ def train(
         if status == "done":
             typer.echo(f"run {rid} is already stored (done); `ballbot-lab evaluate {rid}` evaluates it again", err=True)
         else:
-            typer.echo(f"run {rid}: {_doing(spec)}", err=True)
+            typer.echo(f"run {rid}: {experiment(spec.kind).describe(spec)}", err=True)
 
     try:
         record = run_one(store, spec, run_root_for(db, run_root), on_start=announce)
@@ -292,19 +292,6 @@ def evaluate(
     store = open_db(db, create=False)
     rid, metrics = reevaluate(store, run, run_root_for(db, run_root), episodes=episodes, test_arms=test_arms or ())
     typer.echo(_evaluation_summary(rid, metrics))
-
-
-def _doing(spec: Any) -> str:
-    if spec.kind == "balance":
-        if spec.controller == "lqr":
-            return f"testing the LQR on the {spec.paradigm} model"
-        return (
-            f"training a balancing policy on the {spec.paradigm} model, {spec.ppo.iterations} PPO iterations, "
-            "then testing"
-        )
-    if spec.controller == "ppo":
-        return f"training {spec.method} on {spec.arms}, {spec.ppo.iterations} PPO iterations, then evaluating"
-    return f"evaluating the {spec.method.lower()} on {spec.arms}"
 
 
 def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:

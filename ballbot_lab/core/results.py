@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,12 @@ class Artifact:
     sha256: str
     size: int
 
+    @classmethod
+    def of(cls, name: str, path: Path) -> Artifact:
+        """The artifact `name` for the file at `path`, with its SHA-256 and size."""
+        data = path.read_bytes()
+        return cls(name, path, hashlib.sha256(data).hexdigest(), len(data))
+
 
 @dataclass(frozen=True)
 class JobResult:
@@ -45,3 +53,26 @@ class JobResult:
     episodes: list[EpisodeRow] = field(default_factory=list)
     artifacts: list[Artifact] = field(default_factory=list)
     sim_steps: int = 0
+
+
+@dataclass(frozen=True)
+class ReplayRequest:
+    """What `render` asks of a stored run: which episode, and for policy runs which test configuration
+    and whether to draw the free fall instead. `artifacts` maps stored names to resolved files."""
+
+    run_id: str
+    status: str
+    episode: int = 0
+    test_arms: str | None = None
+    free: bool = False
+    artifacts: dict[str, Path] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A run's episode as states to draw: the model, qpos per frame and the time between frames."""
+
+    model: Any
+    qpos: Any
+    frame_dt: float
+    trunk_body: int | None = None

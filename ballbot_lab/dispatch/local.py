@@ -21,7 +21,7 @@ from typing import Any
 
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.dispatch.core import POLL_S, Claims, Coordination, Outcome, Task, store_result
-from ballbot_lab.dispatch.jobs import execute
+from ballbot_lab.dispatch.worker import execute
 from ballbot_lab.store import Store
 from ballbot_lab.store import runs as store_runs
 
@@ -102,7 +102,7 @@ def _worker_context() -> Any:
     (or any thread pool) can deadlock a forked child on a lock some thread held. The server imports
     the job modules once, so starting a worker stays as cheap as a fork."""
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["ballbot_lab.dispatch.jobs", "ballbot_lab.cli.main"])
+    ctx.set_forkserver_preload(["ballbot_lab.dispatch.worker", "ballbot_lab.cli.main"])
     return ctx
 
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+from ballbot_lab.core.spec import canonical_json
 from ballbot_lab.dispatch.core import HEARTBEAT_S, Task, recover_orphans
-from ballbot_lab.spec import canonical_json
 from ballbot_lab.store import Store
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import Sweep

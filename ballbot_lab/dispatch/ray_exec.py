@@ -24,7 +24,7 @@ from typing import Any
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.core import HEARTBEAT_S, POLL_S, Claims, Coordination, Outcome, Task, store_result
-from ballbot_lab.dispatch.jobs import execute
+from ballbot_lab.dispatch.worker import execute
 from ballbot_lab.store import Store
 from ballbot_lab.store import runs as store_runs
 

@@ -9,20 +9,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ballbot_lab.balance.trace import TRACE_ARTIFACT
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import canonical_json, run_id
 from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.local import run_tasks
-from ballbot_lab.spec import canonical_json, run_id
+from ballbot_lab.experiments import spec_from_json, with_capability
 from ballbot_lab.store import Store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
-
-# What an evaluation writes, per kind: the rows `reevaluate` replaces (training curves are kept).
-EVAL_PREFIXES: dict[str, tuple[str, ...]] = {
-    "policy": ("eval/", "free/", "reduction/", "eval_traces/"),
-    "balance": ("eval/", TRACE_ARTIFACT),
-}
 
 
 def run_one(
@@ -63,14 +57,9 @@ def reevaluate(
     `episodes` and `test_arms` override the spec's evaluation settings. Returns the run id and
     all of its metrics as stored afterwards.
     """
-    from ballbot_lab.jobs.balance import evaluate_balance
-    from ballbot_lab.jobs.policy import evaluate_controller
-    from ballbot_lab.kinds import spec_from_json
-
     with store.session() as s:
         record = store_runs.resolve_run(s, run)
-    if record.kind not in EVAL_PREFIXES:
-        raise UserError(f"run {record.id} is a {record.kind} run; evaluate takes policy and balance runs")
+    exp = with_capability(record.kind, "evaluate", record.id)
     if record.status != "done":
         raise UserError(f"run {record.id} is {record.status}; finish it first (ballbot-lab sweep or train)")
     if record.kind == "balance" and test_arms:
@@ -81,9 +70,10 @@ def reevaluate(
         spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
         spec.validate("evaluate")
     run_dir = Path(record.run_dir or run_root / record.id)
-    rows, files = evaluate_balance(spec, run_dir) if record.kind == "balance" else evaluate_controller(spec, run_dir)
+    assert exp.evaluate is not None
+    rows, files = exp.evaluate(spec, run_dir)
     with store.session() as s:
-        store_results.delete_results_with_prefix(s, record.id, list(EVAL_PREFIXES[record.kind]))
+        store_results.delete_results_with_prefix(s, record.id, list(exp.eval_prefixes))
         store_results.add_metrics(s, record.id, rows)
         for a in files:
             store_results.add_artifact(s, record.id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)

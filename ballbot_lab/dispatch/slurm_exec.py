@@ -41,7 +41,7 @@ from ballbot_lab.dispatch.core import (
     recover_orphans,
     store_result,
 )
-from ballbot_lab.dispatch.jobs import execute
+from ballbot_lab.dispatch.worker import execute
 from ballbot_lab.store import Store, open_store
 from ballbot_lab.store import runs as store_runs
 

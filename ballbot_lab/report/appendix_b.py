@@ -16,15 +16,15 @@ import numpy as np
 from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
-from ballbot_lab.cluster.poses import pose_of
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.seeding import episode_seed
-from ballbot_lab.envs.ch4_task import Ch4FallTask
-from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
-from ballbot_lab.kinds import stored_spec
-from ballbot_lab.sim import constants as C
-from ballbot_lab.sim.engine import tilt_state
-from ballbot_lab.spec import Ch4PolicySpec, training_spec
+from ballbot_lab.experiments import stored_spec
+from ballbot_lab.falls.task import ACT_DIM, run_episodes
+from ballbot_lab.humanoid import constants as C
+from ballbot_lab.humanoid.engine import tilt_state
+from ballbot_lab.poses.grid import pose_of
+from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
+from ballbot_lab.poses.task import Ch4FallTask
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import runs as store_runs
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pandas as pd
 
-from ballbot_lab.calibrate import PARAMETERS, Residual, targets_met
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.sim.metrics import HEADERS
+from ballbot_lab.falls.calibrate import PARAMETERS, Residual, targets_met
+from ballbot_lab.humanoid.metrics import HEADERS
 from ballbot_lab.store.calibrations import CalibrationRecord
 
 TABLE_ID = "calibration"

@@ -20,8 +20,8 @@ import pandas as pd
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.humanoid.metrics import HEADERS, METRICS
 from ballbot_lab.report.format import Report, newtons
-from ballbot_lab.sim.metrics import HEADERS, METRICS
 
 METHODS = ("Baseline", "Momentum-Based", "Mean-Based", "Dense", "Policy 25 Hz", "Policy 12.5 Hz")
 """The thesis' methods, in the row order of Tables 3.5-3.12."""

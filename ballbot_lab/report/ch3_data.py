@@ -1,6 +1,6 @@
 """Chapter 3 results out of the database: the frames the table and figure builders take.
 
-Per (method, training configuration, test configuration), on one physics (`kinds.physics_id`): the
+Per (method, training configuration, test configuration), on one physics (`experiments.physics_id`): the
 latest finished policy run of each training seed; each of its test falls paired with the free fall
 from the same start (the same step of `eval/<test>/episode_*` and `free/<test>/episode_*`); the five
 metrics and reductions averaged over seeds with their 95 % bootstrap intervals (`stats`).
@@ -18,11 +18,12 @@ import pandas as pd
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.kinds import describe_physics, physics_id, stored_spec
+from ballbot_lab.core.spec import spec_to_dict
+from ballbot_lab.experiments import describe_physics, physics_id, stored_spec
+from ballbot_lab.falls.spec import PolicySpec
+from ballbot_lab.humanoid.metrics import METRICS, metric_arrays
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
 from ballbot_lab.report.stats import metric_intervals
-from ballbot_lab.sim.metrics import METRICS, metric_arrays
-from ballbot_lab.spec import PolicySpec, spec_to_dict
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
@@ -44,7 +45,7 @@ def method_of(record: store_runs.RunRecord) -> str:
 
 
 def _physics_of(record: store_runs.RunRecord) -> str:
-    """The run's physics id (`kinds.physics_id`): runs of one id have the same free falls."""
+    """The run's physics id (`experiments.physics_id`): runs of one id have the same free falls."""
     return physics_id(record.kind, record.spec["spec"])
 
 

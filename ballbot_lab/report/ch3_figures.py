@@ -17,8 +17,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from ballbot_lab.core import thesis
+from ballbot_lab.humanoid.metrics import METRICS
 from ballbot_lab.report.ch3 import EXTRA_METHODS, INTERVAL, METHODS, one_physics, table_train_test
-from ballbot_lab.sim.metrics import METRICS
 
 SUMMARY_FIGURE = "3.summary"
 SUMMARY_TABLES = ("3.5", "3.6", "3.7", "3.8")

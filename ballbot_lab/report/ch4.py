@@ -1,6 +1,6 @@
 """Tables 4.3 (cluster-size study) and 4.4 (the four methods): store -> DataFrame -> table.
 
-`ch4_results` reads the summaries of finished `ch4_policy` runs (`jobs/ch4.py`); `ch4_table` lays
+`ch4_results` reads the summaries of finished `ch4_policy` runs (`poses/job.py`); `ch4_table` lays
 them out as the thesis does. All values are stored as fractions (eq. 4.7); the tables print
 T-Delta-M and TS in percent and the success / failure means and stds as fractions (Table 4.4's
 units; Table 4.3 prints some columns in other units, its thesis rows are converted).
@@ -13,8 +13,8 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.kinds import stored_spec
-from ballbot_lab.spec import Ch4PolicySpec
+from ballbot_lab.experiments import stored_spec
+from ballbot_lab.poses.spec import Ch4PolicySpec
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 

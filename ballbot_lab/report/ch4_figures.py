@@ -16,8 +16,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
-from ballbot_lab.cluster.kmeans import BEST_COUNT, best_ks, feature_matrix
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.poses.kmeans import BEST_COUNT, best_ks, feature_matrix
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store.poses import ScanRow
 

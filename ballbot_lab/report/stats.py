@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
 
-from ballbot_lab.sim.metrics import METRICS, metric_arrays, reduction
+from ballbot_lab.humanoid.metrics import METRICS, metric_arrays, reduction
 
 CONFIDENCE = 0.95
 N_RESAMPLES = 9999

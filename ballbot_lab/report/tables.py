@@ -12,7 +12,11 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.kinds import describe_physics, physics_id
+from ballbot_lab.core.spec import spec_to_dict
+from ballbot_lab.experiments import describe_physics, physics_id
+from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid.metrics import HEADERS, METRICS, five_metrics
+from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS
 from ballbot_lab.report.balance import BALANCE_SWEEP, balance_results, balance_table
 from ballbot_lab.report.balance import TABLE_ID as BALANCE_TABLE
 from ballbot_lab.report.calibration import TABLE_ID as CALIBRATION_TABLE
@@ -22,8 +26,6 @@ from ballbot_lab.report.ch3_data import ch3_results
 from ballbot_lab.report.ch4 import TABLE_IDS as CH4_TABLE_IDS
 from ballbot_lab.report.ch4 import ch4_results, ch4_table
 from ballbot_lab.report.format import Report, newtons
-from ballbot_lab.sim.metrics import HEADERS, METRICS, five_metrics
-from ballbot_lab.spec import ARM_CONFIGURATIONS, FreeFallSpec, spec_to_dict
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.calibrations import get_calibration, list_calibrations
@@ -69,7 +71,7 @@ def calibration_table(s: Session, name: str | None = None) -> Report:
 
 
 def freefall_table(s: Session, *, sweep: str | None = None, paper: bool = False) -> Report:
-    """The "Free Fall" rows of Tables 3.5-3.8: per arm configuration and physics (`kinds.physics_id`:
+    """The "Free Fall" rows of Tables 3.5-3.8: per arm configuration and physics (`experiments.physics_id`:
     rate, contact, fall start) the five metrics over every stored, unflagged free-fall episode; rows of
     different physics are never pooled."""
     runs = store_runs.list_runs(s, sweep=sweep, status="done", kind="freefall")

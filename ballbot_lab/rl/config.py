@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from ballbot_lab.spec import PPOSpec, run_id
+from ballbot_lab.core.spec import run_id
+from ballbot_lab.rl.spec import PPOSpec
 
 
 class TrainSpec(Protocol):

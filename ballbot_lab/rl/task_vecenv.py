@@ -19,7 +19,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from ballbot_lab.spec import spec_to_dict
+from ballbot_lab.core.spec import spec_to_dict
 
 
 class TaskVecEnv(VecEnv):

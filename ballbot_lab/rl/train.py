@@ -35,10 +35,9 @@ import numpy as np
 import torch
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.envs.fall_task import FallTask
+from ballbot_lab.core.results import Artifact
+from ballbot_lab.core.spec import spec_to_dict
 from ballbot_lab.rl.config import TrainSpec, learning_rate_at, rsl_rl_config, schedule
-from ballbot_lab.rl.vecenv import FallVecEnv
-from ballbot_lab.spec import spec_to_dict
 
 CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tb"
@@ -127,8 +126,7 @@ def train(
     nthread: int = 0,
     on_iteration: Callable[[int, dict[str, float]], None] | None = None,
     progress: bool = False,
-    task_factory: Callable[..., FallTask] | None = None,
-    env_factory: Callable[..., Any] | None = None,
+    env_factory: Callable[..., Any],
 ) -> TrainResult:
     """Train `spec`'s PPO policy in `run_dir` for `spec.ppo.iterations` iterations.
 
@@ -138,9 +136,9 @@ def train(
     refused (UserError). nthread: MuJoCo threads (0: all CPUs). on_iteration(it, values) is called
     after each iteration (0-based) with that iteration's curve values. progress: print rsl-rl's
     per-iteration report (and its model summary) to stdout; off, rsl-rl prints nothing.
-    task_factory(spec, num_envs, nthread=, seed=): the task to train on (default `FallTask`; chapter
-    4 passes its `Ch4FallTask`). env_factory(spec, num_envs, nthread=, seed=): instead, the whole
-    rsl-rl VecEnv (with a `pop_stats()`), for tasks that are not falls (chapter 5's balancing).
+    env_factory(spec, num_envs, nthread=, seed=): the rsl-rl VecEnv to train on (a `TaskVecEnv`,
+    with a `pop_stats()`): `falls.vecenv.fall_env` for chapter 3, chapter 4's over its curriculum
+    task, `balance.job.balance_env` for chapter 5.
     """
     run_dir = Path(run_dir)
     session = _resume(spec, run_dir / CHECKPOINTS, progress=progress, on_iteration=on_iteration)
@@ -148,7 +146,7 @@ def train(
     torch.set_num_threads(_torch_threads())
     try:
         seed = _seed_everything(spec.seed, session.done)
-        env = _make_env(spec, nthread, seed, task_factory, env_factory)
+        env = env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
         runner = _train_runner(session, env, run_dir / TENSORBOARD)
         if session.done < session.total:
             _learn(runner, session, run_dir / TENSORBOARD)
@@ -202,21 +200,6 @@ def _seed_everything(seed: int, done: int) -> int:
     return stream
 
 
-def _make_env(
-    spec: TrainSpec,
-    nthread: int,
-    seed: int,
-    task_factory: Callable[..., FallTask] | None,
-    env_factory: Callable[..., Any] | None,
-) -> Any:
-    """The rsl-rl VecEnv of `spec.ppo.num_envs` robots: `env_factory`'s, else a fall task's."""
-    if env_factory is not None:
-        return env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
-    # without an env_factory the spec is a fall task's (PolicySpec or Ch4PolicySpec)
-    make_task: Callable[..., FallTask] = FallTask if task_factory is None else task_factory
-    return FallVecEnv(make_task(spec, spec.ppo.num_envs, nthread=nthread, seed=seed))
-
-
 def _train_runner(session: _Session, env: Any, log_dir: Path) -> Any:
     """A `TrainRunner` on `env`, loaded from the session's checkpoint if it resumes one, hooked to it."""
     with _quiet(session.progress):
@@ -258,6 +241,26 @@ def _curve_values(stats: dict[str, float], kw: dict[str, Any]) -> dict[str, floa
     return values
 
 
+def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
+    """A finished training's curves (`train/<key>`, step = iteration), totals and exported files."""
+    rows = [(f"train/{key}", step, value) for key, step, value in result.curves]
+    rows += [
+        ("train/iterations", 0, float(result.iterations)),
+        ("train/wall_s", 0, result.wall_s),
+        ("train/sim_s", 0, result.sim_s),
+        ("train/learn_s", 0, result.learn_s),
+    ]
+    files = [
+        Artifact.of(name, path)
+        for name, path in (
+            ("checkpoint", result.checkpoint),
+            ("policy_torchscript", result.torchscript),
+            ("policy_onnx", result.onnx),
+        )
+    ]
+    return rows, files
+
+
 def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     """The trained deterministic policy of `run_dir` (its TorchScript export): obs (n, 52) (52 + k
     with a chapter 4 cluster id; 18 for balancing) -> actions (n, 14) (3 for balancing) float64, the
@@ -277,7 +280,7 @@ def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     return policy
 
 
-def make_runner(spec: TrainSpec, env: FallVecEnv, log_dir: Path | None = None) -> Any:
+def make_runner(spec: TrainSpec, env: Any, log_dir: Path | None = None) -> Any:
     """A plain `rsl_rl.runners.OnPolicyRunner` for `spec` on `env` (CPU), configured by
     `rsl_rl_config` (deep-copied), without rsl-rl's git-diff logging."""
     return _new_runner(_import_runner(), spec, env, log_dir)
@@ -350,7 +353,7 @@ def _train_runner_class() -> type:
     return TrainRunner
 
 
-def _new_runner(cls: type, spec: TrainSpec, env: FallVecEnv, log_dir: Path | None) -> Any:
+def _new_runner(cls: type, spec: TrainSpec, env: Any, log_dir: Path | None) -> Any:
     runner = cls(
         env, copy.deepcopy(rsl_rl_config(spec)), log_dir=None if log_dir is None else str(log_dir), device="cpu"
     )

@@ -4,7 +4,7 @@ Revision ID: 0003
 Revises: 0002
 Create Date: 2026-12-14
 
-A free-fall episode's seed is a 63-bit number (jobs/freefall.episode_seed) and an artifact may
+A free-fall episode's seed is a 63-bit number (core/seeding.episode_seed) and an artifact may
 pass 2 GiB: PostgreSQL's INTEGER holds 32 bits, so both become BIGINT there. SQLite's INTEGER
 already holds 64 bits, and rebuilding the tables there (batch mode) would, with foreign keys on,
 cascade-delete the per-body forces of every episode: SQLite is left as it is.

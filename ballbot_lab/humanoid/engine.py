@@ -15,10 +15,10 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from ballbot_lab.sim import constants as C
-from ballbot_lab.sim.damage import DamageAccumulator
-from ballbot_lab.sim.model import FallModel
-from ballbot_lab.spec import FallInit, GroundRule
+from ballbot_lab.humanoid import constants as C
+from ballbot_lab.humanoid.damage import DamageAccumulator
+from ballbot_lab.humanoid.model import FallModel
+from ballbot_lab.humanoid.spec import FallInit, GroundRule
 
 RECORD = ("sensordata", "actuator_force")
 

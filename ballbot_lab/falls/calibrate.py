@@ -32,9 +32,10 @@ import numpy as np
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.jobs.freefall import simulate
-from ballbot_lab.sim.metrics import METRICS, five_metrics
-from ballbot_lab.spec import ARM_CONFIGURATIONS, FallInit, FreeFallSpec, PhysicsSpec
+from ballbot_lab.falls.freefall_job import simulate
+from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid.metrics import METRICS, five_metrics
+from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, FallInit, PhysicsSpec
 
 CELL_METRICS = ("max_fz_worst_env", "max_fz_best_env", "mean_max_fz", "p95_max_fz")
 """The four cells of a Free Fall row that a calibration fits (max ||F|| equals the worst F_z there)."""

@@ -24,7 +24,6 @@ from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
-from ballbot_lab.jobs.policy import artifact_of, training_rows
 
 if TYPE_CHECKING:
     from ballbot_lab.balance.task import BalanceTask
@@ -39,6 +38,7 @@ def run_balance(
     run_dir.mkdir(parents=True, exist_ok=True)
     if spec.controller == "ppo" and train:
         from ballbot_lab.rl.train import train as train_ppo
+        from ballbot_lab.rl.train import training_rows
 
         rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=balance_env))
         metrics += rows
@@ -111,4 +111,4 @@ def evaluate_balance(
         path, BalanceTrace.of(traces, action_names=task.bm.action_names, paradigm=spec.paradigm, control_dt=control_dt)
     )
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
-    return rows, [artifact_of(TRACE_ARTIFACT, path)]
+    return rows, [Artifact.of(TRACE_ARTIFACT, path)]

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.sim import constants as C
+from ballbot_lab.humanoid import constants as C
 
 GRID_SUFFIXES: tuple[str, ...] = ("shoulder_sagittal", "shoulder_frontal", "shoulder_transversal", "elbow")
 """The joints that vary, in grid-index order (the order of `Pose.indices` and `Pose.values`)."""

@@ -13,10 +13,10 @@ import numpy as np
 
 from ballbot_lab.core.results import Artifact, EpisodeRow, JobResult
 from ballbot_lab.core.seeding import episode_seed
-from ballbot_lab.sim.engine import arm_targets, free_falls, tilt_state
-from ballbot_lab.sim.metrics import five_metrics
-from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import FreeFallSpec
+from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid.engine import arm_targets, free_falls, tilt_state
+from ballbot_lab.humanoid.metrics import five_metrics
+from ballbot_lab.humanoid.model import load_fall_model
 
 BATCH_SIMS = 64
 """Falls stepped together; bounds the memory of the per-step traces (64 x 1000 steps x 35 bodies)."""

@@ -1,6 +1,6 @@
 """The chapter 4 job: train a method on many initial arm poses, then test it pose by pose (Tables 4.3, 4.4).
 
-Training (`envs/ch4_task.py` draws the poses): `multi` trains one policy per cluster in scope, each in
+Training (`poses/task.py` draws the poses): `multi` trains one policy per cluster in scope, each in
 `run_dir/cluster_<c>/` with the full PPO budget; every other method trains one policy in
 `run_dir/train/`. The cluster-size study is `multi` restricted to the highest-force `clusters`.
 
@@ -25,6 +25,7 @@ threshold, 0: the cap ended it) and `curriculum/final_stage`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -32,16 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ballbot_lab.cluster.poses import get_pose
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
-from ballbot_lab.envs.ch4_task import Ch4FallTask, scope_poses
-from ballbot_lab.envs.fall_task import ACT_DIM, run_episodes
-from ballbot_lab.jobs.policy import artifact_of
-from ballbot_lab.sim.engine import tilt_state
-from ballbot_lab.spec import Ch4PolicySpec, training_spec
+from ballbot_lab.falls.task import ACT_DIM, run_episodes
+from ballbot_lab.humanoid.engine import tilt_state
+from ballbot_lab.poses.grid import get_pose
+from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
+from ballbot_lab.poses.task import Ch4FallTask, scope_poses
 from ballbot_lab.store.poses import ClusteringRecord
 
 EVAL_BATCH = 256
@@ -92,6 +92,7 @@ def run_ch4(
     """Train `spec`'s method (unless `train` is false: use the policies in run_dir) and evaluate it
     on every pose in scope; returns the rows and files to store. `clustering`: the record itself
     (tests, callers holding a session), else read by name from the database (`load_clustering`)."""
+    from ballbot_lab.falls.vecenv import fall_env
     from ballbot_lab.rl.train import load_policy
     from ballbot_lab.rl.train import train as train_ppo
 
@@ -115,7 +116,12 @@ def run_ch4(
         prefix = "train" if cluster is None else f"train/{folder}"
         if train:
             tasks: list[Ch4FallTask] = []
-            result = train_ppo(member, run_dir / folder, nthread=nthread, task_factory=_factory(labels, k, tasks))
+            result = train_ppo(
+                member,
+                run_dir / folder,
+                nthread=nthread,
+                env_factory=functools.partial(fall_env, task_factory=_factory(labels, k, tasks)),
+            )
             metrics += [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
             metrics += [(f"{prefix}/iterations", 0, float(result.iterations)), (f"{prefix}/wall_s", 0, result.wall_s)]
             art = "" if cluster is None else f"{folder}/"
@@ -124,7 +130,7 @@ def run_ch4(
                 ("policy_torchscript", result.torchscript),
                 ("policy_onnx", result.onnx),
             ):
-                artifacts.append(artifact_of(f"{art}{name}", path))
+                artifacts.append(Artifact.of(f"{art}{name}", path))
             curriculum = tasks[-1].curriculum if tasks else None
             if curriculum is not None:
                 for stage, episodes, reason in curriculum.advances:

@@ -8,12 +8,13 @@ count the damage twice. Time-outs are still counted in the statistics.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from ballbot_lab.envs.fall_task import ACT_DIM, FallTask
-from ballbot_lab.envs.rewards import TERMS
+from ballbot_lab.falls.rewards import TERMS
+from ballbot_lab.falls.task import ACT_DIM, FallTask
 from ballbot_lab.rl.task_vecenv import TaskVecEnv
 
 
@@ -61,3 +62,11 @@ class FallVecEnv(TaskVecEnv):
         if s["fz_episodes"]:
             out["episode/max_fz"] = s["max_fz"] / s["fz_episodes"]
         return out
+
+
+def fall_env(
+    spec: object, num_envs: int, *, nthread: int = 0, seed: int = 0, task_factory: Callable[..., FallTask] = FallTask
+) -> FallVecEnv:
+    """`rl.train.train`'s env factory for falls: a `FallVecEnv` over `task_factory`'s task (chapter 3's
+    `FallTask`, or chapter 4's curriculum task) of `num_envs` robots."""
+    return FallVecEnv(task_factory(spec, num_envs, nthread=nthread, seed=seed))

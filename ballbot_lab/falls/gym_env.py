@@ -6,19 +6,20 @@
     import ballbot_lab  # noqa: F401
     env = gymnasium.make("BallbotFall-v0", arms="left_bent")
 
-or, without the import, `gymnasium.make("ballbot_lab.envs.gym_fall:BallbotFall-v0")`.
+or, without the import, `gymnasium.make("ballbot_lab.falls.gym_env:BallbotFall-v0")`.
 The env is a one-robot view of `FallTask`, the same task the rsl-rl training runs in batch (the
-reset / step skeleton is `envs/gym_base.py`'s, shared with `BallbotBalance-v0`).
+reset / step skeleton is `rl/gym_base.py`'s, shared with `BallbotBalance-v0`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from ballbot_lab.envs.fall_task import ACT_DIM, OBS_DIM, FallTask, StepResult
-from ballbot_lab.envs.gym_base import SingleRobotEnv
-from ballbot_lab.envs.rewards import TERMS
-from ballbot_lab.spec import PolicySpec, RewardSpec, SimSpec
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.falls.rewards import TERMS
+from ballbot_lab.falls.spec import PolicySpec, RewardSpec
+from ballbot_lab.falls.task import ACT_DIM, OBS_DIM, FallTask, StepResult
+from ballbot_lab.rl.gym_base import SingleRobotEnv
 
 ENV_ID = "BallbotFall-v0"
 
@@ -97,7 +98,7 @@ class BallbotFallEnv(SingleRobotEnv):
     `PolicySpec().physics.hz` whatever the rates.
 
     Invalid values raise `ballbot_lab.core.errors.UserError`. Everything else keeps the defaults of
-    `PolicySpec` (ballbot_lab/spec.py).
+    `PolicySpec` (ballbot_lab/falls/spec.py).
 
     ## Version History
     * v0: Initial version (ballbot-lab): the chapter 3 fall task with its four reward variants. Since

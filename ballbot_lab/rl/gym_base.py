@@ -1,5 +1,5 @@
 """One robot of a batched task as a gymnasium environment: the reset / step skeleton shared by
-`BallbotFall-v0` (`envs/gym_fall.py`) and `BallbotBalance-v0` (`balance/gym_env.py`).
+`BallbotFall-v0` (`falls/gym_env.py`) and `BallbotBalance-v0` (`balance/gym_env.py`).
 
 Each env documents itself in its class docstring and builds its task from its own typed
 constructor arguments; this base keeps the rest in one place: the spaces, the refusal of a render

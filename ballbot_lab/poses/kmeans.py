@@ -23,8 +23,8 @@ from sklearn.metrics import silhouette_score
 from sqlalchemy.orm import Session
 from threadpoolctl import threadpool_limits
 
-from ballbot_lab.cluster.poses import N_POSES, pose_of
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.poses.grid import N_POSES, pose_of
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store.poses import ClusteringRecord, PoseFeatureRow, ScanRow
 

@@ -26,7 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ballbot_lab.cluster.poses import (
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.falls.task import OBS_DIM, FallTask, StepResult
+from ballbot_lab.humanoid.engine import tilt_state
+from ballbot_lab.poses.grid import (
     GRID_SUFFIXES,
     N_POSES,
     both_arms,
@@ -35,10 +38,7 @@ from ballbot_lab.cluster.poses import (
     pose_of,
     sample_poses,
 )
-from ballbot_lab.core.errors import UserError
-from ballbot_lab.envs.fall_task import OBS_DIM, FallTask, StepResult
-from ballbot_lab.sim.engine import tilt_state
-from ballbot_lab.spec import Ch4PolicySpec
+from ballbot_lab.poses.spec import Ch4PolicySpec
 
 CURRICULUM_STAGES = len(GRID_SUFFIXES)
 """Stage s randomises the first s grid joints: shoulder sagittal, frontal, transversal, elbow."""
@@ -120,6 +120,8 @@ class Ch4FallTask(FallTask):
 
     labels: the clustering's {grid pose id: cluster}; k its number of clusters (the one-hot width).
     """
+
+    spec: Ch4PolicySpec
 
     def __init__(
         self,

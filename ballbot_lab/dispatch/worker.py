@@ -5,27 +5,19 @@ from __future__ import annotations
 import functools
 import importlib.metadata
 import subprocess
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ballbot_lab.core.results import JobResult
-from ballbot_lab.jobs.balance import run_balance
-from ballbot_lab.jobs.ch4 import run_ch4
-from ballbot_lab.jobs.freefall import run_freefall
-from ballbot_lab.jobs.policy import run_policy
-
-JOBS: dict[str, Callable[..., JobResult]] = {
-    "freefall": run_freefall,
-    "policy": run_policy,
-    "ch4_policy": run_ch4,
-    "balance": run_balance,
-}
+from ballbot_lab.experiments import experiment
 
 
 def execute(spec: Any, run_dir: Path, nthread: int) -> JobResult:
     """Run one spec's job in this process (a worker of an executor, or the CLI itself)."""
-    return JOBS[spec.kind](spec, run_dir, nthread=nthread)
+    run = experiment(spec.kind).run
+    if run is None:
+        raise ValueError(f"{spec.kind} runs are not jobs")
+    return run(spec, run_dir, nthread=nthread)
 
 
 @functools.cache

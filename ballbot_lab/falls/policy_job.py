@@ -11,7 +11,6 @@ test configuration with both worst episodes' per-step, per-body F_z traces (Appe
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,13 +20,13 @@ import numpy as np
 
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
-from ballbot_lab.envs.fall_task import FallTask, run_episodes, scripted_reflex
-from ballbot_lab.sim.engine import free_falls
-from ballbot_lab.sim.metrics import METRICS, five_metrics, reduction
-from ballbot_lab.spec import PolicySpec
+from ballbot_lab.falls.spec import PolicySpec
+from ballbot_lab.falls.task import FallTask, run_episodes, scripted_reflex
+from ballbot_lab.humanoid.engine import free_falls
+from ballbot_lab.humanoid.metrics import METRICS, five_metrics, reduction
 
 if TYPE_CHECKING:
-    from ballbot_lab.rl.train import TrainResult
+    pass
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -50,9 +49,11 @@ def run_policy(
     artifacts: list[Artifact] = []
     run_dir.mkdir(parents=True, exist_ok=True)
     if spec.controller == "ppo" and train:
+        from ballbot_lab.falls.vecenv import fall_env
         from ballbot_lab.rl.train import train as train_ppo
+        from ballbot_lab.rl.train import training_rows
 
-        rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread))
+        rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=fall_env))
         metrics += rows
         artifacts += files
     if evaluate:
@@ -60,26 +61,6 @@ def run_policy(
         metrics += rows
         artifacts += files
     return JobResult(metrics=metrics, artifacts=artifacts)
-
-
-def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], list[Artifact]]:
-    """A finished training's curves (`train/<key>`, step = iteration), totals and exported files."""
-    rows = [(f"train/{key}", step, value) for key, step, value in result.curves]
-    rows += [
-        ("train/iterations", 0, float(result.iterations)),
-        ("train/wall_s", 0, result.wall_s),
-        ("train/sim_s", 0, result.sim_s),
-        ("train/learn_s", 0, result.learn_s),
-    ]
-    files = [
-        artifact_of(name, path)
-        for name, path in (
-            ("checkpoint", result.checkpoint),
-            ("policy_torchscript", result.torchscript),
-            ("policy_onnx", result.onnx),
-        )
-    ]
-    return rows, files
 
 
 def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Policy]:
@@ -132,7 +113,7 @@ def evaluate_controller(
             bodies=np.array(task.fm.body_names),
             dt=task.fm.model.opt.timestep,
         )
-        files.append(artifact_of(f"eval_traces/{test}", path))
+        files.append(Artifact.of(f"eval_traces/{test}", path))
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
     return rows, files
 
@@ -177,8 +158,3 @@ def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
     return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace_of(worst, falls.outcomes[worst].steps))
-
-
-def artifact_of(name: str, path: Path) -> Artifact:
-    data = path.read_bytes()
-    return Artifact(name, path, hashlib.sha256(data).hexdigest(), len(data))

@@ -16,8 +16,8 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
-from ballbot_lab.sim import constants as C
-from ballbot_lab.spec import PhysicsSpec
+from ballbot_lab.humanoid import constants as C
+from ballbot_lab.humanoid.spec import PhysicsSpec
 
 # mjsSensor.intprm of <contact data="force" reduce="netforce" num="1">, as the XML compiler writes it.
 _CONTACT_FORCE_NETFORCE = (2, 3, 1)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ballbot_lab.spec import RewardSpec
+from ballbot_lab.falls.spec import RewardSpec
 
 TERMS = ("r_m", "r_eb", "r_ej", "r_em")
 

@@ -1,8 +1,8 @@
 """The chapter 3 fall task on `mujoco.batch.Batch`: N robots, arms under velocity control, damage rewards.
 
-Physics accessors (contact forces, accelerations, the ground rule) come from `sim/`; this module
+Physics accessors (contact forces, accelerations, the ground rule) come from `humanoid/`; this module
 holds the task logic: observations, actions, rewards, terminations and resets. Both the rsl-rl
-`VecEnv` (`rl/vecenv.py`) and the gymnasium env (`envs/gym_fall.py`) are thin layers over it.
+`VecEnv` (`falls/vecenv.py`) and the gymnasium env (`falls/gym_env.py`) are thin layers over it.
 
 Observation (52): 14 arm joint positions, 14 arm joint velocities, trunk orientation (base
 quaternion, w x y z), trunk linear velocity (world), trunk angular velocity (base frame), the
@@ -20,17 +20,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from ballbot_lab.envs.rewards import reward_terms, total
-from ballbot_lab.sim import constants as C
-from ballbot_lab.sim.damage import DamageAccumulator
-from ballbot_lab.sim.engine import RECORD, arm_targets, fold_chunk, tilt_state
-from ballbot_lab.sim.model import FallModel, load_fall_model
-from ballbot_lab.spec import ARM_CONFIGURATIONS, Ch4PolicySpec, PolicySpec
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.falls.rewards import reward_terms, total
+from ballbot_lab.falls.spec import ActionSpec, RewardSpec
+from ballbot_lab.humanoid import constants as C
+from ballbot_lab.humanoid.damage import DamageAccumulator
+from ballbot_lab.humanoid.engine import RECORD, arm_targets, fold_chunk, tilt_state
+from ballbot_lab.humanoid.model import FallModel, load_fall_model
+from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, FallInit, GroundRule, PhysicsSpec
 
 OBS_DIM = 52
 ACT_DIM = 14
@@ -49,12 +52,36 @@ class StepResult:
     flagged: np.ndarray
 
 
+class FallTaskSpec(Protocol):
+    """What a fall task reads of its spec: chapter 3's `PolicySpec` and chapter 4's `Ch4PolicySpec`
+    both have it."""
+
+    @property
+    def seed(self) -> int: ...
+    @property
+    def arms(self) -> str: ...
+    @property
+    def count_ball(self) -> bool: ...
+    @property
+    def sim(self) -> SimSpec: ...
+    @property
+    def physics(self) -> PhysicsSpec: ...
+    @property
+    def init(self) -> FallInit: ...
+    @property
+    def ground(self) -> GroundRule: ...
+    @property
+    def reward(self) -> RewardSpec: ...
+    @property
+    def action(self) -> ActionSpec: ...
+
+
 class FallTask:
     """`num_envs` falling robots whose arms a controller moves."""
 
     def __init__(
         self,
-        spec: PolicySpec | Ch4PolicySpec,
+        spec: FallTaskSpec,
         num_envs: int,
         *,
         nthread: int = 0,

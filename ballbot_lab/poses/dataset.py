@@ -21,10 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ballbot_lab.cluster.poses import N_POSES, get_pose
-from ballbot_lab.sim.engine import free_falls, tilt_state
-from ballbot_lab.sim.model import load_fall_model
-from ballbot_lab.spec import PoseDatasetSpec, canonical_json, run_id
+from ballbot_lab.core.spec import canonical_json, run_id
+from ballbot_lab.humanoid.engine import free_falls, tilt_state
+from ballbot_lab.humanoid.model import load_fall_model
+from ballbot_lab.poses.grid import N_POSES, get_pose
+from ballbot_lab.poses.spec import PoseDatasetSpec
 from ballbot_lab.store import Store
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store.poses import PoseFeatureRow

@@ -1,1 +1,0 @@
-"""Chapter 4 clustering: the pose grid, the free-fall pose dataset, K-means and the silhouette scan."""

@@ -1,0 +1,173 @@
+"""Run specs: one frozen, typed object per run, holding every default; this module holds what every kind
+shares: the codec (build and validate from nested data, canonical JSON, run id) and the thesis' rates.
+
+A spec is validated once, where it enters (a TOML sweep file or CLI flags), serialised verbatim into
+the database and hashed into the run id. Sweep files only override fields; see `sweep.py`. Each
+kind's spec class lives in its chapter's package; `experiments.py` maps kind names to them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any
+
+from ballbot_lab.core.errors import UserError, closest
+
+MAX_RATE_HZ = 20_000.0
+"""Largest simulator, physics or controller rate accepted (a 50 us step; beyond it nothing runs)."""
+MAX_EPISODE_S = 3600.0
+"""Longest episode accepted, seconds."""
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """The thesis' simulator and controller rates: how an action reaches the actuators.
+
+    For the humanoid (chapters 3-4) `sim_hz` is the thesis' *nominal* simulator rate: the rate at
+    which the position target moves, in equal increments between control steps (thesis Fig. 3.2).
+    The physics is stepped at `PhysicsSpec.hz`, one rate for every row of a table (docs/fall.md);
+    the chapter 5 balance models still step MuJoCo at `sim_hz` (`balance/spec.py`).
+    """
+
+    sim_hz: float = 50.0
+    """Nominal simulator rate in Hz (the thesis uses 50 and 200): the position target moves once per
+    1 / sim_hz. Chapter 5: also the MuJoCo step."""
+    control_hz: float = 50.0
+    """Controller rate in Hz; must divide sim_hz (50/50, 25/200, 12.5/200 in the thesis)."""
+    episode_s: float = 5.0
+    """Longest episode in seconds (thesis Table 3.1: 5 s)."""
+
+    def validate(self, where: str) -> None:
+        for name in ("sim_hz", "control_hz"):
+            value = getattr(self, name)
+            if not 0 < value <= MAX_RATE_HZ:
+                raise UserError(f"{where}.{name} must be in (0, {MAX_RATE_HZ:g}] Hz, got {value}")
+        ratio = self.sim_hz / self.control_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise UserError(
+                f"{where}.control_hz = {self.control_hz} does not divide {where}.sim_hz = {self.sim_hz}: "
+                "the controller must run every whole number of simulator steps"
+            )
+        if not 0 < self.episode_s <= MAX_EPISODE_S:
+            raise UserError(f"{where}.episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {self.episode_s}")
+
+    @property
+    def timestep(self) -> float:
+        return 1.0 / self.sim_hz
+
+    @property
+    def decimation(self) -> int:
+        """Simulator steps per control step."""
+        return round(self.sim_hz / self.control_hz)
+
+    @property
+    def max_steps(self) -> int:
+        return math.ceil(self.episode_s * self.sim_hz - 1e-9)
+
+
+def spec_to_dict(spec: Any) -> dict[str, Any]:
+    """The spec as plain JSON-able data (nested dicts), every field included."""
+    return dataclasses.asdict(spec)
+
+
+def canonical_json(spec: Any) -> str:
+    """Key-sorted, whitespace-free JSON of the kind and every field: what the run id hashes."""
+    return json.dumps({"kind": spec.kind, "spec": spec_to_dict(spec)}, sort_keys=True, separators=(",", ":"))
+
+
+def run_id(spec: Any) -> str:
+    """16 hex digits of the SHA-256 of the canonical spec: same resolved spec, same id."""
+    return hashlib.sha256(canonical_json(spec).encode()).hexdigest()[:16]
+
+
+def build_spec(cls: type, data: dict[str, Any], where: str = "spec") -> Any:
+    """Build and validate a spec of class `cls` from (possibly partial) nested data.
+
+    Unknown keys name the closest valid one; wrong types name the key and the expected type.
+    `kinds.spec_from_dict` is the same by kind name.
+    """
+    spec = _build(cls, data, where)
+    spec.validate(where)
+    return spec.normalized() if hasattr(spec, "normalized") else spec
+
+
+def field_names(cls: type, prefix: str = "") -> list[str]:
+    """Every settable field as a dotted path (sim.sim_hz, init.tilt_max_deg, ...)."""
+    names = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            names += field_names(hints[f.name], f"{prefix}{f.name}.")
+        else:
+            names.append(prefix + f.name)
+    return names
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise UserError(f"{where} must be a table of settings, got {_type_name(data)} {data!r}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = [k for k in data if k not in known]
+    if unknown:
+        key = unknown[0]
+        raise UserError(f"unknown key {where}.{key}{closest(key, known)}; valid keys: {', '.join(known)}")
+    values = {}
+    for name, value in data.items():
+        expected = hints[name]
+        if isinstance(expected, type) and dataclasses.is_dataclass(expected):
+            values[name] = _build(expected, value, f"{where}.{name}")
+        else:
+            values[name] = _coerce(value, expected, f"{where}.{name}")
+    return cls(**values)
+
+
+def _coerce(value: Any, expected: Any, where: str) -> Any:
+    """Check a scalar against its declared type; ints are accepted for floats (50 means 50.0)."""
+    if expected is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise UserError(f"{where} must be a number, got {_type_name(value)} {value!r}")
+        if not math.isfinite(value):
+            raise UserError(f"{where} must be finite, got {value!r}")
+        return float(value)
+    if expected is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UserError(f"{where} must be an integer, got {_type_name(value)} {value!r}")
+        return value
+    if expected is bool:
+        if not isinstance(value, bool):
+            raise UserError(f"{where} must be true or false, got {_type_name(value)} {value!r}")
+        return value
+    if expected is str:
+        if not isinstance(value, str):
+            raise UserError(f"{where} must be a string, got {_type_name(value)} {value!r}")
+        return value
+    origin = typing.get_origin(expected)
+    if origin is tuple:
+        item = typing.get_args(expected)[0]
+        if not isinstance(value, (list, tuple)):
+            raise UserError(f"{where} must be a list, got {_type_name(value)} {value!r}")
+        return tuple(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(expected):
+        if value is None:
+            return None
+        inner = next(a for a in typing.get_args(expected) if a is not type(None))
+        return _coerce(value, inner, where)
+    raise TypeError(f"spec field {where} has an unsupported type {expected!r}")
+
+
+def _type_name(value: Any) -> str:
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)

@@ -1,0 +1,59 @@
+"""The PPO section every trained kind shares (rsl-rl's OnPolicyRunner)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ballbot_lab.core.errors import UserError
+
+
+@dataclass(frozen=True)
+class PPOSpec:
+    """PPO on rsl-rl's OnPolicyRunner; defaults are the thesis' Table 3.1."""
+
+    num_envs: int = 8192
+    """Robots simulated in parallel."""
+    horizon: int = 32
+    """Control steps per environment per update (rsl-rl num_steps_per_env)."""
+    minibatch_size: int = 131072
+    """Samples per mini-batch; num_envs * horizon must be a multiple of it."""
+    epochs: int = 4
+    """Passes over each batch (num_learning_epochs)."""
+    kl_target: float = 0.016
+    """Desired KL of the adaptive learning-rate schedule."""
+    hidden: tuple[int, ...] = (256, 128, 64)
+    """Hidden units of the actor and the critic MLPs."""
+    activation: str = "elu"
+    total_steps: int = 786_000_000
+    """Environment (control) steps over the whole training."""
+    learning_rate: float = 1e-3
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    entropy_coef: float = 0.005
+    init_noise_std: float = 1.0
+    save_interval: int = 50
+    """Iterations between checkpoints (an interrupted training resumes from the last)."""
+
+    @property
+    def iterations(self) -> int:
+        return max(1, math.ceil(self.total_steps / (self.num_envs * self.horizon)))
+
+    @property
+    def num_mini_batches(self) -> int:
+        return (self.num_envs * self.horizon) // self.minibatch_size
+
+    def validate(self, where: str) -> None:
+        for name in ("num_envs", "horizon", "minibatch_size", "epochs", "total_steps", "save_interval"):
+            if getattr(self, name) < 1:
+                raise UserError(f"{where}.{name} must be at least 1, got {getattr(self, name)}")
+        if (self.num_envs * self.horizon) % self.minibatch_size:
+            raise UserError(
+                f"{where}: num_envs * horizon = {self.num_envs * self.horizon} is not a multiple of "
+                f"minibatch_size = {self.minibatch_size}"
+            )
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise UserError(f"{where}.hidden must list positive layer sizes, got {self.hidden}")
+        if self.activation not in ("elu", "relu", "tanh"):
+            raise UserError(f"{where}.activation = {self.activation!r}: choose elu, relu or tanh")
