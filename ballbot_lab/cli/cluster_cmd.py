@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Annotated
 
-import numpy as np
-import pandas as pd
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -19,13 +16,12 @@ from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.experiments import spec_from_dict
 from ballbot_lab.poses import kmeans
 from ballbot_lab.poses.dataset import BuildResult, ProgressCallback, build_dataset
-from ballbot_lab.poses.grid import GRID_SUFFIXES, N_POSES, get_pose, grid_values
+from ballbot_lab.poses.grid import N_POSES
 from ballbot_lab.poses.spec import PoseDatasetSpec
+from ballbot_lab.report.clusters import TITLE, cluster_header, cluster_table, member_lines, scan_table
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.store import DEFAULT_URL, Store
 from ballbot_lab.store import poses as store_poses
-
-_TITLE = "Clusters of {}, highest contact force first"
 
 
 @user_errors
@@ -85,6 +81,32 @@ def cluster(
 
     Example: ballbot-lab cluster --k 12
     """
+    _check_cluster_flags(k, scan, show, rebuild, fmt)
+    if show and k is not None:
+        _show(open_db(db, create=False), kmeans.clustering_name(k), fmt)
+        return
+    spec = spec_from_dict(
+        "pose_dataset",
+        {"episodes_per_pose": episodes, "seed": dataset_seed, "poses": _parse_poses(poses)},
+        where="cluster",
+    )
+    store = open_db(db, create=True)
+    built = _build(store, spec, rebuild, progress)
+    with store.session() as s:
+        if k is None:
+            frame, notes = scan_table(kmeans.scan(s, built.dataset_id, seed=seed), built.poses, seed)
+            typer.echo(render(frame, fmt, "Silhouette by k", notes))
+            return
+        record = kmeans.cluster(s, built.dataset_id, k, seed)
+        rows = store_poses.pose_features(s, built.dataset_id)
+    typer.echo(
+        f"clustering {record.name}: k = {record.k}, seed {record.seed}, "
+        f"silhouette {record.silhouette:.3f}, stored in {store.url}"
+    )
+    typer.echo(render(cluster_table(record, rows), fmt, TITLE.format(record.name), []))
+
+
+def _check_cluster_flags(k: int | None, scan: bool, show: bool, rebuild: bool, fmt: str) -> None:
     if fmt not in FORMATS:
         raise UserError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
     if show and k is None:
@@ -95,40 +117,8 @@ def cluster(
         raise UserError("--k and --scan do one thing each: run them as two commands")
     if k is not None and not 2 <= k <= N_POSES - 1:
         raise UserError(f"--k {k}: choose 2 <= k <= {N_POSES - 1}")
-    if show and k is not None:  # --show without --k was refused above
-        if rebuild:
-            raise UserError("--show only reads the store; drop --rebuild")
-        _show(open_db(db, create=False), kmeans.clustering_name(k), fmt)
-        return
-
-    spec = spec_from_dict(
-        "pose_dataset",
-        {"episodes_per_pose": episodes, "seed": dataset_seed, "poses": _parse_poses(poses)},
-        where="cluster",
-    )
-    store = open_db(db, create=True)
-    built = _build(store, spec, rebuild, progress)
-    if k is not None:
-        with store.session() as s:
-            record = kmeans.cluster(s, built.dataset_id, k, seed)
-            rows = store_poses.pose_features(s, built.dataset_id)
-        typer.echo(
-            f"clustering {record.name}: k = {record.k}, seed {record.seed}, "
-            f"silhouette {record.silhouette:.3f}, stored in {store.url}"
-        )
-        typer.echo(render(_cluster_table(record, rows), fmt, _TITLE.format(record.name), []))
-        return
-    with store.session() as s:
-        result = kmeans.scan(s, built.dataset_id, seed=seed)
-    frame = pd.DataFrame({"k": [r.k for r in result.rows], "silhouette": [f"{r.silhouette:.4f}" for r in result.rows]})
-    notes = [
-        f"best k: {', '.join(map(str, result.best))} (silhouette "
-        f"{', '.join(f'{next(r.silhouette for r in result.rows if r.k == b):.3f}' for b in result.best)})"
-    ]
-    if result.skipped:
-        notes.append(f"skipped k = {', '.join(map(str, result.skipped))}: the dataset has {built.poses} poses")
-    notes.append(f"dataset {built.dataset_id}, K-means seed {seed}; stored")
-    typer.echo(render(frame, fmt, "Silhouette by k", notes))
+    if show and rebuild:
+        raise UserError("--show only reads the store; drop --rebuild")
 
 
 def _parse_poses(text: str) -> list[int]:
@@ -193,34 +183,6 @@ def _progress_bar(enabled: bool, episodes: int) -> Iterator[ProgressCallback | N
         yield on_chunk
 
 
-def _cluster_table(record: store_poses.ClusteringRecord, rows: list[store_poses.PoseFeatureRow]) -> pd.DataFrame:
-    """One row per cluster: size and mean features, the clusters by decreasing mean force."""
-    by_pose = {r.pose_id: r for r in rows}
-    out = []
-    for label in range(record.k):
-        members = [by_pose[p] for p, lab in record.labels.items() if lab == label and p in by_pose]
-        out.append(
-            {
-                "cluster": label,
-                "poses": len(members),
-                "time of impact (median, s)": _mean(r.time_median for r in members),
-                "body of impact (median id)": _mean(r.body_median for r in members),
-                "max F_z p95 (N)": _mean(r.force_p95 for r in members),
-                "max F_z mean (N)": _mean(r.force_mean for r in members),
-            }
-        )
-    frame = pd.DataFrame(out)
-    frame = frame.sort_values("max F_z p95 (N)", ascending=False, kind="stable")
-    return frame.assign(
-        **{
-            "time of impact (median, s)": frame["time of impact (median, s)"].map("{:.3f}".format),
-            "body of impact (median id)": frame["body of impact (median id)"].map("{:.1f}".format),
-            "max F_z p95 (N)": frame["max F_z p95 (N)"].map("{:.0f}".format),
-            "max F_z mean (N)": frame["max F_z mean (N)"].map("{:.0f}".format),
-        }
-    )
-
-
 def _show(store: Store, name: str, fmt: str) -> None:
     with store.session() as s:
         record = store_poses.get_clustering(s, name)
@@ -232,21 +194,6 @@ def _show(store: Store, name: str, fmt: str) -> None:
                 f"make it with `ballbot-lab cluster --k {name[1:]}`"
             )
         rows = store_poses.pose_features(s, record.dataset_id)
-    typer.echo(
-        f"clustering {record.name}: k = {record.k}, seed {record.seed}, silhouette {record.silhouette:.3f}, "
-        f"dataset {record.dataset_id} ({len(rows)} poses), made {record.created_at:%Y-%m-%d %H:%M} UTC"
-    )
-    typer.echo(render(_cluster_table(record, rows), fmt, _TITLE.format(record.name), []))
-    values = np.degrees(grid_values())
-    typer.echo("Members as id[abcd]: grid index a..d of " + ", ".join(GRID_SUFFIXES) + "; grid values in degrees:")
-    for j, joint in enumerate(GRID_SUFFIXES):
-        typer.echo(f"  {joint}: " + "  ".join(f"{i}={v:.0f}" for i, v in enumerate(values[j])))
-    for label in range(record.k):
-        members = sorted(p for p, lab in record.labels.items() if lab == label)
-        compact = " ".join(f"{p}[{''.join(map(str, get_pose(p).indices))}]" for p in members)
-        typer.echo(f"cluster {label} ({len(members)} poses): {compact}")
-
-
-def _mean(values: Iterable[float]) -> float:
-    xs = [float(v) for v in values]
-    return float(np.mean(xs)) if xs else math.nan
+    typer.echo(cluster_header(record, len(rows)))
+    typer.echo(render(cluster_table(record, rows), fmt, TITLE.format(record.name), []))
+    typer.echo("\n".join(member_lines(record)))

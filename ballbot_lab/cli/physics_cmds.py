@@ -16,7 +16,6 @@ from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
-from ballbot_lab.dispatch.worker import versions
 from ballbot_lab.falls import calibrate as cal
 from ballbot_lab.humanoid import calibration_file
 from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, FallInit, PhysicsSpec
@@ -24,7 +23,7 @@ from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import calibration_table
 from ballbot_lab.store import DEFAULT_URL
-from ballbot_lab.store.calibrations import CalibrationRecord, now, save_calibration
+from ballbot_lab.store.calibrations import save_calibration
 from ballbot_lab.studies import convergence
 
 physics_app = typer.Typer(help="Studies of the simulated physics (timestep, contact softness).", no_args_is_help=True)
@@ -176,48 +175,11 @@ def calibrate(
     except KeyboardInterrupt:
         exit_interrupted("interrupted: nothing was stored")
         return
-    record = CalibrationRecord(
-        name=name,
-        target=to,
-        objective=result.objective,
-        params=result.params,
-        residuals=[
-            {"configuration": r.configuration, "metric": r.metric, "target": r.target, "ours": r.ours}
-            for r in result.residuals
-        ],
-        settings={
-            "fit": names,
-            "trials": trials,
-            "falls": falls,
-            "final_falls": final_falls,
-            "hz": hz,
-            "seed": seed,
-            "optimiser": "optuna TPESampler(multivariate)",
-            "search_objective": result.search_objective,
-        },
-        versions=versions(),
-        created_at=now(),
-    )
+    settings = {"fit": names, "trials": trials, "falls": falls, "final_falls": final_falls, "hz": hz, "seed": seed}
     with store.session() as s:
-        save_calibration(s, record)
+        save_calibration(s, cal.calibration_record(result, name=name, target=to, settings=settings))
     if write:
-        target.write_text(
-            calibration_file.render(
-                name,
-                to,
-                {
-                    "contact_timeconst": result.physics.contact_timeconst,
-                    "contact_dampratio": result.physics.contact_dampratio,
-                },
-                {k: getattr(result.init, k) for k in calibration_file.INIT_KEYS},
-                header=[
-                    f"Written by `ballbot-lab calibrate --to {to}` ({trials} trials, {falls} falls per configuration,",
-                    f"{final_falls} to measure the best; physics {hz:g} Hz, seed {seed}). The default specs read it",
-                    "(ballbot_lab/humanoid/calibration_file.py); docs/model.md explains the values.",
-                ],
-                extra={"objective": result.objective},
-            )
-        )
+        target.write_text(cal.calibration_text(result, name=name, target=to, settings=settings))
         typer.echo(f"wrote {target}", err=True)
     with store.session() as s:
         report = calibration_table(s, name=name)

@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ballbot_lab.core.results import JobResult
-from ballbot_lab.dispatch.worker import versions
+from ballbot_lab.core.versions import versions
 from ballbot_lab.store import Store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs

@@ -27,15 +27,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.versions import versions
 from ballbot_lab.falls.freefall_job import simulate
 from ballbot_lab.falls.spec import FreeFallSpec
+from ballbot_lab.humanoid import calibration_file
 from ballbot_lab.humanoid.metrics import METRICS, five_metrics
 from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, FallInit, PhysicsSpec
+from ballbot_lab.store.calibrations import CalibrationRecord, now
 
 CELL_METRICS = ("max_fz_worst_env", "max_fz_best_env", "mean_max_fz", "p95_max_fz")
 """The four cells of a Free Fall row that a calibration fits (max ||F|| equals the worst F_z there)."""
@@ -238,3 +242,45 @@ def targets_met(residuals: Sequence[Residual], tolerance: float = 0.15) -> dict[
     left, right = by.get(("left_bent", "mean_max_fz")), by.get(("right_bent", "mean_max_fz"))
     sign = left is not None and right is not None and (left.ours - right.ours) * (left.target - right.target) > 0
     return {"mean_p95_within": close, "left_right_sign": sign}
+
+
+def calibration_record(
+    result: CalibrationResult, *, name: str, target: str, settings: dict[str, Any]
+) -> CalibrationRecord:
+    """The fit as the database stores it: parameters, objective, every cell's residual, the settings
+    it ran with (`settings`: fit, trials, falls, final_falls, hz, seed) and the code's versions."""
+    return CalibrationRecord(
+        name=name,
+        target=target,
+        objective=result.objective,
+        params=result.params,
+        residuals=[
+            {"configuration": r.configuration, "metric": r.metric, "target": r.target, "ours": r.ours}
+            for r in result.residuals
+        ],
+        settings={
+            **settings,
+            "optimiser": "optuna TPESampler(multivariate)",
+            "search_objective": result.search_objective,
+        },
+        versions=versions(),
+        created_at=now(),
+    )
+
+
+def calibration_text(result: CalibrationResult, *, name: str, target: str, settings: dict[str, Any]) -> str:
+    """The calibration file (`humanoid/calibration_file.py`'s format) of the fit, with a header saying
+    how it was made."""
+    s = settings
+    header = [
+        f"Written by `ballbot-lab calibrate --to {target}` ({s['trials']} trials, {s['falls']} falls per "
+        "configuration,",
+        f"{s['final_falls']} to measure the best; physics {s['hz']:g} Hz, seed {s['seed']}). The default specs read it",
+        "(ballbot_lab/humanoid/calibration_file.py); docs/model.md explains the values.",
+    ]
+    physics = {
+        "contact_timeconst": result.physics.contact_timeconst,
+        "contact_dampratio": result.physics.contact_dampratio,
+    }
+    init = {k: getattr(result.init, k) for k in calibration_file.INIT_KEYS}
+    return calibration_file.render(name, target, physics, init, header=header, extra={"objective": result.objective})

@@ -47,6 +47,7 @@ from ballbot_lab.store.poses import ClusteringRecord
 EVAL_BATCH = 256
 """Test falls stepped together."""
 
+Rows = list[tuple[str, int, float]]
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
@@ -92,9 +93,7 @@ def run_ch4(
     """Train `spec`'s method (unless `train` is false: use the policies in run_dir) and evaluate it
     on every pose in scope; returns the rows and files to store. `clustering`: the record itself
     (tests, callers holding a session), else read by name from the database (`load_clustering`)."""
-    from ballbot_lab.falls.vecenv import fall_env
     from ballbot_lab.rl.train import load_policy
-    from ballbot_lab.rl.train import train as train_ppo
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -113,32 +112,10 @@ def run_ch4(
     )
     policies: dict[int | None, Policy] = {}
     for folder, member, cluster in jobs:
-        prefix = "train" if cluster is None else f"train/{folder}"
         if train:
-            tasks: list[Ch4FallTask] = []
-            result = train_ppo(
-                member,
-                run_dir / folder,
-                nthread=nthread,
-                env_factory=functools.partial(fall_env, task_factory=_factory(labels, k, tasks)),
-            )
-            metrics += [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
-            metrics += [(f"{prefix}/iterations", 0, float(result.iterations)), (f"{prefix}/wall_s", 0, result.wall_s)]
-            art = "" if cluster is None else f"{folder}/"
-            for name, path in (
-                ("checkpoint", result.checkpoint),
-                ("policy_torchscript", result.torchscript),
-                ("policy_onnx", result.onnx),
-            ):
-                artifacts.append(Artifact.of(f"{art}{name}", path))
-            curriculum = tasks[-1].curriculum if tasks else None
-            if curriculum is not None:
-                for stage, episodes, reason in curriculum.advances:
-                    metrics += [
-                        ("curriculum/advance", stage, float(episodes)),
-                        ("curriculum/by_threshold", stage, float(reason == "threshold")),
-                    ]
-                metrics.append(("curriculum/final_stage", 0, float(curriculum.stage)))
+            rows, files = _train_member(member, run_dir, folder, cluster, labels, k, nthread)
+            metrics += rows
+            artifacts += files
         if cluster is not None:
             metrics.append((f"policy/cluster_{cluster}", 0, float(cluster)))
         policies[cluster] = load_policy(run_dir / folder)
@@ -147,6 +124,51 @@ def run_ch4(
     metrics += evaluate(spec, scope, labels, k, policies, nthread=nthread)
     metrics.append(("eval/wall_s", 0, time.perf_counter() - start))
     return JobResult(metrics=metrics, artifacts=artifacts)
+
+
+def _train_member(
+    member: Ch4PolicySpec,
+    run_dir: Path,
+    folder: str,
+    cluster: int | None,
+    labels: dict[int, int],
+    k: int,
+    nthread: int,
+) -> tuple[Rows, list[Artifact]]:
+    """Train one policy of the method (the only one, or cluster `cluster`'s) in run_dir/folder: its
+    curves and totals under train/ (train/<folder>/ for a cluster's), its files, and the
+    curriculum's stage advances."""
+    from ballbot_lab.falls.vecenv import fall_env
+    from ballbot_lab.rl.train import train as train_ppo
+
+    prefix = "train" if cluster is None else f"train/{folder}"
+    tasks: list[Ch4FallTask] = []
+    result = train_ppo(
+        member,
+        run_dir / folder,
+        nthread=nthread,
+        env_factory=functools.partial(fall_env, task_factory=_factory(labels, k, tasks)),
+    )
+    rows = [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
+    rows += [(f"{prefix}/iterations", 0, float(result.iterations)), (f"{prefix}/wall_s", 0, result.wall_s)]
+    art = "" if cluster is None else f"{folder}/"
+    files = [
+        Artifact.of(f"{art}{name}", path)
+        for name, path in (
+            ("checkpoint", result.checkpoint),
+            ("policy_torchscript", result.torchscript),
+            ("policy_onnx", result.onnx),
+        )
+    ]
+    curriculum = tasks[-1].curriculum if tasks else None
+    if curriculum is not None:
+        for stage, episodes, reason in curriculum.advances:
+            rows += [
+                ("curriculum/advance", stage, float(episodes)),
+                ("curriculum/by_threshold", stage, float(reason == "threshold")),
+            ]
+        rows.append(("curriculum/final_stage", 0, float(curriculum.stage)))
+    return rows, files
 
 
 def evaluate(
@@ -159,11 +181,9 @@ def evaluate(
 ) -> list[tuple[str, int, float]]:
     """Per-pose and summary rows of policy against free fall on the poses `scope`. `policies` maps
     a cluster to its policy (multi) or holds one policy under None."""
-    base = training_spec(spec)
     groups: dict[int | None, list[int]] = {}
     for p in scope:
         groups.setdefault(labels[p] if None not in policies else None, []).append(p)
-    e = spec.eval_episodes
     mcf: dict[int, list[float]] = {}
     free: dict[int, list[float]] = {}
     flagged: dict[int, int] = {}
@@ -171,22 +191,40 @@ def evaluate(
     for cluster, poses in groups.items():
         if cluster not in policies:
             raise UserError(f"no policy for cluster {cluster}")
-        pairs = [(p, ep) for p in poses for ep in range(e)]
+        pairs = [(p, ep) for p in poses for ep in range(spec.eval_episodes)]
         for lo in range(0, len(pairs), EVAL_BATCH):
             chunk = pairs[lo : lo + EVAL_BATCH]
-            n = len(chunk)
-            if n not in tasks:
-                tasks[n] = Ch4FallTask(base, n, labels=labels, k=k, nthread=nthread)
-            task = tasks[n]
-            states = [_test_state(task, spec, p, ep) for p, ep in chunk]
-            ours, ours_bad = _falls(task, states, policies[cluster])
-            theirs, theirs_bad = _falls(task, states, lambda obs: np.zeros((len(obs), ACT_DIM)))
+            if len(chunk) not in tasks:
+                tasks[len(chunk)] = Ch4FallTask(training_spec(spec), len(chunk), labels=labels, k=k, nthread=nthread)
+            ours, theirs, bad = _paired_falls(tasks[len(chunk)], spec, chunk, policies[cluster])
             for i, (p, _) in enumerate(chunk):
-                bad = ours_bad[i] or theirs_bad[i]
-                flagged[p] = flagged.get(p, 0) + int(bad)
-                if not bad:
+                flagged[p] = flagged.get(p, 0) + int(bad[i])
+                if not bad[i]:
                     mcf.setdefault(p, []).append(ours[i])
                     free.setdefault(p, []).append(theirs[i])
+    return _pose_rows(scope, labels, mcf, free, flagged)
+
+
+def _paired_falls(
+    task: Ch4FallTask, spec: Ch4PolicySpec, chunk: list[tuple[int, int]], policy: Policy
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Max F_z with the policy and in free fall from the same test states (pose, episode), and
+    whether either fall was flagged."""
+    states = [_test_state(task, spec, p, ep) for p, ep in chunk]
+    ours, ours_bad = _falls(task, states, policy)
+    theirs, theirs_bad = _falls(task, states, lambda obs: np.zeros((len(obs), ACT_DIM)))
+    return ours, theirs, np.logical_or(ours_bad, theirs_bad)
+
+
+def _pose_rows(
+    scope: list[int],
+    labels: dict[int, int],
+    mcf: dict[int, list[float]],
+    free: dict[int, list[float]],
+    flagged: dict[int, int],
+) -> Rows:
+    """Per pose: cluster, flagged falls, mean max F_z with policy and free, Delta and success; then
+    the summary over poses."""
     rows: list[tuple[str, int, float]] = []
     deltas, success = [], []
     for p in scope:
