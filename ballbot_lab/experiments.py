@@ -26,7 +26,7 @@ from ballbot_lab.core.spec import build_spec, spec_to_dict
 from ballbot_lab.falls.freefall_job import run_freefall
 from ballbot_lab.falls.policy_job import evaluate_controller, run_policy
 from ballbot_lab.falls.replay import replay_freefall, replay_policy
-from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec
+from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec, with_stored_validation
 from ballbot_lab.humanoid.spec import with_stored_physics
 from ballbot_lab.poses.job import run_ch4
 from ballbot_lab.poses.spec import Ch4PolicySpec, PoseDatasetSpec
@@ -53,6 +53,10 @@ class Experiment:
     """The metric and artifact name prefixes `evaluate` writes, and so replaces."""
     replay: Callable[[Any, Path, ReplayRequest], Replay] | None = None
     """`replay(spec, run_dir, request)`: one episode as states to draw (`ballbot-lab render`)."""
+    upgrades: tuple[Callable[[dict[str, Any]], dict[str, Any]], ...] = ()
+    """Applied in order to a stored spec's data before it is read: each gives a spec stored before a
+    section existed the value it ran with (not today's default). Humanoid kinds get
+    `humanoid.spec.with_stored_physics` first."""
 
     @property
     def sweepable(self) -> bool:
@@ -93,6 +97,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             evaluate=evaluate_controller,
             eval_prefixes=("eval/", "free/", "reduction/", "eval_traces/"),
             replay=replay_policy,
+            upgrades=(with_stored_validation,),
         ),
         Experiment(
             PoseDatasetSpec.kind,
@@ -163,8 +168,9 @@ def spec_from_json(text: str) -> Any:
 def stored_spec(kind: str, data: dict[str, Any]) -> Any:
     """The spec of a stored run; humanoid specs stored before the physics section get the physics
     they ran on (`humanoid.spec.with_stored_physics`)."""
-    if experiment(kind).humanoid:
-        data = with_stored_physics(data)
+    e = experiment(kind)
+    for upgrade in ((with_stored_physics,) if e.humanoid else ()) + e.upgrades:
+        data = upgrade(data)
     return spec_from_dict(kind, data, where="stored spec")
 
 

@@ -49,11 +49,20 @@ def run_policy(
     artifacts: list[Artifact] = []
     run_dir.mkdir(parents=True, exist_ok=True)
     if spec.controller == "ppo" and train:
+        from ballbot_lab.falls.validation import fall_validation
         from ballbot_lab.falls.vecenv import fall_env
         from ballbot_lab.rl.train import train as train_ppo
         from ballbot_lab.rl.train import training_rows
 
-        rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=fall_env))
+        rows, files = training_rows(
+            train_ppo(
+                spec,
+                run_dir / "train",
+                nthread=nthread,
+                env_factory=fall_env,
+                validation=fall_validation(spec, nthread),
+            )
+        )
         metrics += rows
         artifacts += files
     if evaluate:
@@ -69,7 +78,7 @@ def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Poli
         return lambda task: lambda obs: scripted_reflex(task, obs, spec.reflex_shoulder)
     from ballbot_lab.rl.train import load_policy
 
-    policy = load_policy(run_dir / "train")
+    policy = load_policy(run_dir / "train", spec.eval.checkpoint)
     return lambda task: policy
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import SimSpec
@@ -109,6 +109,34 @@ class ActionSpec:
             raise UserError(f"{where}.max_joint_velocity must be > 0, got {self.max_joint_velocity}")
 
 
+CHECKPOINTS = ("best", "last")
+
+
+@dataclass(frozen=True)
+class ValidationSpec:
+    """Validation during training (ours; the thesis evaluates the last policy only): every `every`
+    PPO iterations and after the last, the deterministic policy falls from `falls` fixed starts
+    (seeded from `seed`, apart from the training and the test falls) and the paired reduction of
+    the mean max F_z against the free fall from the same starts is stored as a curve
+    (`train/validation/reduction`, percent). The best-scoring policy is exported beside the last."""
+
+    every: int = 10
+    """Iterations between validations; 0: none. At 10, 32 falls cost about 2 % of the training's
+    time at 12.5 Hz control and 512 robots x 24 steps, about 7 % at 50 Hz (docs/training.md)."""
+    falls: int = 32
+    """Validation falls, spread evenly over the test configurations."""
+    seed: int = 2_000_000
+    """Seed of the validation falls: fall i draws its start from (seed, i)."""
+
+    def validate(self, where: str) -> None:
+        if self.every < 0:
+            raise UserError(f"{where}.every must be >= 0 (0: no validation), got {self.every}")
+        if self.falls < 1:
+            raise UserError(f"{where}.falls must be at least 1, got {self.falls}")
+        if self.seed < 0:
+            raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
+
+
 @dataclass(frozen=True)
 class EvalSpec:
     """Test episodes of a trained (or scripted) controller and of the free fall on the same seeds."""
@@ -121,8 +149,17 @@ class EvalSpec:
     """Test configurations; empty: the training one, or all four for a `mixed` policy."""
     seed: int = 1_000_000
     """Seed of the test falls, apart from the training seeds."""
+    checkpoint: str = "best"
+    """Which trained policy the test falls evaluate: "best", the best-validated one (the validation
+    falls are disjoint from the test falls, so the test stays unbiased), or "last", the policy after
+    the last iteration (the thesis'; and what runs stored before validation existed evaluated)."""
 
     def validate(self, where: str) -> None:
+        if self.checkpoint not in CHECKPOINTS:
+            raise UserError(
+                f"{where}.checkpoint = {self.checkpoint!r}: choose one of {', '.join(CHECKPOINTS)}"
+                f"{closest(self.checkpoint, CHECKPOINTS)}"
+            )
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
         for arms in self.test_arms:
@@ -160,6 +197,7 @@ class PolicySpec:
     reward: RewardSpec = field(default_factory=RewardSpec)
     action: ActionSpec = field(default_factory=ActionSpec)
     ppo: PPOSpec = field(default_factory=PPOSpec)
+    validation: ValidationSpec = field(default_factory=ValidationSpec)
     eval: EvalSpec = field(default_factory=EvalSpec)
 
     def validate(self, where: str = "spec") -> None:
@@ -179,13 +217,26 @@ class PolicySpec:
         self.reward.validate(f"{where}.reward")
         self.action.validate(f"{where}.action")
         self.ppo.validate(f"{where}.ppo")
+        self.validation.validate(f"{where}.validation")
         self.eval.validate(f"{where}.eval")
+        if self.controller == "ppo" and self.eval.checkpoint == "best" and self.validation.every == 0:
+            raise UserError(
+                f'{where}.eval.checkpoint = "best" needs a validation: set validation.every > 0, '
+                'or eval.checkpoint = "last"'
+            )
 
     def normalized(self) -> PolicySpec:
-        """The scripted reflex neither trains nor uses a reward: its ppo and reward sections are
-        reset to their defaults, so that its run id depends only on what changes its results."""
+        """The scripted reflex neither trains nor uses a reward: its ppo, reward and validation
+        sections and its checkpoint choice are reset to their defaults, so that its run id depends
+        only on what changes its results."""
         if self.controller == "reflex":
-            return dataclasses.replace(self, ppo=PPOSpec(), reward=RewardSpec())
+            return dataclasses.replace(
+                self,
+                ppo=PPOSpec(),
+                reward=RewardSpec(),
+                validation=ValidationSpec(),
+                eval=dataclasses.replace(self.eval, checkpoint=EvalSpec().checkpoint),
+            )
         return self
 
     @property
@@ -204,3 +255,11 @@ class PolicySpec:
         return {"baseline": "Baseline", "momentum": "Momentum-Based", "mean": "Mean-Based", "dense": "Dense"}[
             self.reward.variant
         ]
+
+
+def with_stored_validation(data: dict[str, Any]) -> dict[str, Any]:
+    """A stored policy spec as the current code reads it: specs stored before validation existed
+    trained without one and evaluated their last policy."""
+    if "validation" in data or "ppo" not in data:
+        return data
+    return {**data, "validation": {"every": 0}, "eval": {**data.get("eval", {}), "checkpoint": "last"}}

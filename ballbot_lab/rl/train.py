@@ -8,6 +8,9 @@ Layout of a training directory `run_dir`:
     checkpoints/policy.pt       deterministic policy, TorchScript (obs (n, 52) float32 -> actions (n, 14);
                                 18 -> 3 balancing)
     checkpoints/policy.onnx     the same in ONNX (opset 18, one file, dynamic batch; input "obs", output "actions")
+    checkpoints/best_<n>.pt     with a validation: the policy's weights after iteration n, each time the
+                                validation score rose (the resumed history names the best one)
+    checkpoints/policy_best.pt, policy_best.onnx   the exports of the best-scoring policy
 
 A checkpoint counts once its `.json` is written (after the `.pt`), so an interruption while saving
 leaves the previous checkpoint as the one to resume from.
@@ -33,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact
@@ -43,7 +47,20 @@ CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tb"
 TORCHSCRIPT = "policy.pt"
 ONNX = "policy.onnx"
+BEST_TORCHSCRIPT = "policy_best.pt"
+BEST_ONNX = "policy_best.onnx"
 _CHECKPOINT = re.compile(r"model_(\d+)\.json")
+
+
+@dataclass(frozen=True)
+class Validation:
+    """A score of the deterministic policy measured during training: `measure(policy)` (policy:
+    obs (n, d) float -> actions (n, a)) every `every` iterations and after the last; higher is
+    better. Its values are the curve `key`; the best-scoring policy is kept and exported."""
+
+    every: int
+    measure: Callable[[Callable[[np.ndarray], np.ndarray]], float]
+    key: str = "validation/score"
 
 
 @dataclass(frozen=True)
@@ -68,6 +85,11 @@ class TrainResult:
     wall_s: float
     sim_s: float
     learn_s: float
+    best: tuple[int, float] | None = None
+    """With a validation: (iterations done, score) of the best-scoring policy, whose exports are
+    `best_torchscript` and `best_onnx`."""
+    best_torchscript: Path | None = None
+    best_onnx: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -95,6 +117,7 @@ class _Session:
     start: float
     progress: bool
     on_iteration: Callable[[int, dict[str, float]], None] | None
+    validation: Validation | None = None
 
     @property
     def total(self) -> int:
@@ -118,6 +141,17 @@ class _Session:
         """After n completed iterations: every save_interval-th, and the last."""
         return n % self.spec.ppo.save_interval == 0 or n == self.total
 
+    def validation_due(self, n: int) -> bool:
+        """After n completed iterations: every validation.every-th, and the last."""
+        v = self.validation
+        return v is not None and v.every > 0 and (n % v.every == 0 or n == self.total)
+
+    @property
+    def best(self) -> tuple[int, float] | None:
+        """(iterations, score) of the best validation so far (kept in the history)."""
+        best = self.history.get("best")
+        return None if best is None else (int(best[0]), float(best[1]))
+
 
 def train(
     spec: TrainSpec,
@@ -127,6 +161,7 @@ def train(
     on_iteration: Callable[[int, dict[str, float]], None] | None = None,
     progress: bool = False,
     env_factory: Callable[..., Any],
+    validation: Validation | None = None,
 ) -> TrainResult:
     """Train `spec`'s PPO policy in `run_dir` for `spec.ppo.iterations` iterations.
 
@@ -138,10 +173,13 @@ def train(
     per-iteration report (and its model summary) to stdout; off, rsl-rl prints nothing.
     env_factory(spec, num_envs, nthread=, seed=): the rsl-rl VecEnv to train on (a `TaskVecEnv`,
     with a `pop_stats()`): `falls.vecenv.fall_env` for chapter 3, chapter 4's over its curriculum
-    task, `balance.job.balance_env` for chapter 5.
+    task, `balance.job.balance_env` for chapter 5. validation: a score of the deterministic policy
+    measured every `validation.every` iterations (a curve); the best-scoring policy is exported as
+    `policy_best.pt` / `.onnx` beside the last one (chapter 3's `falls.validation`).
     """
     run_dir = Path(run_dir)
     session = _resume(spec, run_dir / CHECKPOINTS, progress=progress, on_iteration=on_iteration)
+    session.validation = validation
     threads = torch.get_num_threads()
     torch.set_num_threads(_torch_threads())
     try:
@@ -151,6 +189,8 @@ def train(
         if session.done < session.total:
             _learn(runner, session, run_dir / TENSORBOARD)
         _export(runner, session.ckpt_dir, progress)
+        if session.best is not None:
+            _export_best(runner, session, progress)
     finally:
         torch.set_num_threads(threads)
     return TrainResult(
@@ -162,6 +202,9 @@ def train(
         wall_s=session.wall_s(),
         sim_s=session.history["sim_s"],
         learn_s=session.history["learn_s"],
+        best=session.best,
+        best_torchscript=session.ckpt_dir / BEST_TORCHSCRIPT if session.best else None,
+        best_onnx=session.ckpt_dir / BEST_ONNX if session.best else None,
     )
 
 
@@ -212,8 +255,11 @@ def _train_runner(session: _Session, env: Any, log_dir: Path) -> Any:
 
 def _learn(runner: Any, session: _Session, log_dir: Path) -> None:
     """The iterations still to run; the stale exports of a shorter training removed first."""
-    (session.ckpt_dir / TORCHSCRIPT).unlink(missing_ok=True)
-    (session.ckpt_dir / ONNX).unlink(missing_ok=True)
+    for name in (TORCHSCRIPT, ONNX, BEST_TORCHSCRIPT, BEST_ONNX):
+        (session.ckpt_dir / name).unlink(missing_ok=True)
+    for stale in session.ckpt_dir.glob("best_*.pt"):  # kept by an interrupted session past the resumed point
+        if int(stale.stem.removeprefix("best_")) > session.done:
+            stale.unlink()
     try:
         runner.learn(session.total - session.done, init_at_random_ep_len=getattr(runner.env, "stagger_episodes", False))
     finally:
@@ -228,6 +274,49 @@ def _export(runner: Any, ckpt_dir: Path, progress: bool) -> None:
     with _quiet(progress), _jit_deprecation_ignored():
         runner.export_policy_to_jit(str(ckpt_dir), TORCHSCRIPT)
         _export_onnx(runner.alg.get_policy(), ckpt_dir / ONNX)
+
+
+def _export_best(runner: Any, session: _Session, progress: bool) -> None:
+    """The best-scoring policy's exports: its weights loaded into the runner's policy for the export,
+    the last weights put back; the weights of policies that were overtaken are removed."""
+    assert session.best is not None
+    n = session.best[0]
+    policy = runner.alg.get_policy()
+    last = copy.deepcopy(policy.state_dict())
+    policy.load_state_dict(torch.load(session.ckpt_dir / f"best_{n}.pt", map_location="cpu"))
+    try:
+        with _quiet(progress), _jit_deprecation_ignored():
+            runner.export_policy_to_jit(str(session.ckpt_dir), BEST_TORCHSCRIPT)
+            _export_onnx(policy, session.ckpt_dir / BEST_ONNX)
+    finally:
+        policy.load_state_dict(last)
+    for other in session.ckpt_dir.glob("best_*.pt"):
+        if other.name != f"best_{n}.pt":
+            other.unlink()
+
+
+def _validate(runner: Any, session: _Session, n: int, values: dict[str, float]) -> None:
+    """Score the deterministic policy after n iterations into `values`; keep its weights if best."""
+    assert session.validation is not None
+    policy = runner.alg.get_policy()
+    runner.alg.eval_mode()
+    try:
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            with torch.inference_mode():
+                out = policy(TensorDict({"policy": x, "critic": x}, batch_size=[len(x)]))
+            return out.numpy().astype(np.float64)
+
+        start = time.perf_counter()
+        score = float(session.validation.measure(act))
+    finally:
+        runner.alg.train_mode()
+    values[session.validation.key] = score
+    values["time/validation_s"] = time.perf_counter() - start
+    if session.best is None or score > session.best[1]:
+        torch.save(policy.state_dict(), session.ckpt_dir / f"best_{n}.pt")
+        session.history["best"] = [n, score]
 
 
 def _curve_values(stats: dict[str, float], kw: dict[str, Any]) -> dict[str, float]:
@@ -250,22 +339,22 @@ def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], li
         ("train/sim_s", 0, result.sim_s),
         ("train/learn_s", 0, result.learn_s),
     ]
-    files = [
-        Artifact.of(name, path)
-        for name, path in (
-            ("checkpoint", result.checkpoint),
-            ("policy_torchscript", result.torchscript),
-            ("policy_onnx", result.onnx),
-        )
+    exports = [
+        ("checkpoint", result.checkpoint),
+        ("policy_torchscript", result.torchscript),
+        ("policy_onnx", result.onnx),
     ]
-    return rows, files
+    if result.best is not None and result.best_torchscript and result.best_onnx:
+        rows += [("train/best/iterations", 0, float(result.best[0])), ("train/best/score", 0, result.best[1])]
+        exports += [("policy_best_torchscript", result.best_torchscript), ("policy_best_onnx", result.best_onnx)]
+    return rows, [Artifact.of(name, path) for name, path in exports]
 
 
-def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
-    """The trained deterministic policy of `run_dir` (its TorchScript export): obs (n, 52) (52 + k
-    with a chapter 4 cluster id; 18 for balancing) -> actions (n, 14) (3 for balancing) float64, the
-    Gaussian's mean (not clipped; the task clips to [-1, 1])."""
-    path = Path(run_dir) / CHECKPOINTS / TORCHSCRIPT
+def load_policy(run_dir: Path, checkpoint: str = "last") -> Callable[[np.ndarray], np.ndarray]:
+    """The trained deterministic policy of `run_dir` (its TorchScript export; `checkpoint = "best"`:
+    the best-validated one): obs (n, 52) (52 + k with a chapter 4 cluster id; 18 for balancing) ->
+    actions (n, 14) (3 for balancing) float64, the Gaussian's mean (not clipped; the task clips)."""
+    path = Path(run_dir) / CHECKPOINTS / (BEST_TORCHSCRIPT if checkpoint == "best" else TORCHSCRIPT)
     if not path.is_file():
         raise FileNotFoundError(f"no exported policy at {path}: train the run first")
     with _jit_deprecation_ignored():
@@ -333,8 +422,10 @@ def _train_runner_class() -> type:
                 self._report(**kw)
             it = kw["it"]
             values = _curve_values(self.env.pop_stats(), kw)
-            session.record(it, values)
             n = it + 1
+            if session.validation_due(n):
+                _validate(self, session, n, values)
+            session.record(it, values)
             self.current_learning_iteration = n  # stored as the checkpoint's "iter": iterations done
             if session.sets_rate:
                 _set_learning_rate(self, learning_rate_at(session.spec, n))
@@ -416,7 +507,9 @@ def _latest_checkpoint(ckpt_dir: Path, key: dict, total: int) -> _Found | None:
             )
         n = int(m.group(1))
         if n <= total and (best is None or n > best.iterations):
-            best = _Found(meta, n, {k: state[k] for k in ("curves", "wall_s", "sim_s", "learn_s")})
+            best = _Found(
+                meta, n, {k: state[k] for k in ("curves", "wall_s", "sim_s", "learn_s", "best") if k in state}
+            )
     return best
 
 

@@ -1,0 +1,105 @@
+"""Validation during a chapter 3 training: the curve, the best policy kept and exported, what the
+test falls evaluate, and that validating changes nothing of the training itself."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.experiments import spec_from_dict, stored_spec
+from ballbot_lab.falls.policy_job import controller_for
+from ballbot_lab.falls.spec import EvalSpec, PolicySpec, ValidationSpec
+from ballbot_lab.falls.task import FallTask
+from ballbot_lab.falls.validation import KEY, FallValidation, fall_validation
+from ballbot_lab.falls.vecenv import fall_env
+from ballbot_lab.rl.spec import PPOSpec
+from ballbot_lab.rl.train import load_policy, train
+
+ITERATIONS = 4
+TINY = PPOSpec(num_envs=16, horizon=8, minibatch_size=32, hidden=(32, 32), total_steps=16 * 8 * ITERATIONS)
+SPEC = PolicySpec(
+    sim=SimSpec(sim_hz=200.0, control_hz=12.5),
+    ppo=TINY,
+    validation=ValidationSpec(every=2, falls=6),
+)
+
+
+@pytest.fixture(scope="module")
+def validated(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("validated") / "train"  # where the policy job trains
+    return run_dir, train(SPEC, run_dir, nthread=1, env_factory=fall_env, validation=fall_validation(SPEC, 1))
+
+
+def test_the_validation_curve_is_measured_every_n_iterations_and_after_the_last(validated):
+    _, result = validated
+    steps = [it for key, it, _ in result.curves if key == KEY]
+    assert steps == [1, 3]  # after 2 and 4 iterations done (curve step = 0-based iteration)
+    values = [v for key, _, v in result.curves if key == KEY]
+    assert all(np.isfinite(values)) and all(-200.0 < v < 100.0 for v in values)
+    assert [k for k, it, _ in result.curves if k == "time/validation_s"] == ["time/validation_s"] * 2
+
+
+def test_the_best_policy_is_the_best_scoring_one_and_scores_the_same_again(validated):
+    run_dir, result = validated
+    scores = {it + 1: v for key, it, v in result.curves if key == KEY}
+    assert result.best is not None
+    best_n, best_score = result.best
+    assert best_score == max(scores.values()) and scores[best_n] == best_score
+    assert result.best_torchscript.is_file() and result.best_onnx.is_file()
+    assert sorted(p.name for p in (run_dir / "checkpoints").glob("best_*.pt")) == [f"best_{best_n}.pt"]
+    again = FallValidation(SPEC, nthread=1)(load_policy(run_dir, "best"))
+    assert again == pytest.approx(best_score, abs=1e-9)
+
+
+def test_validating_does_not_change_the_training(validated, tmp_path):
+    _, result = validated
+    plain = train(SPEC, tmp_path, nthread=1, env_factory=fall_env)
+    skip = (KEY, "time/validation_s", "time/collection_s", "time/learning_s")
+    assert [r for r in plain.curves if r[0] not in skip] == [r for r in result.curves if r[0] not in skip]
+    assert plain.best is None and plain.best_torchscript is None
+
+
+def test_a_resumed_training_keeps_its_best_policy(validated, tmp_path):
+    _, result = validated
+    half = dataclasses.replace(SPEC, ppo=dataclasses.replace(TINY, total_steps=16 * 8 * 2, save_interval=1))
+    train(half, tmp_path, nthread=1, env_factory=fall_env, validation=fall_validation(half, 1))
+    meta = json.loads((tmp_path / "checkpoints" / "model_2.json").read_text())
+    assert meta["best"][0] == 2
+    full = dataclasses.replace(SPEC, ppo=dataclasses.replace(TINY, save_interval=1))
+    resumed = train(full, tmp_path, nthread=1, env_factory=fall_env, validation=fall_validation(full, 1))
+    # the resumed run draws new falls after iteration 2 (docs/training.md), so only its first half and
+    # the bookkeeping are comparable with the uninterrupted run
+    assert [v for k, it, v in resumed.curves if k == KEY][0] == [v for k, it, v in result.curves if k == KEY][0]
+    assert resumed.best is not None and (tmp_path / "checkpoints" / f"best_{resumed.best[0]}.pt").is_file()
+
+
+def test_the_test_falls_evaluate_the_checkpoint_the_spec_names(validated):
+    run_dir, result = validated
+    task = FallTask(SPEC, 3, nthread=1)
+    obs = np.random.default_rng(0).normal(size=(3, 52))
+    for checkpoint in ("best", "last"):
+        spec = dataclasses.replace(SPEC, eval=EvalSpec(checkpoint=checkpoint))
+        chosen = controller_for(spec, run_dir.parent)(task)(obs)
+        assert np.array_equal(chosen, load_policy(run_dir, checkpoint)(obs))
+    if result.best[0] != ITERATIONS:  # an earlier policy won: the two exports differ
+        assert not np.array_equal(load_policy(run_dir, "best")(obs), load_policy(run_dir, "last")(obs))
+
+
+def test_best_needs_a_validation_and_old_specs_read_as_last():
+    with pytest.raises(UserError, match="needs a validation"):
+        spec_from_dict("policy", {"validation": {"every": 0}})
+    assert spec_from_dict("policy", {"validation": {"every": 0}, "eval": {"checkpoint": "last"}})
+    with pytest.raises(UserError, match="choose one of best, last"):
+        spec_from_dict("policy", {"eval": {"checkpoint": "lats"}})
+    stored = dataclasses.asdict(PolicySpec())
+    del stored["validation"], stored["eval"]["checkpoint"]
+    old = stored_spec("policy", stored)
+    assert old.validation.every == 0 and old.eval.checkpoint == "last"
+    # the reflex trains nothing: its validation and checkpoint settings do not enter its run id
+    reflex = spec_from_dict("policy", {"controller": "reflex", "validation": {"every": 3}})
+    assert reflex.validation == ValidationSpec() and reflex.eval.checkpoint == EvalSpec().checkpoint
