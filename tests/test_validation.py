@@ -10,15 +10,21 @@ import numpy as np
 import pytest
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.core.results import JobResult
+from ballbot_lab.core.spec import SimSpec, canonical_json, run_id
+from ballbot_lab.dispatch.core import store_result
 from ballbot_lab.experiments import spec_from_dict, stored_spec
 from ballbot_lab.falls.policy_job import controller_for
 from ballbot_lab.falls.spec import EvalSpec, PolicySpec, ValidationSpec
 from ballbot_lab.falls.task import FallTask
 from ballbot_lab.falls.validation import KEY, FallValidation, fall_validation
 from ballbot_lab.falls.vecenv import fall_env
+from ballbot_lab.report.figure_registry import build_figure
+from ballbot_lab.report.learning import learning_curves
 from ballbot_lab.rl.spec import PPOSpec
 from ballbot_lab.rl.train import load_policy, train
+from ballbot_lab.store import open_store
+from ballbot_lab.store import runs as store_runs
 
 ITERATIONS = 4
 TINY = PPOSpec(num_envs=16, horizon=8, minibatch_size=32, hidden=(32, 32), total_steps=16 * 8 * ITERATIONS)
@@ -103,3 +109,53 @@ def test_best_needs_a_validation_and_old_specs_read_as_last():
     # the reflex trains nothing: its validation and checkpoint settings do not enter its run id
     reflex = spec_from_dict("policy", {"controller": "reflex", "validation": {"every": 3}})
     assert reflex.validation == ValidationSpec() and reflex.eval.checkpoint == EvalSpec().checkpoint
+
+
+def _store_curves(url: str, root, curves: dict[tuple[str, int], list[float]]) -> None:
+    """Finished policy runs of sweep "learn" whose validation curve is given per (reward variant,
+    seed), one value per validated iteration 1, 3, 5, ...; each iteration took 1 s to collect and
+    0.5 s to learn."""
+    specs = {
+        key: spec_from_dict(
+            "policy", {"reward": {"variant": key[0]}, "seed": key[1], "ppo": {"num_envs": 16, "minibatch_size": 128}}
+        )
+        for key in curves
+    }
+    with open_store(url) as store:
+        with store.session() as s:
+            sweep = store_runs.upsert_sweep(s, "learn", "learn.toml", "")
+            store_runs.register_runs(s, sweep, [(run_id(x), "policy", canonical_json(x)) for x in specs.values()])
+        for key, values in curves.items():
+            rid = run_id(specs[key])
+            with store.session() as s:
+                assert store_runs.claim_run(s, rid, host="test", pid=1)
+            its = range(2 * len(values))
+            metrics = [("train/time/collection_s", it, 1.0) for it in its]
+            metrics += [("train/time/learning_s", it, 0.5) for it in its]
+            metrics += [("train/validation/reduction", 2 * i + 1, v) for i, v in enumerate(values)]
+            store_result(store, rid, JobResult(metrics=metrics), root)
+
+
+def test_the_learning_figure_draws_each_method_with_its_seeds_as_a_band(tmp_path):
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    _store_curves(
+        url, tmp_path / "runs", {("baseline", 0): [10.0, 30.0], ("baseline", 1): [20.0, 50.0], ("dense", 0): [5.0, 6.0]}
+    )
+    with open_store(url) as store, store.session() as s:
+        curves = learning_curves(s, "learn")
+        fig, notes = build_figure(s, "learning", sweep="learn")
+    baseline = curves[curves["method"] == "Baseline"]
+    assert sorted(baseline["env_steps"].unique()) == [2 * 16 * 32, 4 * 16 * 32]  # after iterations 2 and 4
+    assert sorted(baseline["wall_s"].unique()) == [3.0, 6.0]  # 1.5 s per iteration, summed
+    steps_ax, wall_ax = fig.axes
+    lines = {line.get_label(): line for line in steps_ax.get_lines() if not line.get_label().startswith("_")}
+    assert set(lines) == {"Baseline, along (2 seeds)", "Dense, along (1 seed)"}
+    assert list(lines["Baseline, along (2 seeds)"].get_ydata()) == [15.0, 40.0]  # the seeds' mean
+    assert len(steps_ax.collections) == 1 and len(wall_ax.collections) == 1  # one band: only Baseline has 2 seeds
+    assert notes == ["3 runs with a validation curve"]
+
+
+def test_the_learning_figure_without_curves_names_what_fills_it(tmp_path):
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    with open_store(url) as store, store.session() as s, pytest.raises(UserError, match="validation.every > 0"):
+        build_figure(s, "learning")

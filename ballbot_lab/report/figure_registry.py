@@ -1,8 +1,9 @@
 """Which thesis figure a name means, and the one call that draws it from the database: the figure
 counterpart of `tables.build_table`.
 
-Names: "3.summary"; Appendix A's A.1 ... A.8; chapter 4's "silhouette", "clusters-kK" and
-Appendix B's B.1 ... B.5; chapter 5's 5.5 ... 5.19 and `balance-<paradigm>[-lqr]-<panel>`.
+Names: "3.summary", "learning" (validation curves); Appendix A's A.1 ... A.8; chapter 4's
+"silhouette", "clusters-kK" and Appendix B's B.1 ... B.5; chapter 5's 5.5 ... 5.19
+and `balance-<paradigm>[-lqr]-<panel>`.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from ballbot_lab.report.ch4_figures import ch4_figure
 from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
 from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test
+from ballbot_lab.report.learning import LEARNING_FIGURE, learning_curves, learning_figure
 from ballbot_lab.report.tables import CH3_SWEEP
 
 # The valid names as an error lists them ("clusters-kK": any stored clustering's K).
-FIGURES = (SUMMARY_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
+FIGURES = (SUMMARY_FIGURE, LEARNING_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
 FIGURES_HELP = (
-    f"{SUMMARY_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, "
+    f"{SUMMARY_FIGURE}, {LEARNING_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, "
     "5.5 ... 5.19, balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>"
 )
 
@@ -35,7 +37,7 @@ def _chapter4(name: str) -> bool:
 
 def check_figure(name: str) -> None:
     """Raise the UserError naming the valid figures unless `name` is one of them."""
-    if name not in (SUMMARY_FIGURE, *FIGURE_IDS) and not _chapter4(name) and not is_ch5_figure(name):
+    if name not in (SUMMARY_FIGURE, LEARNING_FIGURE, *FIGURE_IDS) and not _chapter4(name) and not is_ch5_figure(name):
         raise UserError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}{closest(name, FIGURES)}")
 
 
@@ -49,6 +51,9 @@ def build_figure(
     if name == SUMMARY_FIGURE:
         results, notes = ch3_results_of_tables(s, SUMMARY_TABLES, sweep, physics=physics)
         return ch3_summary_figure(results), notes
+    if name == LEARNING_FIGURE:
+        curves = learning_curves(s, sweep)
+        return learning_figure(curves, sweep), [f"{curves['run'].nunique()} runs with a validation curve"]
     if is_ch5_figure(name):
         return ch5_figure(s, name, sweep), []
     if name in APPENDIX_B:

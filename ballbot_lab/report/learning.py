@@ -1,0 +1,87 @@
+"""Figure "learning": the validation reduction of chapter 3 trainings against environment steps and
+against wall time, one line per (method, training configuration), its seeds as a band.
+
+Store rows -> DataFrame (`learning_curves`) -> Figure (`learning_figure`). A run's curve is its
+`train/validation/reduction` rows (percent, step = 0-based iteration); environment steps after
+iteration i are (i + 1) x robots x horizon, wall time the running sum of the iteration's collection,
+learning and validation times.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from sqlalchemy.orm import Session
+
+from ballbot_lab.core.errors import UserError
+from ballbot_lab.experiments import stored_spec
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store import runs as store_runs
+
+LEARNING_FIGURE = "learning"
+VALIDATION_KEY = "train/validation/reduction"
+_TIME_KEYS = ("train/time/collection_s", "train/time/learning_s", "train/time/validation_s")
+COLUMNS = ("run", "method", "arms", "seed", "iteration", "env_steps", "wall_s", "reduction")
+
+
+def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
+    """One row per validation of every finished policy run (of `sweep`) that has a validation curve."""
+    runs = store_runs.list_runs(s, sweep=sweep, status="done", kind="policy")
+    stored = store_results.metrics_of_runs(s, [r.id for r in runs], prefix="train/")
+    rows = []
+    for r in runs:
+        metrics = stored[r.id]
+        curve = {step: value for key, step, value in metrics if key == VALIDATION_KEY}
+        if not curve:
+            continue
+        spec = stored_spec("policy", r.spec["spec"])
+        per_it: dict[int, float] = {}
+        for key, step, value in metrics:
+            if key in _TIME_KEYS:
+                per_it[step] = per_it.get(step, 0.0) + value
+        its = sorted(per_it)
+        wall = dict(zip(its, np.cumsum([per_it[i] for i in its]), strict=True))
+        batch = spec.ppo.num_envs * spec.ppo.horizon
+        rows += [
+            (r.id, spec.method, spec.arms, spec.seed, it, (it + 1) * batch, float(wall.get(it, np.nan)), value)
+            for it, value in sorted(curve.items())
+        ]
+    return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
+    """Two panels, reduction vs environment steps and vs wall time: per (method, arms) the mean over
+    seeds with the seeds' range as a band; the legend says how many seeds."""
+    if curves.empty:
+        where = f" in sweep {sweep}" if sweep else ""
+        raise UserError(
+            f"no finished policy run{where} has a validation curve; train with validation.every > 0 "
+            "(the default), e.g. `ballbot-lab sweep sweeps/ch3-quick.toml`"
+        )
+    fig = Figure(figsize=(12.0, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    by_steps, by_wall = fig.subplots(1, 2, sharey=True)
+    for (method, arms), group in curves.groupby(["method", "arms"], sort=True):
+        stats = group.groupby("iteration").agg(
+            env_steps=("env_steps", "first"),
+            wall_s=("wall_s", "mean"),
+            mean=("reduction", "mean"),
+            low=("reduction", "min"),
+            high=("reduction", "max"),
+        )
+        seeds = group["seed"].nunique()
+        label = f"{method}, {arms} ({seeds} seed{'s' if seeds != 1 else ''})"
+        for ax, x in ((by_steps, stats["env_steps"]), (by_wall, stats["wall_s"] / 60.0)):
+            (line,) = ax.plot(x, stats["mean"], marker=".", label=label)
+            if seeds > 1:
+                ax.fill_between(x, stats["low"], stats["high"], color=line.get_color(), alpha=0.2)
+    by_steps.set(xlabel="environment steps", ylabel="validation reduction of mean max $F_z$ (%)")
+    by_wall.set(xlabel="training wall time (min)")
+    for ax in (by_steps, by_wall):
+        ax.axhline(0.0, color="grey", lw=0.8)
+        ax.grid(alpha=0.3)
+    by_steps.legend(fontsize=8)
+    fig.suptitle("Validation during training: deterministic policy on fixed validation falls (band: seeds' range)")
+    return fig
