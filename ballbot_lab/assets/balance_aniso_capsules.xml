@@ -3,7 +3,7 @@
   anisotropic friction
   (docs/balance_model.md, section aniso_capsules).
 
-  Omniwheels as capsules with anisotropic friction (Zhou et al., the thesis' [49]): each wheel
+  Omniwheels as capsules with anisotropic friction (the thesis' [49], Salehi et al.): each wheel
   is one capsule (radius 0.045 m, half-length 0.012 m) whose axis is the wheel axle, on a hinge
   about that axis. One <pair> per wheel: friction 0.02 along the first contact tangent (the
   capsule axis = the passive roller direction), 1.0 along the second (the rolling direction).

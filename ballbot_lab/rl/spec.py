@@ -10,7 +10,10 @@ from ballbot_lab.core.errors import UserError
 
 @dataclass(frozen=True)
 class PPOSpec:
-    """PPO on rsl-rl's OnPolicyRunner; defaults are the thesis' Table 3.1."""
+    """PPO on rsl-rl's OnPolicyRunner. The defaults of num_envs, horizon, minibatch_size, epochs,
+    kl_target, hidden and total_steps are the thesis' Table 3.1 (chapter 4's Table 4.1 in
+    `Ch4PPOSpec`); the thesis gives none of the others (activation, learning_rate, gamma, lam, clip,
+    entropy_coef, init_noise_std): those defaults are ours, rsl-rl's usual values, and marked so."""
 
     num_envs: int = 8192
     """Robots simulated in parallel."""
@@ -25,14 +28,21 @@ class PPOSpec:
     hidden: tuple[int, ...] = (256, 128, 64)
     """Hidden units of the actor and the critic MLPs."""
     activation: str = "elu"
+    """Ours for chapter 3 (the thesis names ELU only for chapter 4's network, section 4.3.1)."""
     total_steps: int = 786_000_000
     """Environment (control) steps over the whole training."""
     learning_rate: float = 1e-3
+    """Ours (rsl-rl's default), not in Table 3.1."""
     gamma: float = 0.99
+    """Ours (rsl-rl's default), not in Table 3.1."""
     lam: float = 0.95
+    """Ours (rsl-rl's default GAE lambda), not in Table 3.1."""
     clip: float = 0.2
+    """Ours (rsl-rl's default), not in Table 3.1."""
     entropy_coef: float = 0.005
+    """Ours, not in Table 3.1."""
     init_noise_std: float = 1.0
+    """Ours (rsl-rl's default initial action std), not in Table 3.1."""
     save_interval: int = 50
     """Iterations between checkpoints (an interrupted training resumes from the last)."""
 
