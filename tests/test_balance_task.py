@@ -85,7 +85,12 @@ def test_tracking_terms_peak_at_zero_velocity_and_fall_with_speed():
 def test_step_reward_is_the_sum_of_its_terms_and_terms_follow_the_state():
     task = BalanceTask(PLANAR, 3, nthread=1, seed=4)
     task.reset_to(
-        np.arange(3), [task.tilted_state(5.0, 30.0, 10.0), task.tilted_state(2.0, 200.0, 0.0), task.tilted_state(0.0)]
+        np.arange(3),
+        [
+            task.physics.tilted_state(5.0, 30.0, 10.0),
+            task.physics.tilted_state(2.0, 200.0, 0.0),
+            task.physics.tilted_state(0.0),
+        ],
     )
     rng = np.random.default_rng(0)
     prev = np.zeros((3, 3))
@@ -95,11 +100,11 @@ def test_step_reward_is_the_sum_of_its_terms_and_terms_follow_the_state():
         assert np.array_equal(result.reward, sum(result.terms[t] for t in TERMS))
         # the terms recomputed by hand from an independent read of the state (MjData + mj_forward)
         for i in range(3):
-            m, d = task.model, task.batch.get_data(i)
+            m, d = task.physics.model, task.physics.batch.get_data(i)
             mujoco.mj_forward(m, d)
-            g = -d.xmat[task.bm.trunk_body].reshape(3, 3)[2]
+            g = -d.xmat[task.physics.bm.trunk_body].reshape(3, 3)[2]
             vel = np.zeros(6)
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, task.bm.trunk_body, vel, 0)
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, task.physics.bm.trunk_body, vel, 0)
             hand = {
                 "r_o": -5.0 * (g[0] ** 2 + g[1] ** 2) + 1.0,
                 "r_a": -0.01 * np.sum(action[i] ** 2),
@@ -117,13 +122,13 @@ def test_step_reward_is_the_sum_of_its_terms_and_terms_follow_the_state():
 def test_observation_layout():
     task = BalanceTask(PLANAR, 2, nthread=1)
     theta = math.radians(4.0)
-    task.reset_to(np.arange(2), [task.tilted_state(0.0), task.tilted_state(4.0, heading_deg=0.0)])
+    task.reset_to(np.arange(2), [task.physics.tilted_state(0.0), task.physics.tilted_state(4.0, heading_deg=0.0)])
     obs = task.observe()
     assert obs.shape == (2, OBS_DIM) and obs.dtype == np.float64
     np.testing.assert_allclose(obs[0, OBS_SLICES["gravity"]], [0.0, 0.0, -1.0], atol=1e-6)
     # the top tilted towards +x: gravity, seen from the trunk, leans towards +x
     np.testing.assert_allclose(obs[1, OBS_SLICES["gravity"]], [math.sin(theta), 0.0, -math.cos(theta)], atol=1e-6)
-    assert task.tilt_deg()[1] == pytest.approx(4.0, abs=1e-6)
+    assert task.physics.tilt_deg()[1] == pytest.approx(4.0, abs=1e-6)
     assert np.all(obs[:, 3:] == 0.0)  # at rest, no commands, no previous action
 
     action = np.array([[0.2, -0.1, 0.05], [0.0, 0.3, 0.0]])
@@ -132,13 +137,15 @@ def test_observation_layout():
     np.testing.assert_array_equal(obs[:, OBS_SLICES["prev_action"]], action)
     np.testing.assert_array_equal(obs[:, OBS_SLICES["commands"]], 0.0)
     np.testing.assert_allclose(
-        obs[:, OBS_SLICES["actuator_velocity"]], task.actuator_velocity() / task.action_limit, rtol=1e-12
+        obs[:, OBS_SLICES["actuator_velocity"]],
+        task.physics.actuator_velocity() / task.physics.action_limit,
+        rtol=1e-12,
     )
     probe = task.probe()
-    np.testing.assert_allclose(probe["commanded"], action * task.action_limit)
+    np.testing.assert_allclose(probe["commanded"], action * task.physics.action_limit)
     np.testing.assert_allclose(probe["gravity"], obs[:, :3])
-    omega, v = task.trunk_velocity()
-    rot = task.trunk_rotation()
+    omega, v = task.physics.trunk_velocity()
+    rot = task.physics.trunk_rotation()
     np.testing.assert_allclose(obs[:, OBS_SLICES["trunk_velocity"]], np.einsum("nji,nj->ni", rot, v), atol=1e-12)
     np.testing.assert_allclose(
         np.linalg.norm(obs[:, OBS_SLICES["trunk_velocity"]], axis=1), np.linalg.norm(v, axis=1), rtol=1e-9
@@ -170,14 +177,14 @@ def test_observation_does_not_depend_on_heading(paradigm):
     # The actuators act in the trunk frame, so what the policy sees must not change when the whole
     # robot is turned about the vertical: a world-frame velocity would (the heading is unobserved).
     task = BalanceTask(BalanceSpec(paradigm=paradigm), 2, nthread=1)
-    state = task.tilted_state(3.0, heading_deg=30.0, rate_deg_s=5.0)
-    task.reset_to(np.arange(2), [state, yawed(task.model, state, task.ball_position()[0].copy(), 90.0)])
+    state = task.physics.tilted_state(3.0, heading_deg=30.0, rate_deg_s=5.0)
+    task.reset_to(np.arange(2), [state, yawed(task.physics.model, state, task.physics.ball_position()[0].copy(), 90.0)])
     obs = task.observe()
     assert np.linalg.norm(obs[0, OBS_SLICES["trunk_velocity"]]) > 1e-3  # it is moving
     np.testing.assert_allclose(obs[1], obs[0], atol=1e-9)
     after = task.step(np.array([[0.1, -0.2, 0.05]] * 2)).obs
     np.testing.assert_allclose(after[1], after[0], atol=1e-6)
-    _, v = task.trunk_velocity()
+    _, v = task.physics.trunk_velocity()
     assert not np.allclose(v[1], v[0], atol=1e-3)  # while the world-frame velocities differ
 
 
@@ -186,17 +193,22 @@ def test_reset_state_is_physically_consistent(paradigm):
     spec = BalanceSpec(paradigm=paradigm)
     task = BalanceTask(spec, 3, nthread=1)
     task.reset_to(
-        np.arange(3), [task.tilted_state(0.0), task.tilted_state(3.0, 40.0, 5.0), task.tilted_state(10.0, 250.0, 20.0)]
+        np.arange(3),
+        [
+            task.physics.tilted_state(0.0),
+            task.physics.tilted_state(3.0, 40.0, 5.0),
+            task.physics.tilted_state(10.0, 250.0, 20.0),
+        ],
     )
-    ball_before = task.ball_position().copy()
+    ball_before = task.physics.ball_position().copy()
     result = task.step(np.zeros((3, ACT_DIM)))
     assert not result.flagged.any()
-    m = task.model
+    m = task.physics.model
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
     weight = m.body_subtreemass[0] * -m.opt.gravity[2]
     force = np.zeros(6)
     for i in range(3):
-        d = task.batch.get_data(i)
+        d = task.physics.batch.get_data(i)
         mujoco.mj_forward(m, d)
         normals = []
         for c in range(d.ncon):
@@ -207,15 +219,16 @@ def test_reset_state_is_physically_consistent(paradigm):
         assert 0.8 * weight < on_floor < 1.2 * weight, (i, on_floor, weight)
         assert max(f for f, _ in normals) < 1.5 * weight
     # the ball stayed on the spot (it rolls with the tilt rate: 20 deg/s x 0.115 m x 0.02 s < 1 mm)
-    assert np.abs(task.ball_position() - ball_before).max() < 2e-3
+    assert np.abs(task.physics.ball_position() - ball_before).max() < 2e-3
 
 
 def test_drawn_starts_follow_the_init_spec_and_the_seed():
     spec = dataclasses.replace(PLANAR, init=BalanceInit(tilt_max_deg=6.0, rate_max_deg_s=5.0))
     a, b, c = (BalanceTask(spec, 8, nthread=1, seed=s) for s in (1, 1, 2))
-    assert np.array_equal(a.qpos(), b.qpos()) and np.array_equal(a.batch.bind("qvel"), b.batch.bind("qvel"))
-    assert not np.array_equal(a.qpos(), c.qpos())
-    tilts = a.tilt_deg()
+    assert np.array_equal(a.physics.qpos(), b.physics.qpos())
+    assert np.array_equal(a.physics.batch.bind("qvel"), b.physics.batch.bind("qvel"))
+    assert not np.array_equal(a.physics.qpos(), c.physics.qpos())
+    tilts = a.physics.tilt_deg()
     assert np.all(tilts <= 6.0 + 1e-9) and len(np.unique(tilts.round(6))) == 8
     # evaluation starts: episode e from its own seed
     states = [a.draw_state(np.random.default_rng(episode_seed(spec.eval.seed, e))) for e in range(2)]
@@ -243,11 +256,11 @@ def test_same_seed_same_trajectory_bitwise():
 # ---------------------------------------------------------------------- episode ends
 def test_zero_action_planar_falls_and_ends_at_the_tilt_limit():
     task = BalanceTask(PLANAR, 1, nthread=1)
-    task.reset_to(np.array([0]), [task.tilted_state(3.0, 120.0)])
+    task.reset_to(np.array([0]), [task.physics.tilted_state(3.0, 120.0)])
     tilts = []
     for _ in range(200):
         result = task.step(np.zeros((1, 3)))
-        tilts.append(task.tilt_deg()[0])
+        tilts.append(task.physics.tilt_deg()[0])
         if result.done[0]:
             break
     assert result.fell[0] and not (result.time_out[0] or result.saturated[0] or result.flagged[0])
@@ -271,7 +284,11 @@ def test_an_action_at_the_limit_ends_the_episode_saturated():
 
 def test_run_balance_episodes_traces():
     task = BalanceTask(short(PLANAR, 0.4), 3, nthread=1)
-    states = [task.tilted_state(3.0, 0.0), task.tilted_state(3.0, 90.0), task.tilted_state(0.5, 10.0)]
+    states = [
+        task.physics.tilted_state(3.0, 0.0),
+        task.physics.tilted_state(3.0, 90.0),
+        task.physics.tilted_state(0.5, 10.0),
+    ]
     rng = np.random.default_rng(0)
 
     def controller(obs: np.ndarray) -> np.ndarray:
@@ -284,13 +301,13 @@ def test_run_balance_episodes_traces():
     assert tr.t.shape == (steps + 1,) and tr.t[1] == pytest.approx(0.02)
     assert tr.length.tolist() == [steps, 4, steps] and tr.ended == ("time_out", "saturated", "time_out")
     assert tr.tilt_deg.shape == (3, steps + 1) and tr.actions.shape == (3, steps + 1, 3)
-    assert tr.qpos.shape == (3, steps + 1, task.model.nq) and tr.measured.shape == (3, steps + 1, 3)
+    assert tr.qpos.shape == (3, steps + 1, task.physics.model.nq) and tr.measured.shape == (3, steps + 1, 3)
     assert tr.tilt_deg[0, 0] == pytest.approx(3.0, abs=1e-6)
     # episode 1: states 0..4 recorded, actions 0..3, NaN after
     assert np.isfinite(tr.tilt_deg[1, :5]).all() and np.isnan(tr.tilt_deg[1, 5:]).all()
     assert np.isfinite(tr.actions[1, :4]).all() and np.isnan(tr.actions[1, 4:]).all()
     assert tr.actions[1, 3, 0] == 1.0 and np.isnan(tr.reward[1, 4:]).all()
-    np.testing.assert_allclose(tr.commanded[:, :-1], tr.actions[:, :-1] * task.action_limit)
+    np.testing.assert_allclose(tr.commanded[:, :-1], tr.actions[:, :-1] * task.physics.action_limit)
     np.testing.assert_array_equal(tr.reward[0, :steps], sum(tr.terms[t][0, :steps] for t in TERMS))
     assert np.isnan(tr.actions[:, steps]).all()
 
@@ -410,7 +427,7 @@ def test_lqr_design_is_stable_and_the_projection_exact():
 def test_lqr_balances_40_s_from_a_3_deg_tilt(paradigm):
     spec = BalanceSpec(paradigm=paradigm, controller="lqr")
     task = BalanceTask(spec, 2, nthread=1)
-    states = [task.tilted_state(3.0, 0.0, 5.0), task.tilted_state(3.0, 130.0, 5.0)]
+    states = [task.physics.tilted_state(3.0, 0.0, 5.0), task.physics.tilted_state(3.0, 130.0, 5.0)]
     tr = run_balance_episodes(task, states, lqr_controller(task), task.max_control_steps)
     assert tr.ended == ("time_out", "time_out") and tr.length.tolist() == [2000, 2000]
     assert np.nanmax(tr.tilt_deg) < 3.1  # never worse than the start (the 5 deg/s push included)
@@ -422,7 +439,7 @@ def test_lqr_balances_40_s_from_a_3_deg_tilt(paradigm):
 
 def test_a_broken_state_is_flagged_with_zero_reward_and_finite_obs():
     task = BalanceTask(PLANAR, 3, nthread=1)
-    task.batch.bind("qvel")[1, 0] = np.nan
+    task.physics.batch.bind("qvel")[1, 0] = np.nan
     result = task.step(np.zeros((3, 3)))
     assert result.flagged.tolist() == [False, True, False] and result.ended() == [None, "flagged", None]
     assert all(result.terms[t][1] == 0.0 for t in TERMS) and result.reward[1] == 0.0

@@ -114,11 +114,11 @@ class BallbotBalanceEnv(SingleRobotEnv):
 
     def _start_episode(self) -> dict[str, Any]:
         self.task.reset_to(np.array([0]), [self.task.draw_state(self.np_random)])
-        return {"tilt_deg": float(self.task.tilt_deg()[0])}
+        return {"tilt_deg": float(self.task.physics.tilt_deg()[0])}
 
     def _step_info(self, result: BalanceStep) -> dict[str, Any]:
         return {
-            "tilt_deg": float(self.task.tilt_deg()[0]),
+            "tilt_deg": float(self.task.physics.tilt_deg()[0]),
             "fell": bool(result.fell[0]),
             "saturated": bool(result.saturated[0]),
             "flagged": bool(result.flagged[0]),

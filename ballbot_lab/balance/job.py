@@ -108,7 +108,10 @@ def evaluate_balance(
     rows = summary_rows(per_episode, list(traces.ended), spec.eval.duration_s)
     path = run_dir / f"{TRACE_ARTIFACT}.npz"
     trace.save(
-        path, BalanceTrace.of(traces, action_names=task.bm.action_names, paradigm=spec.paradigm, control_dt=control_dt)
+        path,
+        BalanceTrace.of(
+            traces, action_names=task.physics.bm.action_names, paradigm=spec.paradigm, control_dt=control_dt
+        ),
     )
     rows.append(("eval/wall_s", 0, time.perf_counter() - start))
     return rows, [Artifact.of(TRACE_ARTIFACT, path)]

@@ -129,16 +129,17 @@ def drive_rate(bm: BalanceModel, actuator_velocity: np.ndarray) -> np.ndarray:
 
 def task_state(task: BalanceTask) -> np.ndarray:
     """(task.n, 13) LQR state of every robot of `task`, relative to its reset pose."""
-    omega_t, _ = task.trunk_velocity()
-    _, v_b = task.ball_velocity()
-    yaw_error = (task.yaw() - task.yaw_start + np.pi) % (2 * np.pi) - np.pi
+    physics = task.physics
+    omega_t, _ = physics.trunk_velocity()
+    _, v_b = physics.ball_velocity()
+    yaw_error = (physics.yaw() - task.yaw_start + np.pi) % (2 * np.pi) - np.pi
     return state_vector(
-        task.trunk_rotation(),
+        physics.trunk_rotation(),
         yaw_error,
-        task.ball_position()[:, :2] - task.ball_start,
+        physics.ball_position()[:, :2] - task.ball_start,
         omega_t,
         v_b,
-        drive_rate(task.bm, task.actuator_velocity()),
+        drive_rate(physics.bm, physics.actuator_velocity()),
     )
 
 
@@ -221,7 +222,7 @@ def lqr_controller(task: BalanceTask, design: LQRDesign | None = None) -> Callab
     each robot's full state from the task (`task_state`). `design`: `lqr_design(task.spec.sim)`
     unless given."""
     design = lqr_design(task.spec.sim) if design is None else design
-    to_ctrl = ball_rate_to_actions(task.bm) / task.action_limit
+    to_ctrl = ball_rate_to_actions(task.physics.bm) / task.physics.action_limit
     limit = task.spec.saturation - ACTION_MARGIN
 
     def controller(obs: np.ndarray) -> np.ndarray:

@@ -1,23 +1,25 @@
 """The chapter 5 balancing task on `mujoco.batch.Batch`: N simplified ballbots, velocity control.
 
-The models come from `balance/model.py` (one per paradigm); this module holds the task logic:
-observations, actions, rewards, terminations and resets, plus the physics accessors they read.
-The rsl-rl `VecEnv` (`balance/vecenv.py`), the gymnasium env (`balance/gym_env.py`) and the
-test episodes (`run_balance_episodes`) are thin layers over it.
+The models come from `balance/model.py` (one per paradigm) and the physics accessors (tilt,
+heading, velocities in the world or trunk frame, actuator velocities), actuation and stepping from
+`balance/physics.py`; this module holds the task logic over them: observations, actions, rewards,
+terminations, resets and episode bookkeeping (dm_control's split of `Physics` from `Task`). The
+rsl-rl `VecEnv` (`balance/vecenv.py`), the gymnasium env (`balance/gym_env.py`) and the test
+episodes (`run_balance_episodes`) are thin layers over it.
 
 Observation (18, float64; thesis section 5.2.2):
 
 | index | quantity                                                   | unit           |
 |-------|------------------------------------------------------------|----------------|
 | 0-2   | projected gravity, the unit vector -z_world in the trunk frame | (0, 0, -1) upright |
-| 3-5   | actuator velocities (action order) / `action_limit`        | O(1)           |
+| 3-5   | actuator velocities (action order) / `physics.action_limit` | O(1)           |
 | 6-8   | trunk centre-of-mass velocity, trunk frame                 | m/s            |
 | 9-11  | trunk angular velocity, trunk frame                        | rad/s          |
 | 12-14 | commands: vx, vy (world), yaw rate (zero: balancing)       | m/s, rad/s     |
 | 15-17 | previous action (clipped; zeros after a reset)             |                |
 
-Action (3): clipped to [-1, 1]; ctrl = a * `action_limit` (rad/s) on the paradigm's three velocity
-actuators, held for the `decimation` simulator steps of a control step.
+Action (3): clipped to [-1, 1]; ctrl = a * `physics.action_limit` (rad/s) on the paradigm's three
+velocity actuators, held for the `decimation` simulator steps of a control step.
 
 Episode end, decided after the control step (so every action is applied for its whole step and the
 step's reward is that of a real transition):
@@ -35,24 +37,20 @@ r_o = -w_o (g_x^2 + g_y^2) + c, r_a = w_a sum a^2, r_l = w_l sum (a_prev - a)^2,
 r_vl = exp(-|c_l - v_l|^2 / sigma_l) (v_l the trunk centre of mass's horizontal velocity),
 r_va = exp(-(c_a - v_a)^2 / sigma_a) (v_a the trunk's yaw rate, world z).
 
-Reset (`BalanceTask.tilted_state`): the settled rest pose rotated rigidly about the ball centre (the
+Reset (`BalancePhysics.tilted_state`): the settled rest pose rotated rigidly about the ball centre (the
 ball stays where it lies on the floor, the wheels keep their contacts with it), moving as a rigid
 rotation about the ball's lowest point (rolling, no slip anywhere).
 """
 
 from __future__ import annotations
 
-import copy
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
-from mujoco import batch as mjbatch
 
 from ballbot_lab.balance.metrics import ENDINGS
-from ballbot_lab.balance.model import BALL_GEOM, BalanceModel, load_balance_model
+from ballbot_lab.balance.physics import BalancePhysics
 from ballbot_lab.balance.spec import BalanceSpec
 
 OBS_DIM = 18
@@ -67,8 +65,6 @@ OBS_SLICES = {
     "prev_action": slice(15, 18),
 }
 """Where each quantity sits in the observation (see the module docstring)."""
-
-_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
 
 
 @dataclass(frozen=True)
@@ -115,6 +111,11 @@ def reward_terms(
 class BalanceTask:
     """`num_envs` ballbots of `spec.paradigm` balancing under a controller, on one `Batch`.
 
+    The task logic over `physics` (a `BalancePhysics`, which owns the model, the batch and every
+    physical accessor): observations, actions, rewards, episode ends and resets, and the episode
+    bookkeeping (`control_steps`, `prev_action`, `commands`, the reset pose's `ball_start` and
+    `yaw_start`, and `flag_reason`, why a flagged robot was flagged).
+
     Construction starts every robot's first episode (drawn from the task's rng). Robots are
     stepped by `step` (all, or the subset `ids`) and restarted by `reset` (drawn from the task's
     rng) or `reset_to` (given states); a finished robot keeps its last state until the caller
@@ -124,19 +125,11 @@ class BalanceTask:
     def __init__(self, spec: BalanceSpec, num_envs: int, *, nthread: int = 0, seed: int | None = None):
         spec.validate("spec")
         self.spec, self.n = spec, num_envs
-        self.bm: BalanceModel = load_balance_model(spec.paradigm)
-        model = self.bm.model
-        if model.opt.timestep != spec.sim.timestep:
-            model = copy.copy(model)  # the shared model stays read-only
-            model.opt.timestep = spec.sim.timestep
-        self.model = model
-        self.batch = mjbatch.Batch(model, num_envs, nthread=nthread)
+        self.physics = BalancePhysics(spec.paradigm, num_envs, timestep=spec.sim.timestep, nthread=nthread)
         self.decimation = spec.sim.decimation
         self.control_dt = 1.0 / spec.sim.control_hz
         self.max_control_steps = -(-spec.sim.max_steps // self.decimation)
         self.rng = np.random.default_rng(spec.seed if seed is None else seed)
-        self.actuators = np.array(self.bm.actuators)
-        self.action_limit = self.bm.action_limit
         self.commands = np.zeros((num_envs, 3))
         """Per robot: desired vx, vy (world, m/s) and yaw rate (rad/s); zero for balancing."""
         self.prev_action = np.zeros((num_envs, ACT_DIM))
@@ -146,69 +139,18 @@ class BalanceTask:
         self.yaw_start = np.zeros(num_envs)
         """Trunk heading at each robot's reset (rad)."""
         self.flag_reason: list[str | None] = [None] * num_envs
-        self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
-        self._qpos, self._qvel, self._ctrl = (self.batch.bind(f) for f in ("qpos", "qvel", "ctrl"))
-        self._xmat, self._xpos, self._xipos, self._cvel, self._com, self._act_vel = (
-            self.batch.bind(f) for f in ("xmat", "xpos", "xipos", "cvel", "subtree_com", "actuator_velocity")
-        )
-        self._reset_geometry()
         self.reset()
 
     # ------------------------------------------------------------------ resets
-    def _reset_geometry(self) -> None:
-        """The rest pose's ball centre and lowest point, and the free joints a reset moves."""
-        m, bm = self.model, self.bm
-        data = mujoco.MjData(m)
-        data.qpos[:] = bm.qpos0
-        mujoco.mj_kinematics(m, data)
-        radius = float(m.geom_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, BALL_GEOM), 0])
-        self._centre0 = data.xpos[bm.ball_body].copy()
-        self._contact0 = self._centre0 - np.array([0.0, 0.0, radius])
-        free = np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
-        self._free = [(int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])) for j in free]
-
     def draw_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(qpos, qvel) of a new episode drawn from `spec.init` (`tilted_state` of a tilt
-        U[0, tilt_max_deg], a heading U[0, 360) deg and a rate U[0, rate_max_deg_s], in that order)."""
+        """(qpos, qvel) of a new episode drawn from `spec.init` (`BalancePhysics.tilted_state` of a
+        tilt U[0, tilt_max_deg], a heading U[0, 360) deg and a rate U[0, rate_max_deg_s], in that
+        order)."""
         init = self.spec.init
         tilt = rng.uniform(0.0, init.tilt_max_deg)
         heading = rng.uniform(0.0, 360.0)
         rate = rng.uniform(0.0, init.rate_max_deg_s)
-        return self.tilted_state(tilt, heading, rate)
-
-    def tilted_state(
-        self, tilt_deg: float, heading_deg: float = 0.0, rate_deg_s: float = 0.0
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(qpos, qvel): the rest pose with the trunk's top tilted by `tilt_deg` towards world
-        heading `heading_deg` (0 = +x, 90 = +y), rotating at `rate_deg_s` further that way.
-
-        The pose rotates the whole robot rigidly about the ball centre (the ball, a sphere, stays
-        where it was on the floor, and every wheel keeps its contact with it); the velocity is a
-        rigid rotation about the ball's lowest point, so the ball rolls without slipping and no
-        wheel slides on it. Only free joints change (trunk, and the ball in the wheel paradigms);
-        the internal joints (the planar model's ball joint, the wheels) keep their rest values and
-        zero velocity.
-        """
-        heading = math.radians(heading_deg)
-        axis = np.array([-math.sin(heading), math.cos(heading), 0.0])  # tilts the top towards heading
-        rot_quat = np.zeros(4)
-        mujoco.mju_axisAngle2Quat(rot_quat, axis, math.radians(tilt_deg))
-        rot_flat = np.zeros(9)
-        mujoco.mju_quat2Mat(rot_flat, rot_quat)
-        rot = rot_flat.reshape(3, 3)
-        omega = math.radians(rate_deg_s) * axis
-        qpos, qvel = np.array(self.bm.qpos0), np.zeros(self.model.nv)
-        c, p = self._centre0, self._contact0
-        for a, d in self._free:
-            qpos[a : a + 3] = c + rot @ (qpos[a : a + 3] - c)
-            quat = np.zeros(4)
-            mujoco.mju_mulQuat(quat, rot_quat, qpos[a + 3 : a + 7].copy())
-            qpos[a + 3 : a + 7] = quat
-            mat = np.zeros(9)
-            mujoco.mju_quat2Mat(mat, quat)
-            qvel[d : d + 3] = np.cross(omega, qpos[a : a + 3] - p)
-            qvel[d + 3 : d + 6] = mat.reshape(3, 3).T @ omega  # a free joint's rotation is in its body frame
-        return qpos, qvel
+        return self.physics.tilted_state(tilt, heading, rate)
 
     def reset(self, idx: np.ndarray | None = None) -> None:
         """Start new episodes for the robots `idx` (all by default), drawn from the task's rng."""
@@ -222,81 +164,24 @@ class BalanceTask:
             raise ValueError(f"reset_to: {len(idx)} robots but {len(states)} states")
         if not len(idx):
             return
-        b = self.batch
-        b.reset(idx, stage=mujoco.mjtStage.mjSTAGE_NONE)
-        for i, (qpos, qvel) in zip(idx, states):
-            self._qpos[i] = qpos
-            self._qvel[i] = qvel
+        self.physics.set_state(idx, states)
+        for i in idx:
             self.flag_reason[i] = None
-        self._ctrl[idx] = 0.0
-        b.forward(idx, stage=_VEL)
-        self._warnings0[idx] = b.warning[idx, :, 1]
         self.prev_action[idx] = 0.0
         self.control_steps[idx] = 0
-        self.ball_start[idx] = self._xpos[idx, self.bm.ball_body, :2]
-        self.yaw_start[idx] = self.yaw(idx)
-
-    # ------------------------------------------------------------------ physics accessors
-    def trunk_rotation(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3, 3) trunk orientation, columns the trunk axes in the world frame."""
-        ids = self._all(ids)
-        return self._xmat[ids, self.bm.trunk_body].reshape(len(ids), 3, 3)
-
-    def gravity(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3) projected gravity: the unit vector -z_world in the trunk frame."""
-        return -self.trunk_rotation(ids)[:, 2, :]
-
-    def tilt_deg(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n,) angle between the trunk's z axis and world z, degrees."""
-        return np.degrees(np.arccos(np.clip(self.trunk_rotation(ids)[:, 2, 2], -1.0, 1.0)))
-
-    def yaw(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n,) trunk heading: the angle of its x axis projected on the floor, radians."""
-        rot = self.trunk_rotation(ids)
-        return np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
-
-    def body_velocity(
-        self, body: int, point: np.ndarray, ids: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(angular, linear) world-frame velocity of `body` at world `point` (n, 3), each (n, 3)."""
-        ids = self._all(ids)
-        cvel = self._cvel[ids, body]
-        origin = self._com[ids, int(self.model.body_rootid[body])]
-        return cvel[:, :3], cvel[:, 3:] + np.cross(cvel[:, :3], point - origin)
-
-    def trunk_velocity(self, ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(angular, linear) world-frame velocity of the trunk, linear at its centre of mass."""
-        ids = self._all(ids)
-        return self.body_velocity(self.bm.trunk_body, self._xipos[ids, self.bm.trunk_body], ids)
-
-    def ball_position(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3) ball centre, world frame."""
-        return self._xpos[self._all(ids), self.bm.ball_body]
-
-    def ball_velocity(self, ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(angular, linear) world-frame velocity of the ball, linear at its centre."""
-        ids = self._all(ids)
-        return self.body_velocity(self.bm.ball_body, self.ball_position(ids), ids)
-
-    def qpos(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n, nq) joint positions (a copy)."""
-        return self._qpos[self._all(ids)]
-
-    def actuator_velocity(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3) measured actuator velocities in action order, rad/s."""
-        return self._act_vel[self._all(ids)][:, self.actuators]
+        self.ball_start[idx] = self.physics.ball_position(idx)[:, :2]
+        self.yaw_start[idx] = self.physics.yaw(idx)
 
     # ------------------------------------------------------------------ observation
     def observe(self, ids: np.ndarray | None = None) -> np.ndarray:
         """(n, 18) observations (layout in the module docstring)."""
         ids = self._all(ids)
-        rot = self.trunk_rotation(ids)
-        omega, v = self.trunk_velocity(ids)
-        v_trunk, omega_trunk = (np.einsum("nji,nj->ni", rot, w) for w in (v, omega))  # rot.T @ w per robot
+        physics = self.physics
+        omega_trunk, v_trunk = physics.trunk_velocity_local(ids)
         return np.concatenate(
             [
-                -rot[:, 2, :],
-                self.actuator_velocity(ids) / self.action_limit,
+                physics.gravity(ids),
+                physics.actuator_velocity(ids) / physics.action_limit,
                 v_trunk,
                 omega_trunk,
                 self.commands[ids],
@@ -311,64 +196,64 @@ class BalanceTask:
         rad/s (the ctrl being held), `measured` (n, 3) rad/s (actuator velocities), `ball_xy`
         (n, 2), `gravity` (n, 3) (projected, trunk frame)."""
         ids = self._all(ids)
-        omega, v = self.trunk_velocity(ids)
+        physics = self.physics
+        omega, v = physics.trunk_velocity(ids)
         return {
-            "tilt_deg": self.tilt_deg(ids),
+            "tilt_deg": physics.tilt_deg(ids),
             "speed_xy": np.hypot(v[:, 0], v[:, 1]),
             "yaw_rate": omega[:, 2],
-            "commanded": self._ctrl[ids][:, self.actuators],
-            "measured": self.actuator_velocity(ids),
-            "ball_xy": self.ball_position(ids)[:, :2],
-            "gravity": self.gravity(ids),
+            "commanded": physics.commanded(ids),
+            "measured": physics.actuator_velocity(ids),
+            "ball_xy": physics.ball_position(ids)[:, :2],
+            "gravity": physics.gravity(ids),
         }
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> BalanceStep:
         """Apply one control step of `actions` (len(ids), 3) to the robots `ids` (all by default)."""
-        b, spec = self.batch, self.spec
         ids = self._all(ids)
         action = np.clip(np.nan_to_num(np.asarray(actions, float).reshape(len(ids), ACT_DIM)), -1.0, 1.0)
-        ctrl = self._ctrl[ids]
-        ctrl[:, self.actuators] = action * self.action_limit
-        self._ctrl[ids] = ctrl
-        raised = np.zeros(len(ids), bool)
-        try:
-            b.step(ids, nstep=self.decimation, stage=_VEL)
-        except mjbatch.SimulationError as err:  # the others ran to completion
-            raised = np.isin(ids, err.ids)
-            for i in np.flatnonzero(raised):
-                self.flag_reason[ids[i]] = f"MuJoCo error: {b.error(int(ids[i]))}"
-            ok = ids[~raised]
-            if len(ok):
-                b.forward(ok, stage=_VEL)
+        self.physics.apply(action * self.physics.action_limit, ids)
+        failed = self.physics.step(self.decimation, ids)
         self.control_steps[ids] += 1
-
-        finite = np.isfinite(self._qpos[ids]).all(axis=1) & np.isfinite(self._qvel[ids]).all(axis=1)
-        warned = (b.warning[ids, :, 1] > self._warnings0[ids]).any(axis=1)
-        flagged = raised | warned | ~finite
-        for i in np.flatnonzero(flagged & ~raised):
-            sim = ids[i]
-            delta = b.warning[sim, :, 1] - self._warnings0[sim]
-            self.flag_reason[sim] = "; ".join(
-                (["non-finite values in the simulation"] if not finite[i] else [])
-                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)]
-            )
-        saturated = (np.abs(action) >= spec.saturation).any(axis=1) & ~flagged
-        fell = (np.nan_to_num(self.tilt_deg(ids), nan=180.0) >= spec.max_tilt_deg) & ~flagged & ~saturated
-        time_out = (self.control_steps[ids] >= self.max_control_steps) & ~flagged & ~saturated & ~fell
-        done = flagged | saturated | fell | time_out
-
-        omega, v = self.trunk_velocity(ids)
-        terms = reward_terms(
-            spec, self.gravity(ids), action, self.prev_action[ids], v[:, :2], omega[:, 2], self.commands[ids]
-        )
-        for name in TERMS:
-            terms[name] = np.where(flagged, 0.0, np.nan_to_num(terms[name]))
+        flagged = np.array([reason is not None for reason in failed], bool)
+        for i in np.flatnonzero(flagged):
+            self.flag_reason[ids[i]] = failed[i]
+        saturated, fell, time_out = self._endings(action, flagged, ids)
+        terms = self._reward_terms(action, flagged, ids)
         self.prev_action[ids] = action
         reward = sum((terms[name] for name in TERMS), np.zeros(len(ids)))
+        done = flagged | saturated | fell | time_out
         return BalanceStep(
             ids, np.nan_to_num(self.observe(ids)), reward, terms, done, time_out, fell, saturated, flagged
         )
+
+    def _endings(
+        self, action: np.ndarray, flagged: np.ndarray, ids: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(saturated, fell, time_out) of the robots `ids` after their step with `action`: at most
+        one per robot, none for a flagged one, in that order of precedence (the module docstring)."""
+        spec = self.spec
+        saturated = (np.abs(action) >= spec.saturation).any(axis=1) & ~flagged
+        tilt = np.nan_to_num(self.physics.tilt_deg(ids), nan=180.0)
+        fell = (tilt >= spec.max_tilt_deg) & ~flagged & ~saturated
+        time_out = (self.control_steps[ids] >= self.max_control_steps) & ~flagged & ~saturated & ~fell
+        return saturated, fell, time_out
+
+    def _reward_terms(self, action: np.ndarray, flagged: np.ndarray, ids: np.ndarray) -> dict[str, np.ndarray]:
+        """`reward_terms` at the state the robots `ids` reached with `action` (before `prev_action`
+        moves on), NaN read as zero and every term zero for a flagged robot."""
+        omega, v = self.physics.trunk_velocity(ids)
+        terms = reward_terms(
+            self.spec,
+            self.physics.gravity(ids),
+            action,
+            self.prev_action[ids],
+            v[:, :2],
+            omega[:, 2],
+            self.commands[ids],
+        )
+        return {name: np.where(flagged, 0.0, np.nan_to_num(terms[name])) for name in TERMS}
 
     def _all(self, ids: np.ndarray | None) -> np.ndarray:
         return np.arange(self.n) if ids is None else np.asarray(ids, dtype=int)
@@ -428,7 +313,7 @@ def run_balance_episodes(
     shape = (e, steps + 1)
     first = task.probe(ids)
     traces = {k: np.full(shape + first[k].shape[1:], np.nan) for k in (*STATE_TRACES, "commanded")}
-    qpos = np.full(shape + (task.model.nq,), np.nan)
+    qpos = np.full(shape + (task.physics.model.nq,), np.nan)
     actions = np.full(shape + (ACT_DIM,), np.nan)
     reward = np.full(shape, np.nan)
     terms = {name: np.full(shape, np.nan) for name in TERMS}
@@ -439,7 +324,7 @@ def run_balance_episodes(
         values = task.probe(rows)
         for k in STATE_TRACES:
             traces[k][rows, j] = values[k]
-        qpos[rows, j] = task.qpos(rows)
+        qpos[rows, j] = task.physics.qpos(rows)
 
     record(0, ids)
     active = ids
