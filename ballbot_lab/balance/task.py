@@ -295,6 +295,56 @@ class BalanceTraces:
 STATE_TRACES = ("tilt_deg", "speed_xy", "yaw_rate", "measured", "ball_xy", "gravity")
 
 
+class _TraceRecorder:
+    """The arrays of `BalanceTraces` for `episodes` episodes of up to `steps` control steps of
+    `task`, NaN until recorded."""
+
+    def __init__(self, task: BalanceTask, episodes: int, steps: int):
+        self.task = task
+        shape = (episodes, steps + 1)
+        first = task.probe(np.arange(episodes))
+        self.traces = {k: np.full(shape + first[k].shape[1:], np.nan) for k in (*STATE_TRACES, "commanded")}
+        self.qpos = np.full(shape + (task.physics.model.nq,), np.nan)
+        self.actions = np.full(shape + (ACT_DIM,), np.nan)
+        self.reward = np.full(shape, np.nan)
+        self.terms = {name: np.full(shape, np.nan) for name in TERMS}
+        self.length = np.zeros(episodes, int)
+        self.ended: list[str] = ["time_out"] * episodes
+
+    def state(self, j: int, rows: np.ndarray) -> None:
+        """The state of the robots `rows` after j control steps."""
+        values = self.task.probe(rows)
+        for k in STATE_TRACES:
+            self.traces[k][rows, j] = values[k]
+        self.qpos[rows, j] = self.task.physics.qpos(rows)
+
+    def step(self, j: int, result: BalanceStep) -> None:
+        """Control step j of the robots `result.ids`, just taken: its command, action and reward."""
+        rows = result.ids
+        self.traces["commanded"][rows, j] = self.task.probe(rows)["commanded"]
+        self.actions[rows, j] = self.task.prev_action[rows]
+        self.reward[rows, j] = result.reward
+        for name in TERMS:
+            self.terms[name][rows, j] = result.terms[name]
+        self.length[rows] += 1
+        for i, how in zip(rows, result.ended()):
+            if how is not None:
+                self.ended[i] = how
+
+    def result(self, t: np.ndarray) -> BalanceTraces:
+        """The traces recorded, at times `t`."""
+        return BalanceTraces(
+            t=t,
+            qpos=self.qpos,
+            actions=self.actions,
+            reward=self.reward,
+            terms=self.terms,
+            length=self.length,
+            ended=tuple(self.ended),
+            **self.traces,
+        )
+
+
 def run_balance_episodes(
     task: BalanceTask,
     states: list[tuple[np.ndarray, np.ndarray]],
@@ -310,46 +360,14 @@ def run_balance_episodes(
     ids = np.arange(e)
     task.reset_to(ids, states)
     steps = min(max_control_steps, task.max_control_steps)
-    shape = (e, steps + 1)
-    first = task.probe(ids)
-    traces = {k: np.full(shape + first[k].shape[1:], np.nan) for k in (*STATE_TRACES, "commanded")}
-    qpos = np.full(shape + (task.physics.model.nq,), np.nan)
-    actions = np.full(shape + (ACT_DIM,), np.nan)
-    reward = np.full(shape, np.nan)
-    terms = {name: np.full(shape, np.nan) for name in TERMS}
-    length = np.zeros(e, int)
-    ended: list[str] = ["time_out"] * e
-
-    def record(j: int, rows: np.ndarray) -> None:
-        values = task.probe(rows)
-        for k in STATE_TRACES:
-            traces[k][rows, j] = values[k]
-        qpos[rows, j] = task.physics.qpos(rows)
-
-    record(0, ids)
+    recorder = _TraceRecorder(task, e, steps)
+    recorder.state(0, ids)
     active = ids
     for j in range(steps):
         if not len(active):
             break
         result = task.step(np.asarray(controller(task.observe()), float)[active], active)
-        traces["commanded"][active, j] = task.probe(active)["commanded"]
-        actions[active, j] = task.prev_action[active]
-        reward[active, j] = result.reward
-        for name in TERMS:
-            terms[name][active, j] = result.terms[name]
-        record(j + 1, active)
-        length[active] += 1
-        for i, how in zip(active, result.ended()):
-            if how is not None:
-                ended[i] = how
+        recorder.step(j, result)
+        recorder.state(j + 1, active)
         active = active[~result.done]
-    return BalanceTraces(
-        t=np.arange(steps + 1) * task.control_dt,
-        qpos=qpos,
-        actions=actions,
-        reward=reward,
-        terms=terms,
-        length=length,
-        ended=tuple(ended),
-        **traces,
-    )
+    return recorder.result(np.arange(steps + 1) * task.control_dt)
