@@ -228,3 +228,17 @@ def test_train_does_not_change_torch_threads(tmp_path):
         warnings.simplefilter("error")  # and emits no warnings of its own
         train(with_iterations(SPEC, 1), tmp_path, nthread=1, env_factory=fall_env)
     assert torch.get_num_threads() == threads
+
+
+def test_the_bench_profile_splits_a_step_into_its_parts_and_puts_everything_back():
+    from ballbot_lab.bench.train import PARTS, profile_parts
+    from ballbot_lab.falls import task as task_module
+
+    env = FallVecEnv(FallTask(SPEC, 4, nthread=1, seed=0))
+    fold, observe = task_module.fold_chunk, env.task.observe
+    rng = np.random.default_rng(0)
+    states = [env.task.draw_state(rng, "along") for _ in range(4)]
+    parts = profile_parts(env, lambda obs: torch.zeros(4, 14), states, steps=3)
+    assert list(parts) == list(PARTS) and all(v >= 0 for k, v in parts.items() if k != "other")
+    assert parts["physics"] > 0 and parts["policy"] > 0
+    assert task_module.fold_chunk is fold and env.task.observe == observe and type(env.task.batch).__name__ != "_Timed"

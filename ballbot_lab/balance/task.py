@@ -119,7 +119,7 @@ class BalanceTask:
     Construction starts every robot's first episode (drawn from the task's rng). Robots are
     stepped by `step` (all, or the subset `ids`) and restarted by `reset` (drawn from the task's
     rng) or `reset_to` (given states); a finished robot keeps its last state until the caller
-    resets it, as in `envs.fall_task.FallTask`.
+    resets it, as in `falls.task.FallTask`.
     """
 
     def __init__(self, spec: BalanceSpec, num_envs: int, *, nthread: int = 0, seed: int | None = None):

@@ -13,8 +13,10 @@ import contextlib
 import io
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -37,10 +39,77 @@ class TrainBench:
     iterations: int
     collection_s_per_iteration: float
     learning_s_per_iteration: float
+    parts: dict[str, float] = field(default_factory=dict)
+    """Seconds per env step of each part of the loop with the policy (`PARTS`), from one extra,
+    instrumented repetition; "other" is what the named parts leave (VecEnv bookkeeping, tensors)."""
 
     @property
     def ratio(self) -> float:
         return self.policy_env_steps_per_s / self.bare_env_steps_per_s
+
+
+PARTS = ("physics", "damage", "rewards", "observation", "resets", "policy", "other")
+"""The parts of one env step: MuJoCo's rollout of the control step, folding its contact forces into
+the damage statistics, the reward terms, the observation, episode resets, the policy's inference,
+and the rest (action clipping and target schedule, numpy/torch conversions, the VecEnv's
+bookkeeping)."""
+
+
+class _Timed:
+    """A stand-in for an object whose named methods are timed into `spent[part]`."""
+
+    def __init__(self, inner: Any, methods: dict[str, str], spent: dict[str, float]):
+        self._inner, self._methods, self._spent = inner, methods, spent
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self._inner, name)
+        return _timed(value, self._methods[name], self._spent) if name in self._methods else value
+
+
+def _timed(fn: Callable[..., Any], part: str, spent: dict[str, float]) -> Callable[..., Any]:
+    def call(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[part] += time.perf_counter() - t0
+
+    return call
+
+
+@contextlib.contextmanager
+def _instrumented(env: Any, spent: dict[str, float]) -> Iterator[None]:
+    """Time the parts of `env`'s step (module functions of the fall task, the task's and the batch's
+    methods) for the duration of the block; everything is put back after."""
+    from ballbot_lab.falls import task as task_module
+
+    task = env.task
+    saved = (task_module.fold_chunk, task_module.reward_terms, task.batch, task.observe, task.reset)
+    task_module.fold_chunk = _timed(task_module.fold_chunk, "damage", spent)
+    task_module.reward_terms = _timed(task_module.reward_terms, "rewards", spent)
+    task.batch = _Timed(task.batch, {"rollout": "physics"}, spent)
+    task.observe = _timed(task.observe, "observation", spent)
+    task.reset = _timed(task.reset, "resets", spent)
+    try:
+        yield
+    finally:
+        task_module.fold_chunk, task_module.reward_terms, task.batch, task.observe, task.reset = saved
+
+
+def profile_parts(env: Any, policy: Callable[[Any], Any], states: list, steps: int) -> dict[str, float]:
+    """Seconds per env step of each of `PARTS`, the loop with the policy instrumented. The resets'
+    own observation is counted under resets' caller, `observation` (as in an uninstrumented loop)."""
+    spent = dict.fromkeys(PARTS, 0.0)
+    timed_policy = _timed(policy, "policy", spent)
+    env.task.reset(states=states)
+    obs = env.get_observations()
+    with _instrumented(env, spent), torch.inference_mode():
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            obs, _, _, _ = env.step(timed_policy(obs))
+        total = time.perf_counter() - t0
+    spent["other"] = total - sum(v for k, v in spent.items() if k != "other")
+    return {k: v / (steps * env.num_envs) for k, v in spent.items()}
 
 
 def bench_spec(num_envs: int, horizon: int, control_hz: float) -> PolicySpec:
@@ -93,6 +162,7 @@ def bench_train(
             bare.step(nstep=dec)
         best_bare = max(best_bare, num_envs * steps / (time.perf_counter() - t0))
 
+    parts = profile_parts(env, policy, states, steps)
     run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
     with tempfile.TemporaryDirectory() as tmp:
         result = train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
@@ -105,4 +175,5 @@ def bench_train(
         result.iterations,
         result.sim_s / result.iterations,
         result.learn_s / result.iterations,
+        parts,
     )

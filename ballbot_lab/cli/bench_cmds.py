@@ -64,7 +64,11 @@ def train(
     )
     typer.echo(f"bare batch engine  : {r.bare_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"policy in the loop : {r.policy_env_steps_per_s:10,.0f} env steps/s")
-    typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.8)")
+    typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.9)")
+    total = sum(r.parts.values())
+    typer.echo("one env step with the policy, by part (an extra, instrumented repetition):")
+    for part, seconds in r.parts.items():
+        typer.echo(f"  {part:<12} {seconds * 1e6:8.1f} us per robot  {100 * seconds / total:5.1f} %")
     typer.echo(
         f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
         f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s"
