@@ -6,6 +6,9 @@ the five metrics of both and the reductions P = (free - policy) / free x 100. St
 `eval/<test>/<metric>`, `free/<test>/<metric>`, `reduction/<test>/<metric>`, the per-episode values
 `eval/<test>/episode_max_fz` (step = episode) and their free-fall twins, and one `.npz` artifact per
 test configuration with both worst episodes' per-step, per-body F_z traces (Appendix A figures).
+For `diagnose`, also per episode the body and time of the peak F_z (`.../episode_max_fz_body`,
+`.../episode_max_fz_time`, policy and free fall) and the policy's action saturation on the test
+falls (`eval/<test>/saturation`, `eval/<test>/saturation_joint`); docs/metrics.md lists every key.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.falls.spec import PolicySpec
-from ballbot_lab.falls.task import FallTask, run_episodes, scripted_reflex
+from ballbot_lab.falls.task import ACT_DIM, FallTask, run_episodes, scripted_reflex
 from ballbot_lab.humanoid.engine import free_falls
 from ballbot_lab.humanoid.metrics import METRICS, five_metrics, reduction
 
@@ -39,6 +42,27 @@ class Rollouts:
     max_fz: np.ndarray
     flagged: np.ndarray
     worst_trace: np.ndarray
+    max_fz_body: np.ndarray
+    """MuJoCo body id of each episode's peak F_z (the body of `max_fz`)."""
+    max_fz_time: np.ndarray
+    """Seconds from the episode's start to its peak F_z."""
+    saturated: np.ndarray | None = None
+    """(episodes, 14): control steps at which each action component had |a| >= 1 before clipping;
+    None for the free fall, which has no actions."""
+    control_steps: np.ndarray | None = None
+    """(episodes,): control steps of each episode (the policy's decisions)."""
+
+    def saturation(self) -> tuple[float, np.ndarray]:
+        """Over the unflagged episodes: the fraction of all action components with |a| >= 1 before
+        clipping, and that fraction per arm joint (14, `ARM_JOINTS` order); NaN without one."""
+        if self.saturated is None or self.control_steps is None:
+            raise ValueError("the free fall has no actions")
+        good = ~self.flagged
+        steps = int(self.control_steps[good].sum())
+        if steps == 0:
+            return float("nan"), np.full(ACT_DIM, np.nan)
+        per_joint = self.saturated[good].sum(axis=0) / steps
+        return float(per_joint.mean()), per_joint
 
 
 def run_policy(
@@ -105,6 +129,15 @@ def evaluate_controller(
                 for i, v in enumerate(r.max_force_norm)
                 if good[i]
             ]
+            rows += [
+                (f"{prefix}/{test}/episode_max_fz_body", i, float(v)) for i, v in enumerate(r.max_fz_body) if good[i]
+            ]
+            rows += [
+                (f"{prefix}/{test}/episode_max_fz_time", i, float(v)) for i, v in enumerate(r.max_fz_time) if good[i]
+            ]
+        rate, per_joint = policy.saturation()
+        rows.append((f"eval/{test}/saturation", 0, rate))
+        rows += [(f"eval/{test}/saturation_joint", j, float(v)) for j, v in enumerate(per_joint)]
         if (~policy.flagged).any() and (~free.flagged).any():
             ours = five_metrics(policy.max_force_norm[~policy.flagged], policy.max_fz[~policy.flagged])
             base = five_metrics(free.max_force_norm[~free.flagged], free.max_fz[~free.flagged])
@@ -136,11 +169,26 @@ def eval_starts(task: FallTask, spec: PolicySpec, test: str) -> list[tuple[np.nd
 
 def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
     """Run every robot of `task` from `states` until its episode ends (no auto-reset)."""
-    flagged = run_episodes(task, states, policy)
+    saturated = np.zeros((task.n, ACT_DIM), int)
+
+    def count(ids: np.ndarray, actions: np.ndarray) -> None:
+        # NaN compares False: counted as not saturated (the task turns it into 0)
+        saturated[ids] += np.abs(np.asarray(actions, float)) >= 1.0
+
+    flagged = run_episodes(task, states, policy, on_actions=count)
     a = task.acc
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace_of(worst, task.sim_steps[worst]))
+    return Rollouts(
+        a.max_norm.copy(),
+        a.max_fz.copy(),
+        flagged,
+        a.trace_of(worst, task.sim_steps[worst]),
+        task.fm.body_ids[a.max_fz_body].copy(),
+        a.max_fz_step * task.fm.model.opt.timestep,
+        saturated,
+        task.control_steps.copy(),
+    )
 
 
 def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
@@ -166,4 +214,11 @@ def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
     flagged = np.array([o.flagged for o in falls.outcomes], bool)
     good = np.flatnonzero(~flagged)
     worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(a.max_norm.copy(), a.max_fz.copy(), flagged, a.trace_of(worst, falls.outcomes[worst].steps))
+    return Rollouts(
+        a.max_norm.copy(),
+        a.max_fz.copy(),
+        flagged,
+        a.trace_of(worst, falls.outcomes[worst].steps),
+        fm.body_ids[a.max_fz_body].copy(),
+        a.max_fz_step * fm.model.opt.timestep,
+    )

@@ -245,14 +245,24 @@ def target_schedule(start: np.ndarray, goal: np.ndarray, steps: int, hold: int) 
     return start[:, None, :] + fractions * (goal - start)[:, None, :]
 
 
-def run_episodes(task: FallTask, states: list, policy: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+def run_episodes(
+    task: FallTask,
+    states: list,
+    policy: Callable[[np.ndarray], np.ndarray],
+    on_actions: Callable[[np.ndarray, np.ndarray], None] | None = None,
+) -> np.ndarray:
     """Reset every robot of `task` to `states` and step each with `policy` until its episode ends
-    (no auto-reset); returns which episodes were flagged. The statistics are left in `task.acc`."""
+    (no auto-reset); returns which episodes were flagged. The statistics are left in `task.acc`.
+    `on_actions(ids, actions)`, where given, sees each control step's actions as the policy gave
+    them, before the task clips them."""
     task.reset(states=states)
     active = np.arange(task.n)
     flagged = np.zeros(task.n, bool)
     while len(active):
-        result = task.step(policy(task.observe(active)), active)
+        actions = policy(task.observe(active))
+        if on_actions is not None:
+            on_actions(active, actions)
+        result = task.step(actions, active)
         flagged[active[result.flagged]] = True
         active = active[~result.done]
     return flagged
