@@ -6,6 +6,7 @@ import typer
 
 from ballbot_lab.cli import cluster_cmd, inspect_cmds, physics_cmds, render_cmd, run_cmds
 from ballbot_lab.cli.bench_cmds import bench_app
+from ballbot_lab.cli.diagnose_cmd import diagnose
 
 app = typer.Typer(
     name="ballbot-lab",
@@ -23,6 +24,7 @@ app.command()(inspect_cmds.show)
 app.command()(inspect_cmds.status)
 app.command()(inspect_cmds.report)
 app.command()(render_cmd.render)
+app.command()(diagnose)
 app.command()(cluster_cmd.cluster)
 app.command()(physics_cmds.calibrate)
 app.add_typer(inspect_cmds.db_app, name="db")
