@@ -242,3 +242,31 @@ def test_the_bench_profile_splits_a_step_into_its_parts_and_puts_everything_back
     assert list(parts) == list(PARTS) and all(v >= 0 for k, v in parts.items() if k != "other")
     assert parts["physics"] > 0 and parts["policy"] > 0
     assert task_module.fold_chunk is fold and env.task.observe == observe and type(env.task.batch).__name__ != "_Timed"
+
+
+def test_a_bf16_update_stays_finite_and_close_to_fp32_on_the_same_batch():
+    from ballbot_lab.bench.train import collect_batch, update_on_copy
+
+    torch.manual_seed(0)
+    runner = make_runner(SPEC, FallVecEnv(FallTask(SPEC, 16, nthread=1, seed=0)))
+    collect_batch(runner)
+    before = {k: v.clone() for k, v in runner.alg.get_policy().state_dict().items()}
+    fp32, _ = update_on_copy(runner, bf16=False)
+    bf16, _ = update_on_copy(runner, bf16=True)
+    again, _ = update_on_copy(runner, bf16=False)
+    assert again == fp32  # the copies leave the runner as it was: the same update twice
+    assert all(torch.equal(v, runner.alg.get_policy().state_dict()[k]) for k, v in before.items())
+    assert set(bf16) == set(fp32) and all(np.isfinite(list(bf16.values())))
+    assert bf16["value"] == pytest.approx(fp32["value"], rel=0.05)
+    assert bf16["entropy"] == pytest.approx(fp32["entropy"], rel=0.01)
+    assert abs(bf16["surrogate"] - fp32["surrogate"]) < 0.05 * max(1e-3, abs(fp32["surrogate"])) + 5e-3
+
+
+def test_ppo_bf16_at_its_default_leaves_run_ids_alone_and_trains_when_set(tmp_path):
+    from ballbot_lab.core.spec import canonical_json, run_id
+
+    assert "bf16" not in canonical_json(SPEC)  # added later: runs stored before it keep their ids
+    on = dataclasses.replace(SPEC, ppo=dataclasses.replace(SPEC.ppo, bf16=True))
+    assert '"bf16":true' in canonical_json(on) and run_id(on) != run_id(SPEC)
+    result = train(with_iterations(on, 1), tmp_path, nthread=1, env_factory=fall_env)
+    assert all(np.isfinite(v) for key, _, v in result.curves if key.startswith("loss/"))

@@ -10,6 +10,7 @@ observations, the VecEnv's action integration, damage statistics, rewards and re
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import tempfile
 import time
@@ -39,6 +40,9 @@ class TrainBench:
     iterations: int
     collection_s_per_iteration: float
     learning_s_per_iteration: float
+    update_s: dict[str, float] = field(default_factory=dict)
+    """Seconds of one PPO update (all epochs and mini-batches) on the same collected batch, "fp32"
+    and "bf16" (`ppo.bf16`), each the best of 2."""
     parts: dict[str, float] = field(default_factory=dict)
     """Seconds per env step of each part of the loop with the policy (`PARTS`), from one extra,
     instrumented repetition; "other" is what the named parts leave (VecEnv bookkeeping, tensors)."""
@@ -112,6 +116,30 @@ def profile_parts(env: Any, policy: Callable[[Any], Any], states: list, steps: i
     return {k: v / (steps * env.num_envs) for k, v in spent.items()}
 
 
+def collect_batch(runner: Any) -> None:
+    """Fill `runner`'s rollout storage as one iteration of `learn` does (no update)."""
+    alg, env = runner.alg, runner.env
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(runner.cfg["num_steps_per_env"]):
+            obs, rewards, dones, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+
+
+def update_on_copy(runner: Any, *, bf16: bool, seed: int = 0) -> tuple[dict[str, float], float]:
+    """One PPO update of a copy of `runner`'s algorithm on its filled storage, fp32 or under bf16
+    autocast (the mini-batch order seeded): its losses and its seconds. The runner is unchanged."""
+    from ballbot_lab.rl.train import bf16_update
+
+    alg = copy.deepcopy(runner.alg)
+    update = bf16_update(alg.update) if bf16 else alg.update
+    torch.manual_seed(seed)
+    t0 = time.perf_counter()
+    losses = update()
+    return {k: float(v) for k, v in losses.items()}, time.perf_counter() - t0
+
+
 def bench_spec(num_envs: int, horizon: int, control_hz: float) -> PolicySpec:
     return PolicySpec(
         sim=SimSpec(sim_hz=200.0, control_hz=control_hz),
@@ -163,6 +191,13 @@ def bench_train(
         best_bare = max(best_bare, num_envs * steps / (time.perf_counter() - t0))
 
     parts = profile_parts(env, policy, states, steps)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = make_runner(spec, env)
+    collect_batch(runner)
+    update_s = {
+        name: min(update_on_copy(runner, bf16=bf16)[1] for _ in range(2))
+        for name, bf16 in (("fp32", False), ("bf16", True))
+    }
     run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
     with tempfile.TemporaryDirectory() as tmp:
         result = train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
@@ -175,5 +210,6 @@ def bench_train(
         result.iterations,
         result.sim_s / result.iterations,
         result.learn_s / result.iterations,
+        update_s,
         parts,
     )

@@ -65,6 +65,8 @@ def train(
     typer.echo(f"bare batch engine  : {r.bare_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"policy in the loop : {r.policy_env_steps_per_s:10,.0f} env steps/s")
     typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.9)")
+    fp32, bf16 = r.update_s["fp32"], r.update_s["bf16"]
+    typer.echo(f"one PPO update on the same batch: fp32 {fp32:.2f} s, bf16 autocast {bf16:.2f} s ({fp32 / bf16:.2f}x)")
     total = sum(r.parts.values())
     typer.echo("one env step with the policy, by part (an extra, instrumented repetition):")
     for part, seconds in r.parts.items():

@@ -76,9 +76,26 @@ def spec_to_dict(spec: Any) -> dict[str, Any]:
     return dataclasses.asdict(spec)
 
 
+ADDED_LATER = "added_later"
+"""Field metadata key: a field added after runs were stored, whose default is what those runs did.
+At its default it is left out of the canonical JSON, so the run ids of specs that leave it there
+stay what they were (`field(default=..., metadata={ADDED_LATER: True})`)."""
+
+
 def canonical_json(spec: Any) -> str:
-    """Key-sorted, whitespace-free JSON of the kind and every field: what the run id hashes."""
-    return json.dumps({"kind": spec.kind, "spec": spec_to_dict(spec)}, sort_keys=True, separators=(",", ":"))
+    """Key-sorted, whitespace-free JSON of the kind and every field (but `ADDED_LATER` fields at
+    their default): what the run id hashes and the database stores."""
+    return json.dumps({"kind": spec.kind, "spec": _identity(spec)}, sort_keys=True, separators=(",", ":"))
+
+
+def _identity(spec: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(spec):
+        value = getattr(spec, f.name)
+        if f.metadata.get(ADDED_LATER) and f.default is not dataclasses.MISSING and value == f.default:
+            continue
+        out[f.name] = _identity(value) if dataclasses.is_dataclass(value) else value
+    return out
 
 
 def run_id(spec: Any) -> str:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import ADDED_LATER
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,11 @@ class PPOSpec:
     """Ours (rsl-rl's default initial action std), not in Table 3.1."""
     save_interval: int = 50
     """Iterations between checkpoints (an interrupted training resumes from the last)."""
+    bf16: bool = field(default=False, metadata={ADDED_LATER: True})
+    """Ours: run the PPO update's forward passes under bfloat16 autocast (CPU or CUDA; the weights,
+    the optimizer and the rollouts stay float32). Off by default: on the 2-core development CPU
+    (no bf16 instructions) it made the update 2.5x slower (docs/training.md); `bench train` measures
+    both on the machine at hand."""
 
     @property
     def iterations(self) -> int:

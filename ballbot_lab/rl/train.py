@@ -276,6 +276,17 @@ def _export(runner: Any, ckpt_dir: Path, progress: bool) -> None:
         _export_onnx(runner.alg.get_policy(), ckpt_dir / ONNX)
 
 
+def bf16_update(update: Callable[[], dict[str, float]]) -> Callable[[], dict[str, float]]:
+    """rsl-rl's `PPO.update` with its forward passes under bfloat16 autocast (`ppo.bf16`)."""
+
+    @functools.wraps(update)
+    def wrapped() -> dict[str, float]:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return update()
+
+    return wrapped
+
+
 def _export_best(runner: Any, session: _Session, progress: bool) -> None:
     """The best-scoring policy's exports: its weights loaded into the runner's policy for the export,
     the last weights put back; the weights of policies that were overtaken are removed."""
@@ -411,6 +422,8 @@ def _train_runner_class() -> type:
                 _set_learning_rate(self, learning_rate_at(session.spec, session.done))
             self._report = self.logger.log
             self.logger.log = self.after_iteration
+            if session.spec.ppo.bf16:
+                self.alg.update = bf16_update(self.alg.update)
 
         def after_iteration(self, **kw: Any) -> None:
             """rsl-rl's log call after iteration `kw["it"]` (0-based): its report (shown with
