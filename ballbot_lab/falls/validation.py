@@ -18,7 +18,8 @@ from ballbot_lab.falls.task import ACT_DIM, FallTask, run_episodes
 from ballbot_lab.rl.train import Validation
 
 KEY = "validation/reduction"
-"""The curve (stored as `train/validation/reduction`): percent, step = iterations done."""
+"""The curve (stored as `train/validation/reduction`): percent, step = the 0-based iteration after
+which it was measured."""
 
 
 class FallValidation:
