@@ -328,7 +328,7 @@ def test_vecenv_shapes_and_time_outs_at_the_limit():
         assert rewards.shape == (4,) and rewards.dtype == torch.float32
         assert dones.shape == (4,) and dones.dtype == torch.long
         assert extras["time_outs"].shape == (4,) and extras["time_outs"].dtype == torch.bool
-        assert set(extras["log"]) >= {f"/reward/{t}" for t in TERMS}
+        assert set(extras["log"]) >= {f"Reward/{t}" for t in TERMS}
         returns += rewards.double()
         if step < 5:
             assert not dones.any() and not extras["time_outs"].any()

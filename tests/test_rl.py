@@ -76,12 +76,12 @@ def test_vecenv_contract_and_auto_reset_on_time_out():
         assert rewards.shape == (4,) and rewards.dtype == torch.float32
         assert dones.shape == (4,) and dones.dtype == torch.long
         assert extras["time_outs"].shape == (4,) and extras["time_outs"].dtype == torch.bool
-        assert set(extras["log"]) >= {f"/reward/{t}" for t in TERMS}
+        assert set(extras["log"]) >= {f"Reward/{t}" for t in TERMS}
         returns += rewards.double()
         if step < 5:
             assert not dones.any() and not extras["time_outs"].any()
             assert env.episode_length_buf.tolist() == [step] * 4
-            assert "/episode/return" not in extras["log"]
+            assert "Episode/return" not in extras["log"]
             np.testing.assert_allclose(obs["policy"][:, 38:].numpy(), 0.5)  # the previous action
     # all four timed out and were restarted: new episodes, first observations, counters at zero
     # the 5 s limit is terminal for this task (the end reward is paid there): no value bootstrap
@@ -91,8 +91,8 @@ def test_vecenv_contract_and_auto_reset_on_time_out():
     assert torch.equal(obs["policy"], torch.as_tensor(env.task.observe(), dtype=torch.float32))
     assert not obs["policy"][:, 38:].any()  # previous action reset
     log = extras["log"]
-    np.testing.assert_allclose(log["/episode/return"].numpy(), returns.numpy(), rtol=1e-5)
-    assert log["/episode/max_fz"].shape == (4,)
+    np.testing.assert_allclose(log["Episode/return"].numpy(), returns.numpy(), rtol=1e-5)
+    assert log["Episode/max_fz"].shape == (4,)
     stats = env.pop_stats()
     assert stats["episode/count"] == 4 and stats["episode/time_outs"] == 4 and stats["episode/length"] == 5
     assert stats["episode/return"] == pytest.approx(float(returns.mean()), rel=1e-5)
@@ -114,7 +114,7 @@ def test_vecenv_resets_a_robot_that_lands():
     assert ended.any() and not extras["time_outs"][ended].any()  # on the ground, well before 5 s
     assert (env.episode_length_buf[ended] == 0).all()
     assert (env.episode_length_buf[~ended] == before[~ended] + 1).all()
-    assert (extras["log"]["/episode/max_fz"] > 100).all()  # it hit the floor
+    assert (extras["log"]["Episode/max_fz"] > 100).all()  # it hit the floor
 
 
 # ---------------------------------------------------------------------- config
@@ -162,6 +162,19 @@ def test_tiny_training_writes_everything_and_logs_every_iteration(trained):
     initial = make_runner(SPEC, FallVecEnv(FallTask(SPEC, 16, nthread=1))).alg.get_policy().state_dict()
     final = actor_weights(result.checkpoint)
     assert any(not torch.equal(initial[k], final[k]) for k in initial if k.startswith("mlp."))
+
+
+def test_tensorboard_tags_group_like_rsl_rl_s_own(trained):
+    """The env's `extras["log"]` keys are TensorBoard tags as they stand: `Reward/<term>` and
+    `Episode/...` sit in a group beside rsl-rl's `Loss/...`, `Train/...`; none begins with "/"."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir, _, _ = trained
+    events = EventAccumulator(str(run_dir / "tb"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {f"Reward/{t}" for t in TERMS} | {"Episode/return", "Episode/length", "Episode/max_fz"} <= tags
+    assert {tag.split("/")[0] for tag in tags} <= {"Reward", "Episode", "Loss", "Policy", "Perf", "Train"}
 
 
 def test_same_seed_same_weights(trained, tmp_path):

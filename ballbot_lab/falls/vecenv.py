@@ -23,7 +23,7 @@ class FallVecEnv(TaskVecEnv):
     robot's first episode (`task.reset()`, falls drawn from the task's rng).
 
     Besides `TaskVecEnv`'s statistics, per finished robot: the episode's largest floor F_z on a
-    counted body (`/episode/max_fz`, newtons; flagged episodes left out), and the counts
+    counted body (`Episode/max_fz` in TensorBoard, newtons; flagged episodes left out), and the counts
     `episode/flagged`, `episode/time_outs` in `pop_stats()`.
 
     rsl-rl's `learn(init_at_random_ep_len=True)` assigns `episode_length_buf` random values to
@@ -48,7 +48,7 @@ class FallVecEnv(TaskVecEnv):
         good = done[~result.flagged[done]]
         max_fz = self.task.acc.max_fz[good]
         if len(good):
-            log["/episode/max_fz"] = torch.as_tensor(max_fz, dtype=torch.float32)
+            log["Episode/max_fz"] = torch.as_tensor(max_fz, dtype=torch.float32)
         s["flagged"] += len(done) - len(good)
         s["time_outs"] += int(result.time_out[done].sum())
         s["max_fz"] += float(max_fz.sum())

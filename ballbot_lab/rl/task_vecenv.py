@@ -27,10 +27,12 @@ class TaskVecEnv(VecEnv):
     first episode (`task.reset()`, drawn from the task's rng).
 
     `extras["log"]` of every step holds the mean of each reward term over the robots
-    (`/reward/<term>`) and, when robots finished with this step, their returns and lengths
-    (`/episode/return`, `/episode/length`) plus what `_episodes_ended` adds; rsl-rl's logger
-    averages each key over the iteration. The same numbers, summed exactly, are kept for
-    `pop_stats()`, which the trainer reads once per iteration.
+    (`Reward/<term>`) and, when robots finished with this step, their returns and lengths
+    (`Episode/return`, `Episode/length`) plus what `_episodes_ended` adds; rsl-rl's logger
+    averages each key over the iteration and writes it as a TensorBoard tag of that name, so the
+    keys are spelled like rsl-rl's own tags (`Loss/...`, `Train/...`) to group in TensorBoard's UI.
+    The same numbers, summed exactly, are kept for `pop_stats()`, which the trainer reads once per
+    iteration and the database stores as `train/reward/<term>`, `train/episode/return`, ...
 
     Subclasses set `counters` (the extra sums `_episodes_ended` adds to) and may override
     `_episodes_ended`, `_time_outs`, `_extra_stats` and `_set_episode_lengths`.
@@ -72,7 +74,7 @@ class TaskVecEnv(VecEnv):
         result = task.step(actions.detach().to("cpu", torch.float64).numpy())
         self._return += result.reward
         log: dict[str, float | torch.Tensor] = {
-            f"/reward/{name}": float(result.terms[name].mean()) for name in self.terms
+            f"Reward/{name}": float(result.terms[name].mean()) for name in self.terms
         }
         s = self._stats
         s["steps"] += task.n
@@ -84,8 +86,8 @@ class TaskVecEnv(VecEnv):
         done = np.flatnonzero(result.done)
         if len(done):
             returns, lengths = self._return[done], task.control_steps[done]
-            log["/episode/return"] = torch.as_tensor(returns, dtype=torch.float32)
-            log["/episode/length"] = torch.as_tensor(lengths, dtype=torch.float32)
+            log["Episode/return"] = torch.as_tensor(returns, dtype=torch.float32)
+            log["Episode/length"] = torch.as_tensor(lengths, dtype=torch.float32)
             s["episodes"] += len(done)
             s["return"] += float(returns.sum())
             s["length"] += int(lengths.sum())
