@@ -230,7 +230,9 @@ def test_every_text_format_renders_value_reduction_and_interval(fmt):
     out = render_report(ch3_table("3.5", results, paper=True, sweep_hint=HINT), fmt)
     assert "Baseline (thesis)" in out and "Scripted reflex (extra)" in out and "100 x 3" in out
     words = " ".join(out.replace(r"\%", "%").split())  # the terminal wraps long notes
-    assert "Table 3.5" in out and HINT in out and "95 % bootstrap interval over falls (and training seeds)" in words
+    # LaTeX numbers the table itself: the thesis' number becomes its label
+    assert ("tab:3.5" if fmt == "latex" else "Table 3.5") in out
+    assert HINT in out and "95 % bootstrap interval over falls (and training seeds)" in words
     percent = r"\%" if fmt == "latex" else "%"
     assert f"5.60e3 N (30.0 {percent} [25.0, 35.0])" in out  # ours
     assert f"5.62e3 N (30.06{percent})" in out  # the thesis' row, as printed

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import dataclass
 
 import pandas as pd
@@ -16,22 +17,26 @@ FORMATS = ("table", "markdown", "latex", "csv")
 @dataclass(frozen=True)
 class Report:
     """A table ready to render: `frame` holds the cells as printed; `numbers`, where given, holds
-    the same rows as plain numbers, one column per quantity, and replaces `frame` in CSV output."""
+    the same rows as plain numbers, one column per quantity, and replaces `frame` in CSV output;
+    `label`, the table's name (`report --table`), becomes its LaTeX `\\label{tab:<label>}`."""
 
     title: str
     frame: pd.DataFrame
     notes: list[str]
     numbers: pd.DataFrame | None = None
+    label: str = ""
 
 
 def render_report(report: Report, fmt: str) -> str:
     """`render` of a report: CSV gets its numbers where it has them, so that the columns parse."""
     frame = report.numbers if fmt == "csv" and report.numbers is not None else report.frame
-    return render(frame, fmt, report.title, report.notes)
+    return render(frame, fmt, report.title, report.notes, label=report.label)
 
 
-def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:
-    """One string for the chosen format; `notes` (caveats, sweeps to run) follow the table."""
+def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str], *, label: str = "") -> str:
+    """One string for the chosen format; `notes` (caveats, sweeps to run) follow the table. LaTeX
+    numbers the table itself: a title's own "Table 3.5: " is dropped from the caption and becomes
+    `\\label{tab:3.5}` (or `label`, where given)."""
     if fmt == "csv":
         return df.to_csv(index=False)
     if fmt == "markdown":
@@ -40,7 +45,7 @@ def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:
         body = "".join("| " + " | ".join(cell(v) for v in row) + " |\n" for row in df.itertuples(index=False))
         return f"**{title}**\n\n{head}{body}" + "".join(f"\n{n}\n" for n in notes)
     if fmt == "latex":
-        return _latex(df, title, notes)
+        return _latex(df, title, notes, label)
     # escaped: rich would read "[s]" or "[N]" in a cell as markup and drop it
     table = Table(title=escape(title), show_lines=False)
     for col in df.columns:
@@ -55,13 +60,20 @@ def render(df: pd.DataFrame, fmt: str, title: str, notes: list[str]) -> str:
     return buf.getvalue()
 
 
-def _latex(df: pd.DataFrame, title: str, notes: list[str]) -> str:
+# "Table 3.5: caption" or "Table 3.5 - caption": the thesis' number, which LaTeX would print again.
+_NUMBERED = re.compile(r"^Table\s+([0-9A-Za-z.]+)\s*[:\-]\s*")
+
+
+def _latex(df: pd.DataFrame, title: str, notes: list[str], label: str = "") -> str:
     cols = "l" + "r" * (len(df.columns) - 1)
     esc = _tex
+    numbered = _NUMBERED.match(title)
+    caption = title[numbered.end() :] if numbered else title
+    label = label or (numbered.group(1) if numbered else "")
     lines = [
         r"\begin{table}[t]",
         r"\centering",
-        rf"\caption{{{esc(title)}}}",
+        rf"\caption{{{esc(caption)}}}" + (rf"\label{{tab:{_label(label)}}}" if label else ""),
         rf"\begin{{tabular}}{{{cols}}}",
         r"\toprule",
         " & ".join(esc(str(c)) for c in df.columns) + r" \\",
@@ -79,10 +91,41 @@ def _md(value: object) -> str:
     return str(value).replace("|", "\\|")
 
 
+_TEX_CHARS = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "_": r"\_",
+    "#": r"\#",
+    "$": r"\$",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    # OT1, LaTeX's default font encoding, prints < > | as other glyphs
+    "<": r"\textless{}",
+    ">": r"\textgreater{}",
+    "|": r"\textbar{}",
+    # a backtick is an opening quote in TeX: `x` would print as 'x'
+    "`": r"\textasciigrave{}",
+}
+
+
 def _tex(text: str) -> str:
-    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"), ("||", r"$\|$")):
-        text = text.replace(a, b)
-    return text
+    """`text` as LaTeX that prints it: special characters escaped, a `code span` (a command in a
+    note) set in \\texttt, a norm ||F|| as $\\|$F$\\|$."""
+    parts = re.split(r"`([^`]+)`", text)  # odd parts: the insides of code spans
+    return "".join(rf"\texttt{{{_tex_chars(p)}}}" if i % 2 else _tex_chars(p) for i, p in enumerate(parts))
+
+
+def _tex_chars(text: str) -> str:
+    norms = text.split("||")
+    return r"$\|$".join("".join(_TEX_CHARS.get(c, c) for c in part) for part in norms)
+
+
+def _label(name: str) -> str:
+    """A \\label key: letters, digits, '.', '-' and ':' kept, anything else as '-'."""
+    return re.sub(r"[^0-9A-Za-z.:-]", "-", name)
 
 
 def newtons(value: float | None) -> str:

@@ -41,8 +41,12 @@ def build_table(
 ) -> Report:
     """The table `name` (see TABLES) from the database behind `s`. `physics`: for Tables 3.5-3.12,
     the physics id whose runs to report (default: the most recently finished run's,
-    `ch3_data.ch3_results`); the other tables ignore it."""
+    `ch3_data.ch3_results`); the other tables ignore it. The report's label is `name`."""
     check_table(name)
+    return dataclasses.replace(_build(s, name, sweep=sweep, paper=paper, physics=physics), label=name)
+
+
+def _build(s: Session, name: str, *, sweep: str | None, paper: bool, physics: str | None) -> Report:
     if name == "freefall":
         return freefall_table(s, sweep=sweep, paper=paper)
     if name == CALIBRATION_TABLE:
