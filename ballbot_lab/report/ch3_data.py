@@ -204,12 +204,15 @@ def _row(method: str, train: str, test: str, physics: str | None, falls: np.ndar
 
 def ch3_traces(
     s: Session, train: str, test: str, sweep: str | None = None, *, physics: str | None = None
-) -> tuple[dict[str, tuple[np.ndarray, tuple[str, ...], float]], list[str]]:
+) -> tuple[dict[str, tuple[np.ndarray, tuple[str, ...], float]], dict[str, int], list[str]]:
     """Per method, the worst test episode's per-body F_z trace (and the free fall's), read from the
-    artifacts the database lists, from runs of one physics (chosen as by `ch3_results`), and notes
-    naming it; a file whose checksum differs from the stored one is an error."""
+    artifacts the database lists, from runs of one physics (chosen as by `ch3_results`); per method,
+    how many test falls that is the worst of (the unflagged `eval/<test>/episode_max_fz` rows of its
+    runs; for the free fall, the distinct starts (eval seed, fall) among theirs); and notes naming
+    the physics. A file whose checksum differs from the stored one is an error."""
     traces: dict[str, tuple[np.ndarray, tuple[str, ...], float]] = {}
     best: dict[str, float] = {}
+    measured: dict[str, set[tuple[object, ...]]] = defaultdict(set)
     runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] == train]
     chosen, notes = _choose_physics(runs, physics)
     for r in runs:
@@ -230,4 +233,9 @@ def ch3_traces(
                 peak = float(fz.max()) if fz.size else -np.inf
                 if label not in best or peak > best[label]:  # the worst episode over pooled runs
                     best[label], traces[label] = peak, (fz, bodies, dt)
-    return traces, notes
+        eval_seed = stored_spec("policy", r.spec["spec"]).eval.seed
+        for _, step, _ in store_results.get_metrics(s, r.id, f"eval/{test}/episode_max_fz"):
+            measured[method_of(r)].add((r.id, step))
+        for _, step, _ in store_results.get_metrics(s, r.id, f"free/{test}/episode_max_fz"):
+            measured["Free Fall"].add((eval_seed, step))  # the same start in every run: one fall
+    return traces, {label: len(falls) for label, falls in measured.items()}, notes

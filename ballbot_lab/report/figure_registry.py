@@ -61,7 +61,11 @@ def build_figure(
     if _chapter4(name):
         return ch4_figure(s, name), []
     train, test = figure_train_test(name)
-    traces, notes = ch3_traces(s, train, test, sweep, physics=physics)
-    if not traces:
-        notes = [*notes, f"no evaluation traces stored for {train} -> {test}; run `ballbot-lab sweep {CH3_SWEEP}`"]
-    return appendix_a_figure(name, traces), notes
+    traces, falls, notes = ch3_traces(s, train, test, sweep, physics=physics)
+    if not traces:  # every panel would say "no run stored": refuse, as Appendix B does
+        where = (f" in sweep {sweep!r}" if sweep else "") + (f" of physics {physics}" if physics else "")
+        raise UserError(
+            f"figure {name}: no evaluation traces stored for train {train}, test {test}{where}; "
+            f"run `ballbot-lab sweep {CH3_SWEEP}`"
+        )
+    return appendix_a_figure(name, traces, falls), notes

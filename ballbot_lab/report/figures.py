@@ -43,14 +43,17 @@ def figure_train_test(figure_id: str) -> tuple[str, str]:
     return table["train"], table["test"]
 
 
-def appendix_a_figure(figure_id: str, traces: dict[str, Trace]) -> Figure:
+def appendix_a_figure(figure_id: str, traces: dict[str, Trace], falls: dict[str, int] | None = None) -> Figure:
     """Figure `figure_id` from `traces`, keyed by panel label: a method of `ch3.METHODS` or
-    `ch3.EXTRA_METHODS`, or "Free Fall".
+    `ch3.EXTRA_METHODS`, or "Free Fall"; `falls[label]`: how many test falls that trace is the worst
+    of (by peak F_z), said in the panel's title and, where every panel has the same count, the figure's.
 
     One panel per thesis method, in the thesis' order (empty, saying "no run stored", where a method
     has no trace), preceded by a Free Fall panel and followed by extra methods (`ch3.EXTRA_METHODS`,
     then any other label in the order given) when those have traces. Each panel plots F_z over time
-    of every body that reaches `MIN_FORCE`, one colour per body across the figure."""
+    of every body that reaches `MIN_FORCE`, one colour per body and one F_z axis across the figure,
+    so that panels compare at a glance."""
+    falls = falls or {}
     train, test = figure_train_test(figure_id)
     others = [m for m in traces if m not in (FREE_FALL, *METHODS, *EXTRA_METHODS)]
     panels = (
@@ -64,9 +67,20 @@ def appendix_a_figure(figure_id: str, traces: dict[str, Trace]) -> Figure:
     nrows = math.ceil(len(panels) / ncols)
     fig = Figure(figsize=(12.0, 3.4 * nrows + 0.8), layout="constrained")
     FigureCanvasAgg(fig)
-    caption = f"Figure {figure_id} (train: {train}, test: {test}): {thesis.APPENDIX_A_CAPTIONS[figure_id]}"
+    counts = {falls[label] for label in panels if label in traces and label in falls}
+    worst = (
+        f"each panel the worst of {counts.pop()} test falls"
+        if len(counts) == 1
+        else "each panel the worst of its test falls"
+        if counts
+        else "each panel its worst test fall"
+    )
+    caption = (
+        f"Figure {figure_id} (train: {train}, test: {test}; {worst} by peak F_z): "
+        f"{thesis.APPENDIX_A_CAPTIONS[figure_id]}"
+    )
     fig.suptitle(textwrap.fill(caption, 130), fontsize=10)
-    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharey=True).ravel()
     kept = {label: _kept(label, traces[label]) for label in panels if label in traces}
     # One colour per body across all panels, so panels compare at a glance.
     names = list(dict.fromkeys(traces[label][1][j] for label, js in kept.items() for j in js))
@@ -75,15 +89,17 @@ def appendix_a_figure(figure_id: str, traces: dict[str, Trace]) -> Figure:
         name: (palette(i % palette.N), ("-", "--", ":", "-.")[i // palette.N % 4]) for i, name in enumerate(names)
     }
     for ax, label in zip(axes, panels):
-        ax.set_title(_panel_title(label), fontsize=9)
+        n = falls.get(label) if label in traces else None
+        title = _panel_title(label) + ("" if n is None else f"\nworst of {n} test {'fall' if n == 1 else 'falls'}")
+        ax.set_title(title, fontsize=9)
         ax.set_xlabel("time [s]")
         ax.set_ylabel("F_z [N]")
         if label in traces:
             _plot(ax, traces[label], kept[label], styles)
         else:
             ax.text(0.5, 0.5, "no run stored", ha="center", va="center", transform=ax.transAxes, color="0.4")
-            ax.set_xticks([])
-            ax.set_yticks([])
+            # tick_params, not set_yticks([]): the y axis is shared, its ticks are every panel's
+            ax.tick_params(left=False, labelleft=False, bottom=False, labelbottom=False)
     for ax in axes[len(panels) :]:
         fig.delaxes(ax)
     return fig
