@@ -177,6 +177,14 @@ def test_tensorboard_tags_group_like_rsl_rl_s_own(trained):
     assert {tag.split("/")[0] for tag in tags} <= {"Reward", "Episode", "Loss", "Policy", "Perf", "Train"}
 
 
+def test_every_stored_training_key_is_documented(trained):
+    from ballbot_lab.report.metric_keys import describe_key
+    from ballbot_lab.rl.train import training_rows
+
+    rows, _ = training_rows(trained[1])
+    assert sorted({key for key, _, _ in rows if describe_key(key) is None}) == []
+
+
 def test_same_seed_same_weights(trained, tmp_path):
     _, first, _ = trained
     again = train(SPEC, tmp_path, nthread=1, env_factory=fall_env)
