@@ -172,6 +172,7 @@ def test_every_command_has_help_with_an_example(runner):
         ["show"],
         ["status"],
         ["report"],
+        ["export"],
         ["db", "info"],
         ["db", "upgrade"],
         ["bench", "freefall"],

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ballbot_lab.cli import cluster_cmd, inspect_cmds, physics_cmds, render_cmd, run_cmds
+from ballbot_lab.cli import cluster_cmd, export_cmd, inspect_cmds, physics_cmds, render_cmd, run_cmds
 from ballbot_lab.cli.bench_cmds import bench_app
 from ballbot_lab.cli.diagnose_cmd import diagnose
 
@@ -23,6 +23,7 @@ app.command()(inspect_cmds.runs)
 app.command()(inspect_cmds.show)
 app.command()(inspect_cmds.status)
 app.command()(inspect_cmds.report)
+app.command()(export_cmd.export)
 app.command()(render_cmd.render)
 app.command()(diagnose)
 app.command()(cluster_cmd.cluster)
