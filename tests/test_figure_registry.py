@@ -85,6 +85,8 @@ def test_appendix_a_panels_share_one_force_axis_and_say_how_many_falls_they_are_
     assert "each panel the worst of its test falls" in fig.get_suptitle()
     fig.canvas.draw()
     assert base.get_ylim() == free.get_ylim() == empty.get_ylim()
+    for panel in (base, free):  # each drawn panel has its own scale, the right column's too
+        assert [t.get_text() for t in panel.get_yticklabels() if t.get_visible() and t.get_text()]
     assert base.get_ylim()[1] >= 4 * 1500.0  # the free fall's peak shows on the Baseline's panel too
     assert base.get_ylim()[1] < 2 * 4 * 1500.0
 

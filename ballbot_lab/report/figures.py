@@ -96,6 +96,8 @@ def appendix_a_figure(figure_id: str, traces: dict[str, Trace], falls: dict[str,
         ax.set_ylabel("F_z [N]")
         if label in traces:
             _plot(ax, traces[label], kept[label], styles)
+            # sharey labels only the left column; a panel beside an empty one would have no scale
+            ax.tick_params(labelleft=True)
         else:
             ax.text(0.5, 0.5, "no run stored", ha="center", va="center", transform=ax.transAxes, color="0.4")
             # tick_params, not set_yticks([]): the y axis is shared, its ticks are every panel's
