@@ -50,6 +50,16 @@ def test_the_validation_curve_is_measured_every_n_iterations_and_after_the_last(
     assert [k for k, it, _ in result.curves if k == "time/validation_s"] == ["time/validation_s"] * 2
 
 
+def test_every_stored_key_of_a_validated_training_is_documented(validated):
+    from ballbot_lab.report.metric_keys import describe_key
+    from ballbot_lab.rl.train import training_rows
+
+    rows, _ = training_rows(validated[1])
+    keys = {key for key, _, _ in rows}
+    assert {"train/validation/reduction", "train/time/validation_s", "train/best/score"} <= keys
+    assert sorted(key for key in keys if describe_key(key) is None) == []
+
+
 def test_the_best_policy_is_the_best_scoring_one_and_scores_the_same_again(validated):
     run_dir, result = validated
     scores = {it + 1: v for key, it, v in result.curves if key == KEY}
