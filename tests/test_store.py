@@ -136,7 +136,7 @@ def test_new_database_is_at_head(tmp_path: Path) -> None:
             mc = MigrationContext.configure(conn, opts={"compare_type": True})
             # The hand-written migration creates exactly what models.py declares.
             assert compare_metadata(mc, Base.metadata) == []
-        assert info(st).alembic_revision == "0004"
+        assert info(st).alembic_revision == "0005"
 
 
 def test_migrations_apply_to_postgresql(pg_url: str) -> None:
@@ -150,7 +150,7 @@ def test_migrations_apply_to_postgresql(pg_url: str) -> None:
             mc = MigrationContext.configure(conn, opts={"compare_type": True})
             assert compare_metadata(mc, Base.metadata) == []
         facts = info(st)
-        assert (facts.dialect, facts.alembic_revision, facts.schema_version) == ("postgresql", "0004", SCHEMA_VERSION)
+        assert (facts.dialect, facts.alembic_revision, facts.schema_version) == ("postgresql", "0005", SCHEMA_VERSION)
 
 
 def test_postgresql_errors_name_the_problem(pg_url: str) -> None:
@@ -545,6 +545,7 @@ def test_info_counts(store: Store) -> None:
         "cluster_labels": 0,
         "silhouette_scans": 0,
         "calibrations": 0,
+        "run_events": 0,
     }
     assert facts.runs_by_status == {"queued": 1, "running": 0, "done": 1, "failed": 0, "interrupted": 0}
     assert (
@@ -634,3 +635,234 @@ def test_timestamps_are_utc(store: Store) -> None:
         r = get_run(s, "r1")
     assert r is not None and r.created_at.tzinfo == UTC
     assert before.replace(microsecond=0) <= r.created_at <= datetime.now(UTC)
+
+
+# --------------------------------------------------------------------------- schema 5: migration 0005
+
+_NAIVE = datetime(2026, 12, 1, 10, 30, 15, 123456)  # as the 0004 code stored it: naive UTC
+
+
+def _database_at_0004(url: str, root: Path) -> None:
+    """A database as the code of schema version 4 left it: Alembic at 0004, a done run whose folder
+    lies under the default run root, one whose folder lies elsewhere, a queued one, all with naive
+    UTC timestamps (written through plain DateTime columns, as 0004's UTCDateTime did)."""
+    import sqlalchemy as sa
+    from alembic import command
+
+    from ballbot_lab.store.db import _alembic_config, make_engine
+
+    url = normalize_url(url)
+    engine = make_engine(url)
+    config = _alembic_config(url)
+    meta = sa.MetaData()
+    runs = sa.Table(
+        "runs",
+        meta,
+        *(sa.Column(c, sa.String) for c in ("id", "kind", "spec_json", "status", "run_dir", "error")),
+        sa.Column("attempts", sa.Integer),
+        *(sa.Column(c, sa.DateTime()) for c in ("created_at", "started_at", "ended_at", "heartbeat_at")),
+    )
+    artifacts = sa.Table(
+        "artifacts",
+        meta,
+        *(sa.Column(c, sa.String) for c in ("run_id", "name", "path", "sha256")),
+        sa.Column("size", sa.Integer),
+        sa.Column("created_at", sa.DateTime()),
+    )
+    try:
+        with engine.begin() as connection:
+            config.attributes["connection"] = connection
+            command.upgrade(config, "0004")
+            connection.execute(sa.text("DELETE FROM schema_info"))
+            connection.execute(sa.text("INSERT INTO schema_info VALUES (4)"))
+            common = {"kind": "freefall", "status": "done", "attempts": 1, "created_at": _NAIVE}
+            common |= {"started_at": _NAIVE, "ended_at": _NAIVE, "heartbeat_at": _NAIVE}
+            connection.execute(
+                sa.insert(runs),
+                [
+                    common | {"id": "inside", "spec_json": spec(n=1), "run_dir": str(root / "inside")},
+                    common | {"id": "outside", "spec_json": spec(n=2), "run_dir": "/elsewhere/runs/outside"},
+                    common
+                    | {"id": "queued", "spec_json": spec(n=3), "status": "queued", "run_dir": None, "attempts": 0}
+                    | {"started_at": None, "ended_at": None, "heartbeat_at": None},
+                ],
+            )
+            connection.execute(
+                sa.insert(artifacts),
+                [{"run_id": "inside", "name": "x", "path": "inside/x.npz", "sha256": SHA, "size": 1, "created_at": _NAIVE}],
+            )
+    finally:
+        engine.dispose()
+
+
+def test_migration_0005_upgrades_a_version_4_database(db_url: str, tmp_path: Path) -> None:
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    from ballbot_lab.store import run_events
+
+    root = tmp_path / "runs"
+    _database_at_0004(db_url, root)
+    with pytest.raises(UserError, match="schema version 4, older"):
+        open_store(db_url, create=False)
+    assert upgrade(db_url, root) == (4, SCHEMA_VERSION)
+    with open_store(db_url, create=False) as st:
+        with st.session() as s:
+            inside, outside, queued = (get_run(s, i) for i in ("inside", "outside", "queued"))
+            assert inside is not None and outside is not None and queued is not None
+            # Under the run root: relative, so the database and its runs folder can move together.
+            assert inside.run_dir == "inside"
+            # Elsewhere: kept, readable where it is, and its history says so.
+            assert outside.run_dir == "/elsewhere/runs/outside"
+            assert queued.run_dir is None
+            events = run_events(s, "outside")
+            assert [e.kind for e in events] == ["run_dir_kept_absolute"]
+            assert "/elsewhere/runs/outside" in events[0].detail and str(root) in events[0].detail
+            assert run_events(s, "inside") == []
+            # The naive UTC values of before are read as the same instants, now aware.
+            assert inside.created_at == _NAIVE.replace(tzinfo=UTC) and inside.ended_at == _NAIVE.replace(tzinfo=UTC)
+            assert queued.started_at is None
+            assert list_artifacts(s, "inside")[0].path == "inside/x.npz"
+        with st.engine.connect() as conn:
+            mc = MigrationContext.configure(conn, opts={"compare_type": True})
+            assert compare_metadata(mc, Base.metadata) == []
+            if conn.dialect.name == "sqlite":
+                raw_at = conn.execute(text("SELECT created_at FROM runs WHERE id = 'inside'")).scalar()
+                assert raw_at == "2026-12-01 10:30:15.123456+00:00"
+            else:
+                kinds = conn.execute(
+                    text(
+                        "SELECT DISTINCT data_type FROM information_schema.columns WHERE table_schema = 'public' "
+                        "AND column_name IN ('created_at', 'started_at', 'ended_at', 'heartbeat_at', 'at')"
+                    )
+                ).scalars()
+                assert list(kinds) == ["timestamp with time zone"]
+        assert info(st).alembic_revision == "0005"
+
+
+
+def test_timestamps_are_stored_with_their_zone(db_url: str) -> None:
+    url = db_url
+    if db_url.startswith("postgresql"):
+        # A session in another time zone: the stored instant must not shift with it.
+        url += "&" if "?" in db_url else "?"
+        url += "options=-c%20TimeZone%3DAsia%2FTokyo"
+    before = datetime.now(UTC)
+    with open_store(url) as st:
+        one_run(st)
+        with st.session() as s:
+            r = get_run(s, "r1")
+            raw = s.execute(text("SELECT created_at FROM runs")).scalar()
+        with pytest.raises(Exception, match="naive datetime"), st.session() as s:
+            s.execute(Base.metadata.tables["runs"].update().values(created_at=datetime(2026, 1, 1)))
+    after = datetime.now(UTC)
+    assert r is not None and r.created_at.tzinfo == UTC and before <= r.created_at <= after
+    if isinstance(raw, str):  # SQLite: text with the offset written out
+        assert raw.endswith("+00:00") and datetime.fromisoformat(raw) == r.created_at
+    else:  # PostgreSQL: timestamp with time zone, handed back in the session's zone
+        assert raw.utcoffset().total_seconds() == 9 * 3600 and raw == r.created_at
+    with open_store(db_url, create=False) as st2, st2.session() as s:
+        assert get_run(s, "r1") == r
+
+
+def test_run_history_round_trip(store: Store) -> None:
+    from ballbot_lab.store import add_run_event, run_events
+
+    one_run(store)
+    one_run(store, "r2")
+    with store.session() as s:
+        add_run_event(s, "r1", "trusted_changed_artifact", "first")
+        add_run_event(s, "r1", "trusted_changed_artifact", "second")
+        assert claim_run(s, "r1", host="h", pid=1)
+        assert finish_run(s, "r1", versions={}, run_dir="r1")
+        assert requeue(s, ["r1"]) == 1
+    with store.session() as s:
+        events = run_events(s, "r1")
+        # Oldest first, kept through a requeue (the history is not a result of an attempt).
+        assert [(e.kind, e.detail) for e in events] == [("trusted_changed_artifact", d) for d in ("first", "second")]
+        assert events[0].at.tzinfo == UTC and events[0].at <= events[1].at
+        assert run_events(s, "r2") == []
+    with pytest.raises(Exception, match="(?i)foreign key"), store.session() as s:
+        add_run_event(s, "no-such-run", "x", "y")
+
+
+# --------------------------------------------------------------------------- damaged, read-only, left files
+
+
+def _damaged(path: Path) -> bytes:
+    """A database of a few hundred KB with 16 KB of garbage written into its middle; its bytes."""
+    with open_store(str(path)) as st, st.session() as s:
+        register_run(s, "r1", "freefall", spec(n=1))
+        add_metrics(s, "r1", [(f"key/{i}", i, float(i)) for i in range(5000)])
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 16384] = bytes((i * 7919) % 251 for i in range(16384))
+    path.write_bytes(bytes(data))
+    return bytes(data)
+
+
+def test_damaged_file_is_refused_for_writing_and_left_as_it_was(tmp_path: Path) -> None:
+    from ballbot_lab.store import check
+
+    path = tmp_path / "damaged.sqlite"
+    before = _damaged(path)
+    for open_it in (lambda: open_store(str(path)), lambda: upgrade(str(path))):
+        with pytest.raises(UserError, match=r"damaged.sqlite is damaged: .*nothing was written.*db check"):
+            open_it()
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["damaged.sqlite"]
+    # Reading: info runs quick_check; a query meeting a bad page is a UserError, not a traceback.
+    with open_store(str(path), create=False, read_only=True) as st:
+        with pytest.raises(UserError, match="is damaged"):
+            info(st)
+        problems = check(st)
+        assert problems and all(isinstance(p, str) for p in problems)
+        with pytest.raises(UserError, match="is damaged"), st.session() as s:
+            get_metrics(s, "r1")
+    assert path.read_bytes() == before
+
+
+def test_refusals_leave_no_files_beside_the_database(tmp_path: Path) -> None:
+    path = tmp_path / "future.sqlite"
+    open_store(str(path)).close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["future.sqlite"]
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE schema_info SET version = 99")
+    conn.commit()
+    conn.close()
+    before = path.read_bytes()
+    for read_only in (False, True):
+        with pytest.raises(UserError, match="newer"):
+            open_store(str(path), create=False, read_only=read_only)
+    with pytest.raises(UserError, match="newer"):
+        upgrade(str(path))
+    # No -wal, no -shm: the checks' connection removed what opening the WAL database created.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["future.sqlite"]
+    assert path.read_bytes() == before
+
+
+def test_read_only_store_reads_and_cannot_write(tmp_path: Path) -> None:
+    path = tmp_path / "r.sqlite"
+    with open_store(str(path)) as st:
+        one_run(st)
+    with open_store(str(path), create=False, read_only=True) as st:
+        assert st.read_only
+        with st.session() as s:
+            assert [r.id for r in list_runs(s)] == ["r1"]
+        with pytest.raises(Exception, match="(?i)readonly|read-only"), st.session() as s:
+            register_run(s, "r2", "freefall", spec(n=2))
+    with open_store(str(path), create=False) as st, st.session() as s:
+        assert [r.id for r in list_runs(s)] == ["r1"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.sqlite"]
+    with pytest.raises(UserError, match="does not exist"):
+        open_store(str(tmp_path / "new.sqlite"), read_only=True)
+    assert not (tmp_path / "new.sqlite").exists()
+
+
+def test_read_only_postgresql_store_cannot_write(pg_url: str) -> None:
+    open_store(pg_url).close()
+    with open_store(pg_url, create=False, read_only=True) as st:
+        with st.session() as s:
+            assert list_runs(s) == []
+        with pytest.raises(Exception, match="(?i)read-only"), st.session() as s:
+            register_run(s, "r1", "freefall", spec(n=1))

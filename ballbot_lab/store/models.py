@@ -9,6 +9,7 @@ compares them.
 from __future__ import annotations
 
 import math
+import re
 from datetime import UTC, datetime
 from typing import Any
 
@@ -28,11 +29,12 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
 )
+from sqlalchemy.dialects import sqlite
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
-from sqlalchemy.types import TypeDecorator
+from sqlalchemy.types import TypeDecorator, TypeEngine
 
 # Bump together with a new Alembic revision that writes the new number into schema_info.
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 # A 64-bit integer: BIGINT on PostgreSQL; SQLite's INTEGER already holds 64 bits (migration 0003).
 INT64 = BigInteger().with_variant(Integer(), "sqlite")
@@ -50,26 +52,42 @@ NAMING_CONVENTION = {
 }
 
 
-class UTCDateTime(TypeDecorator[datetime]):
-    """Timezone-aware UTC datetimes, stored as naive UTC.
+# SQLite has no date type: timestamps are text, here always in UTC with the offset written out, so
+# that a value means the same instant to any reader and compares in time order as text. The
+# pattern also reads the offset-less text of databases written before schema version 5.
+_SQLITE_FORMAT = "%(year)04d-%(month)02d-%(day)02d %(hour)02d:%(minute)02d:%(second)02d.%(microsecond)06d+00:00"
+_SQLITE_PATTERN = re.compile(r"(\d+)-(\d+)-(\d+) (\d+):(\d+):(\d+)(?:\.(\d+))?(?:\+00:00)?$")
 
-    SQLite has no time zones and PostgreSQL's ``timestamp with time zone`` converts on read, so
-    storing naive UTC everywhere keeps both dialects identical; values read back are aware again.
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """Timezone-aware UTC datetimes, stored with their time zone on every dialect.
+
+    PostgreSQL: ``timestamp with time zone``. SQLite: text such as
+    ``2026-12-16 14:20:01.123456+00:00``. A naive datetime is refused on write (local or UTC?);
+    values read back are aware, in UTC, whatever the server's or session's time zone.
     """
 
-    impl = DateTime
+    impl = DateTime(timezone=True)
     cache_ok = True
+
+    def load_dialect_impl(self, dialect: Dialect) -> TypeEngine[Any]:
+        if dialect.name == "sqlite":
+            return dialect.type_descriptor(sqlite.DATETIME(storage_format=_SQLITE_FORMAT, regexp=_SQLITE_PATTERN))
+        return dialect.type_descriptor(DateTime(timezone=True))
 
     def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
         if value is None:
             return None
         if value.tzinfo is None:
-            # A naive datetime is ambiguous (local or UTC?); refuse rather than guess.
             raise ValueError(f"naive datetime {value!r}: pass a timezone-aware datetime")
-        return value.astimezone(UTC).replace(tzinfo=None)
+        return value.astimezone(UTC)
 
     def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
-        return None if value is None else value.replace(tzinfo=UTC)
+        if value is None:
+            return None
+        # SQLite hands back the UTC text parsed as naive; PostgreSQL an aware datetime in the
+        # session's time zone.
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
 
 
 class NanDouble(TypeDecorator[float]):
@@ -141,7 +159,24 @@ class Run(Base):
     ended_at: Mapped[datetime | None]
     created_at: Mapped[datetime]
     versions_json: Mapped[str | None] = mapped_column(Text)
+    # The run's folder relative to the run root (`store/files.py`), so that a copied or moved
+    # database with its runs folder still finds its files; absolute only for rows migration 0005
+    # found outside the run root it was given.
     run_dir: Mapped[str | None] = mapped_column(String)
+
+
+class RunEvent(Base):
+    """One entry of a run's history: something done to a stored run that its rows do not show
+    (such as an evaluation that went ahead with a changed artifact), oldest first by id."""
+
+    __tablename__ = "run_events"
+    __table_args__ = (Index(None, "run_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(String(16), ForeignKey("runs.id", ondelete="CASCADE"))
+    at: Mapped[datetime]
+    kind: Mapped[str] = mapped_column(String)
+    detail: Mapped[str] = mapped_column(Text)
 
 
 class SweepRun(Base):

@@ -1,4 +1,5 @@
-"""Sweeps and the run lifecycle: register, claim, heartbeat, finish, fail, interrupt, requeue.
+"""Sweeps and the run lifecycle: register, claim, heartbeat, finish, fail, interrupt, requeue; a
+run's history.
 
 Every function takes the caller's Session (one transaction, from ``Store.session()``) and
 returns plain frozen dataclasses or tuples, never ORM rows, so nothing escapes its session.
@@ -20,7 +21,7 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.store._common import _chunks, _delete_results, _insert_ignoring_conflicts, _now, _rowcount
-from ballbot_lab.store.models import RUN_STATUSES, Run, Sweep, SweepRun
+from ballbot_lab.store.models import RUN_STATUSES, Run, RunEvent, Sweep, SweepRun
 
 _RUN_ID_MAX = 16
 
@@ -45,8 +46,18 @@ class RunRecord:
     ended_at: datetime | None
     created_at: datetime
     versions: dict[str, Any] | None
-    run_dir: str | None
+    run_dir: str | None  # relative to the run root (store/files.py); None until it is done
     sweeps: tuple[str, ...]  # names of the sweeps it belongs to, oldest sweep first
+
+
+@dataclass(frozen=True)
+class RunEventRecord:
+    """One entry of a run's history (:func:`add_run_event`)."""
+
+    run_id: str
+    at: datetime
+    kind: str
+    detail: str
 
 
 @dataclass(frozen=True)
@@ -377,7 +388,8 @@ def finish_run(
     run_dir: str | None,
     attempt: int | None = None,
 ) -> bool:
-    """Mark a running run done, with the versions it ran under; True if it was running.
+    """Mark a running run done, with the versions it ran under and its folder (relative to the run
+    root); True if it was running.
 
     A run that is not running (already done, failed, re-queued), or running under another
     claim than ``attempt``, is left as it is: a late duplicate never overwrites a finished run.
@@ -499,3 +511,20 @@ def requeue_stale(session: Session, run_ids: Sequence[str], silent_since: dateti
         ids.extend(session.scalars(stmt, execution_options={"synchronize_session": False}))
     _delete_results(session, ids)
     return len(ids)
+
+
+def add_run_event(session: Session, run_id: str, kind: str, detail: str) -> None:
+    """Add an entry to a run's history: something done to the stored run that its rows do not
+    show (`kind`, a short word such as ``trusted_changed_artifact``, and one line of `detail`).
+    The history outlives requeues and new attempts; it goes only with the run."""
+    session.execute(insert(RunEvent).values(run_id=run_id, at=_now(), kind=kind, detail=detail))
+
+
+def run_events(session: Session, run_id: str) -> list[RunEventRecord]:
+    """A run's history, oldest first."""
+    return [
+        RunEventRecord(run_id=run_id, at=at, kind=kind, detail=detail)
+        for at, kind, detail in session.execute(
+            select(RunEvent.at, RunEvent.kind, RunEvent.detail).where(RunEvent.run_id == run_id).order_by(RunEvent.id)
+        )
+    ]
