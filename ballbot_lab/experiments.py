@@ -30,6 +30,7 @@ from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec
 from ballbot_lab.humanoid.spec import with_stored_physics
 from ballbot_lab.poses.job import run_ch4
 from ballbot_lab.poses.spec import Ch4PolicySpec, PoseDatasetSpec
+from ballbot_lab.rl.config import POLICY_ARTIFACT
 
 Rows = list[tuple[str, int, float]]
 
@@ -51,8 +52,12 @@ class Experiment:
     """`evaluate(spec, run_dir)`: test a done run again (`ballbot-lab evaluate`)."""
     eval_prefixes: tuple[str, ...] = ()
     """The metric and artifact name prefixes `evaluate` writes, and so replaces."""
+    evaluate_reads: tuple[str, ...] = ()
+    """The stored artifacts `evaluate` loads (by name), checked against their checksums first."""
     replay: Callable[[Any, Path, ReplayRequest], Replay] | None = None
     """`replay(spec, run_dir, request)`: one episode as states to draw (`ballbot-lab render`)."""
+    replay_reads: tuple[str, ...] = ()
+    """The stored artifacts `replay` loads (by name), checked against their checksums first."""
 
     @property
     def sweepable(self) -> bool:
@@ -92,7 +97,9 @@ EXPERIMENTS: dict[str, Experiment] = {
             humanoid=True,
             evaluate=evaluate_controller,
             eval_prefixes=("eval/", "free/", "reduction/", "eval_traces/"),
+            evaluate_reads=(POLICY_ARTIFACT,),
             replay=replay_policy,
+            replay_reads=(POLICY_ARTIFACT,),
         ),
         Experiment(
             PoseDatasetSpec.kind,
@@ -115,7 +122,9 @@ EXPERIMENTS: dict[str, Experiment] = {
             _describe_balance,
             evaluate=evaluate_balance,
             eval_prefixes=("eval/", TRACE_ARTIFACT),
+            evaluate_reads=(POLICY_ARTIFACT,),
             replay=replay_balance,
+            replay_reads=(TRACE_ARTIFACT,),
         ),
     )
 }

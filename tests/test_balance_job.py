@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from pathlib import Path
@@ -118,6 +119,19 @@ def test_render_replays_a_stored_test_episode(tmp_path, monkeypatch):
     out = invoke(runner, "render", rid, "--out", "balance.mp4")
     assert out.exit_code == 0, out.output
     assert (tmp_path / "balance.mp4").stat().st_size > 0 and (tmp_path / "balance.png").is_file()
+
+    # A trace file changed since the run stored it is refused, naming it, unless explicitly trusted,
+    # and then the run's history says so.
+    path = tmp_path / "runs" / rid / f"{TRACE_ARTIFACT}.npz"
+    stored = trace.load(path)
+    trace.save(path, dataclasses.replace(stored, reward=stored.reward + 1.0))
+    refused = invoke(runner, "render", rid, "--out", "changed.mp4")
+    assert refused.exit_code == 2 and str(path) in refused.output and "--trust-changed-artifacts" in refused.output
+    assert len(refused.output.strip().splitlines()) == 1 and not (tmp_path / "changed.mp4").exists()
+    trusted = invoke(runner, "render", rid, "--out", "changed.mp4", "--trust-changed-artifacts")
+    assert trusted.exit_code == 0, trusted.output
+    shown = invoke(runner, "show", rid).output
+    assert "trusted_changed_artifact: render used artifact eval_trace" in shown
 
 
 @pytest.mark.parametrize("name", ["ch5.toml", "ch5-quick.toml"])

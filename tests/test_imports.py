@@ -189,7 +189,8 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_store_modules_import_only_the_layers_below_them():
     # runs / results / poses / calibrations are siblings over the shared helpers, the tables and
-    # the engine; none reads another or the package facade that re-exports them.
+    # the engine; none reads another or the package facade that re-exports them. files sits above
+    # runs and results.
     below = {
         "ballbot_lab.store.models": set(),
         "ballbot_lab.store._common": {"ballbot_lab.store.models"},
@@ -200,6 +201,8 @@ def test_store_modules_import_only_the_layers_below_them():
         f"ballbot_lab.store.{m}": {"ballbot_lab.store._common", "ballbot_lab.store.models", "ballbot_lab.store.db"}
         for m in siblings
     }
+    # Where the runs' files lie and their checks: over the run and artifact records.
+    below["ballbot_lab.store.files"] = {"ballbot_lab.store.runs", "ballbot_lab.store.results"}
     graph = import_graph()
     # Every store module but the facade and the Alembic scripts is placed in `below`.
     layered = {m for m in imports_of(graph, "ballbot_lab.store") if m != "ballbot_lab.store"}

@@ -689,7 +689,16 @@ def _database_at_0004(url: str, root: Path) -> None:
             )
             connection.execute(
                 sa.insert(artifacts),
-                [{"run_id": "inside", "name": "x", "path": "inside/x.npz", "sha256": SHA, "size": 1, "created_at": _NAIVE}],
+                [
+                    {
+                        "run_id": "inside",
+                        "name": "x",
+                        "path": "inside/x.npz",
+                        "sha256": SHA,
+                        "size": 1,
+                        "created_at": _NAIVE,
+                    }
+                ],
             )
     finally:
         engine.dispose()
@@ -738,7 +747,6 @@ def test_migration_0005_upgrades_a_version_4_database(db_url: str, tmp_path: Pat
                 ).scalars()
                 assert list(kinds) == ["timestamp with time zone"]
         assert info(st).alembic_revision == "0005"
-
 
 
 def test_timestamps_are_stored_with_their_zone(db_url: str) -> None:

@@ -98,7 +98,7 @@ def cluster(
     if show and k is not None:  # --show without --k was refused above
         if rebuild:
             raise UserError("--show only reads the store; drop --rebuild")
-        _show(open_db(db, create=False), kmeans.clustering_name(k), fmt)
+        _show(open_db(db, create=False, read_only=True), kmeans.clustering_name(k), fmt)
         return
 
     spec = spec_from_dict(

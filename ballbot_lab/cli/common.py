@@ -12,6 +12,7 @@ import typer
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.store import Store, normalize_url, open_store
+from ballbot_lab.store.files import default_run_root
 
 Db = Annotated[
     str,
@@ -26,6 +27,16 @@ RunRoot = Annotated[
     typer.Option(
         "--run-root",
         help="Folder of the run directories (artifacts). Default: runs/ beside a SQLite file, else ./runs.",
+    ),
+]
+TrustChanged = Annotated[
+    bool,
+    typer.Option(
+        "--trust-changed-artifacts",
+        help=(
+            "Use a run's files even where one no longer has the checksum the run stored (else refused); "
+            "each such use is recorded in the run's history (`ballbot-lab show`)."
+        ),
     ),
 ]
 Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
@@ -53,10 +64,12 @@ def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
-def open_db(url: str, *, create: bool) -> Store:
-    """Open the results store; a missing database for a read-only command is a user error."""
+def open_db(url: str, *, create: bool, read_only: bool = False) -> Store:
+    """Open the results store: `read_only` for commands that only read (they work on a database
+    this process may not write), else checked for writing (writable, not damaged); a missing
+    database for a command that does not create one is a user error."""
     try:
-        return open_store(normalize_url(url), create=create)
+        return open_store(normalize_url(url), create=create and not read_only, read_only=read_only)
     except UserError:
         raise
     except Exception as exc:  # a driver missing or a server unreachable: say which URL
@@ -67,10 +80,7 @@ def run_root_for(url: str, run_root: Path | None) -> Path:
     """Where run directories live: explicit, else beside the SQLite file, else ./runs."""
     if run_root is not None:
         return run_root.resolve()
-    normalized = normalize_url(url)
-    if normalized.startswith("sqlite:///") and normalized != "sqlite:///:memory:":
-        return Path(normalized.removeprefix("sqlite:///")).resolve().parent / "runs"
-    return Path.cwd() / "runs"
+    return default_run_root(normalize_url(url))
 
 
 def exit_interrupted(message: str) -> None:

@@ -1,4 +1,5 @@
-"""Commands that read the database: `runs`, `show`, `status`, `report`, `db info`, `db upgrade`."""
+"""Commands that read the database: `runs`, `show`, `status`, `report`, `db info`, `db check`; and
+`db upgrade`."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Annotated
 import pandas as pd
 import typer
 
-from ballbot_lab.cli.common import Db, StaleAfter, open_db, user_errors
+from ballbot_lab.cli.common import Db, RunRoot, StaleAfter, TrustChanged, open_db, run_root_for, user_errors
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
 from ballbot_lab.report.figure_registry import FIGURES_HELP, build_figure, check_figure
@@ -19,9 +20,11 @@ from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render, render_report
 from ballbot_lab.report.tables import TABLES, build_table, check_table
 from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url, upgrade
+from ballbot_lab.store import check as check_db
 from ballbot_lab.store import info as db_info_of
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
+from ballbot_lab.store.files import RunFiles, record_trusted
 
 STATUSES = ("queued", "running", "done", "failed", "interrupted")
 db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is_help=True)
@@ -46,7 +49,7 @@ def runs(
     """
     _check_choice("--status", status, STATUSES)
     _check_choice("--format", fmt, ("table", "json", "csv"))
-    store = open_db(db, create=False)
+    store = open_db(db, create=False, read_only=True)
     with store.session() as s:
         records = store_runs.list_runs(s, sweep=sweep, status=status, kind=kind)
     rows = [
@@ -81,12 +84,13 @@ def show(
 
     Example: ballbot-lab show 3f2a
     """
-    store = open_db(db, create=False)
+    store = open_db(db, create=False, read_only=True)
     with store.session() as s:
         record = store_runs.resolve_run(s, run)
         metrics = store_results.get_metrics(s, record.id)
         artifacts = store_results.list_artifacts(s, record.id)
         episodes = store_results.freefall_episodes(s, [record.id]).get(record.id, [])
+        history = store_runs.run_events(s, record.id)
     typer.echo(f"run {record.id}  kind {record.kind}  status {record.status}  attempts {record.attempts}")
     typer.echo(f"sweeps: {', '.join(record.sweeps) or '-'}   host: {record.host or '-'}   pid: {record.pid or '-'}")
     typer.echo(
@@ -108,6 +112,8 @@ def show(
             f"{e.duration:.2f} s{', on the ground' if e.on_ground else ''}"
             f"{f', FLAGGED: {e.flag_reason}' if e.flagged else ''}"
         )
+    for event in history:
+        typer.echo(f"  history {_iso(event.at)} {event.kind}: {event.detail}")
 
 
 @user_errors
@@ -122,7 +128,7 @@ def status(
 
     Example: ballbot-lab status --db postgresql+psycopg://me@dbhost/ballbot
     """
-    store = open_db(db, create=False)
+    store = open_db(db, create=False, read_only=True)
     since = silent_since(stale_after)
     with store.session() as s:
         sweeps = [w for w in store_runs.list_sweeps(s) if sweep is None or w.name == sweep]
@@ -181,6 +187,8 @@ def report(
             "(ph-...) whose runs to show; default: the default specs'.",
         ),
     ] = None,
+    run_root: RunRoot = None,
+    trust_changed: TrustChanged = False,
     db: Db = DEFAULT_URL,
 ) -> None:
     """Print a thesis table, or draw a thesis figure, computed from the database only.
@@ -194,15 +202,20 @@ def report(
         check_table(table)
     if figure is not None:
         check_figure(figure)
-    store = open_db(db, create=False)
+    # Reading only, unless a changed artifact may be used: that goes into its run's history.
+    store = open_db(db, create=False, read_only=not trust_changed)
     if table is not None:
         with store.session() as s:
             result = build_table(s, table, sweep=sweep, paper=paper, physics=physics)
         typer.echo(render_report(result, fmt))
         return
     assert figure is not None  # exactly one of --table and --figure, checked above
+    files = RunFiles(run_root_for(db, run_root), trust_changed=trust_changed)
     with store.session() as s:
-        fig, notes = build_figure(s, figure, sweep=sweep, physics=physics)
+        fig, notes = build_figure(s, figure, sweep=sweep, physics=physics, files=files)
+    if files.trusted:
+        with store.session() as s:
+            record_trusted(s, files, f"report --figure {figure}")
     for note in notes:
         typer.echo(note, err=True)
     paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
@@ -212,24 +225,43 @@ def report(
 @db_app.command("info")
 @user_errors
 def db_info(db: Db = DEFAULT_URL) -> None:
-    """Schema version, migration revision and row counts of the database.
+    """Schema version, migration revision and row counts of the database; a SQLite file is checked
+    first (PRAGMA quick_check) and a damaged one refused.
 
     Example: ballbot-lab db info --db results.sqlite
     """
-    store = open_db(db, create=False)
+    store = open_db(db, create=False, read_only=True)
     facts = dataclasses.asdict(db_info_of(store))
     for key, value in facts.items():
         typer.echo(f"{key}: {value}")
 
 
+@db_app.command("check")
+@user_errors
+def db_check(db: Db = DEFAULT_URL) -> None:
+    """Check the whole database file (SQLite's integrity_check and foreign_key_check): prints ok, or
+    every problem found and exits with code 2. A PostgreSQL server keeps its own files consistent.
+
+    Example: ballbot-lab db check --db results.sqlite
+    """
+    store = open_db(db, create=False, read_only=True)
+    problems = check_db(store)
+    if problems:
+        for problem in problems:
+            typer.echo(problem)
+        raise UserError(f"database {mask_url(store.url)} is damaged: {len(problems)} problem(s) above")
+    typer.echo(f"{mask_url(store.url)}: ok")
+
+
 @db_app.command("upgrade")
 @user_errors
-def db_upgrade(db: Db = DEFAULT_URL) -> None:
+def db_upgrade(run_root: RunRoot = None, db: Db = DEFAULT_URL) -> None:
     """Migrate the database to this version's schema (Alembic); a new file is created at it.
+    --run-root: where its runs' folders lie (schema 5 stores them relative to it).
 
     Example: ballbot-lab db upgrade --db results.sqlite
     """
-    before, after = upgrade(normalize_url(db))
+    before, after = upgrade(normalize_url(db), run_root_for(db, run_root))
     typer.echo(f"schema version {before} -> {after}" if before != after else f"schema version {after}: up to date")
 
 

@@ -14,6 +14,7 @@ from ballbot_lab.cli.common import (
     Progress,
     RunRoot,
     StaleAfter,
+    TrustChanged,
     exit_interrupted,
     open_db,
     run_root_for,
@@ -129,7 +130,7 @@ def sweep(
         wait,
     )
     if dry_run:
-        store = open_db(db, create=False) if _exists(db) else None
+        store = open_db(db, create=False, read_only=True) if _exists(db) else None
         rows = preview(store, plan) if store else None
         typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs ({plan.kind})")
         for i, r in enumerate(plan.runs):
@@ -281,16 +282,25 @@ def evaluate(
         list[str] | None, typer.Option("--test-arms", help="Test configuration (repeatable; default: the run's).")
     ] = None,
     run_root: RunRoot = None,
+    trust_changed: TrustChanged = False,
     db: Db = DEFAULT_URL,
 ) -> None:
     """Evaluate a stored policy or balancing run again: a policy run's policy and the free fall on the
     same seeded test falls, a balancing run's controller on its seeded test episodes; the run's
-    evaluation rows are replaced, its training curves kept.
+    evaluation rows and files are replaced, its training curves kept. The run's folder must lie under
+    the run root, and its policy must still have the checksum the run stored.
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
     store = open_db(db, create=False)
-    rid, metrics = reevaluate(store, run, run_root_for(db, run_root), episodes=episodes, test_arms=test_arms or ())
+    rid, metrics = reevaluate(
+        store,
+        run,
+        run_root_for(db, run_root),
+        episodes=episodes,
+        test_arms=test_arms or (),
+        trust_changed=trust_changed,
+    )
     typer.echo(_evaluation_summary(rid, metrics))
 
 

@@ -74,7 +74,9 @@ def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *
     with store.session() as s:
         # The conditional status change first: it locks the run's row (PostgreSQL; SQLite holds
         # the whole database), so no other claim or result can slip in before our results.
-        if not store_runs.finish_run(s, run_id, versions=versions(), run_dir=str(run_root / run_id), attempt=attempt):
+        # The folder relative to the run root (store/files.py): a copy of the database and its runs
+        # folder finds its own files.
+        if not store_runs.finish_run(s, run_id, versions=versions(), run_dir=run_id, attempt=attempt):
             return False  # requeued or finished elsewhere meanwhile: a late duplicate never overwrites
         store_results.add_metrics(s, run_id, result.metrics + [("sim_steps", 0, float(result.sim_steps))])
         if result.episodes:

@@ -17,6 +17,7 @@ from ballbot_lab.experiments import spec_from_json, with_capability
 from ballbot_lab.store import Store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
+from ballbot_lab.store.files import RunFiles, record_trusted
 
 
 def run_one(
@@ -50,15 +51,21 @@ def reevaluate(
     *,
     episodes: int | None = None,
     test_arms: Sequence[str] = (),
+    trust_changed: bool = False,
 ) -> tuple[str, list[tuple[str, int, float]]]:
     """Evaluate a stored, done policy or balance run (id or unique prefix) again and replace its
     evaluation rows and files in one transaction; its training curves are kept.
 
-    `episodes` and `test_arms` override the spec's evaluation settings. Returns the run id and
-    all of its metrics as stored afterwards.
+    `episodes` and `test_arms` override the spec's evaluation settings. The run's folder must lie
+    under `run_root` (nothing is written outside it), and the stored files the evaluation loads
+    must still have their stored checksums (UserError otherwise, before anything runs), unless
+    `trust_changed`: then each changed one is used and recorded in the run's history. Returns the
+    run id and all of its metrics as stored afterwards.
     """
+    files = RunFiles(run_root, trust_changed=trust_changed)
     with store.session() as s:
         record = store_runs.resolve_run(s, run)
+        artifacts = store_results.list_artifacts(s, record.id)
     exp = with_capability(record.kind, "evaluate", record.id)
     if record.status != "done":
         raise UserError(f"run {record.id} is {record.status}; finish it first (ballbot-lab sweep or train)")
@@ -69,12 +76,14 @@ def reevaluate(
     if overrides:
         spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
         spec.validate("evaluate")
-    run_dir = Path(record.run_dir or run_root / record.id)
+    run_dir = files.writable_run_dir(record)
+    files.verify(record, artifacts, exp.evaluate_reads)
     assert exp.evaluate is not None
-    rows, files = exp.evaluate(spec, run_dir)
+    rows, written = exp.evaluate(spec, run_dir)
     with store.session() as s:
         store_results.delete_results_with_prefix(s, record.id, list(exp.eval_prefixes))
         store_results.add_metrics(s, record.id, rows)
-        for a in files:
-            store_results.add_artifact(s, record.id, a.name, str(a.path.relative_to(run_root)), a.sha256, a.size)
+        for a in written:
+            store_results.add_artifact(s, record.id, a.name, files.stored_path(a.path), a.sha256, a.size)
+        record_trusted(s, files, "evaluate")
         return record.id, store_results.get_metrics(s, record.id)

@@ -42,6 +42,7 @@ from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import get_pose
 from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.poses.task import Ch4FallTask, scope_poses
+from ballbot_lab.rl.config import POLICY_ARTIFACT
 from ballbot_lab.store.poses import ClusteringRecord
 
 EVAL_BATCH = 256
@@ -56,7 +57,7 @@ def load_clustering(name: str, url: str | None = None) -> ClusteringRecord:
     from ballbot_lab.store import poses as store_poses
 
     url = url or os.environ.get(DB_ENV) or DEFAULT_URL
-    with open_store(url, create=False) as store, store.session() as session:
+    with open_store(url, create=False, read_only=True) as store, store.session() as session:
         record = store_poses.get_clustering(session, name)
     if record is None:
         k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"
@@ -127,7 +128,7 @@ def run_ch4(
             art = "" if cluster is None else f"{folder}/"
             for name, path in (
                 ("checkpoint", result.checkpoint),
-                ("policy_torchscript", result.torchscript),
+                (POLICY_ARTIFACT, result.torchscript),
                 ("policy_onnx", result.onnx),
             ):
                 artifacts.append(Artifact.of(f"{art}{name}", path))

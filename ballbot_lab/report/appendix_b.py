@@ -10,7 +10,6 @@ run's test falls.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -25,8 +24,11 @@ from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import pose_of
 from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.poses.task import Ch4FallTask
+from ballbot_lab.rl.config import POLICY_ARTIFACT
 from ballbot_lab.store import poses as store_poses
+from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
+from ballbot_lab.store.files import RunFiles, default_files
 
 FIGURES = {"B.1": None, "B.2": "multi", "B.3": "cluster_obs", "B.4": "single", "B.5": "curriculum"}
 CAPTIONS = {
@@ -47,8 +49,10 @@ def arms_outstretched() -> np.ndarray:
     return arms
 
 
-def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> Figure:
-    """Figure `figure_id` (B.1 ... B.5) as a film strip of the fall, one row of frames."""
+def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None, files: RunFiles | None = None) -> Figure:
+    """Figure `figure_id` (B.1 ... B.5) as a film strip of the fall, one row of frames; the method's
+    policy is read under `files`' run root (default beside the database) once its checksum is the
+    stored one."""
     from ballbot_lab.render import film_strip, render_frames
     from ballbot_lab.rl.train import load_policy
 
@@ -70,10 +74,12 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     if method is None or record is None:  # B.1; a method's run is always found (`_latest_run` raises)
         policy = lambda obs: np.zeros((len(obs), ACT_DIM))  # noqa: E731 - the free fall
     else:
-        if not record.run_dir:
-            raise UserError(f"run {record.id} has no run folder stored: its policy cannot be loaded")
+        files = files or default_files(s)
         folder = f"cluster_{cluster}" if method == "multi" else "train"
-        policy = load_policy(Path(record.run_dir) / folder)
+        name = f"{folder}/{POLICY_ARTIFACT}" if method == "multi" else POLICY_ARTIFACT
+        if not files.verify(record, store_results.list_artifacts(s, record.id), [name]):
+            raise UserError(f"run {record.id} stored no {name!r} artifact: its policy cannot be loaded")
+        policy = load_policy(files.run_dir(record) / folder)
     task.qpos_log = []
     run_episodes(task, [(qpos, qvel, "ch4")], policy)
     first = qpos

@@ -13,9 +13,7 @@ tests).
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -32,6 +30,7 @@ from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
+from ballbot_lab.store.files import RunFiles, default_files
 
 BALANCE_SWEEP = "sweeps/ch5-quick.toml"
 TABLE_ID = "balance"
@@ -213,21 +212,17 @@ def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = N
     return max(runs, key=lambda r: (r.ended_at or r.created_at, r.id))
 
 
-def load_trace(s: Session, record: store_runs.RunRecord) -> BalanceTrace:
-    """The `eval_trace` artifact of a run, read from the file the database lists; a missing file, or one
-    whose checksum differs from the stored one, is a UserError naming the run."""
+def load_trace(s: Session, record: store_runs.RunRecord, files: RunFiles | None = None) -> BalanceTrace:
+    """The `eval_trace` artifact of a run, read from the file the database lists (under `files`' run
+    root, default beside the database) once its checksum is the stored one (a missing or changed
+    file is a UserError naming it, see `RunFiles.verified`)."""
     art = next((a for a in store_results.list_artifacts(s, record.id) if a.name == TRACE_ARTIFACT), None)
-    if art is None or not record.run_dir:
+    if art is None:
         raise UserError(
             f"run {record.id} stored no {TRACE_ARTIFACT!r} artifact; run it again "
             f"(`ballbot-lab sweep <its sweep> --force`)"
         )
-    path = Path(record.run_dir).parent / art.path  # artifact paths are relative to the run root
-    if not path.is_file():
-        raise UserError(f"trace file {path} of run {record.id} is missing")
-    if hashlib.sha256(path.read_bytes()).hexdigest() != art.sha256:
-        raise UserError(f"trace file {path} of run {record.id} does not match its stored checksum")
-    return trace.load(path)
+    return trace.load((files or default_files(s)).verified(record, art))
 
 
 REWARD_KEYS = {"train/episode/return": "mean episode return", "train/reward/mean": "mean reward per step"}

@@ -8,16 +8,13 @@ metrics and reductions averaged over seeds with their 95 % bootstrap intervals (
 
 from __future__ import annotations
 
-import hashlib
 from collections import Counter, defaultdict
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
-from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.spec import spec_to_dict
 from ballbot_lab.experiments import describe_physics, physics_id, stored_spec
 from ballbot_lab.falls.spec import PolicySpec
@@ -26,6 +23,7 @@ from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
 from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
+from ballbot_lab.store.files import RunFiles, default_files
 
 _FALL_KEYS = (
     "free/{}/episode_max_force_norm",
@@ -203,27 +201,30 @@ def _row(method: str, train: str, test: str, physics: str | None, falls: np.ndar
 
 
 def ch3_traces(
-    s: Session, train: str, test: str, sweep: str | None = None, *, physics: str | None = None
+    s: Session,
+    train: str,
+    test: str,
+    sweep: str | None = None,
+    *,
+    physics: str | None = None,
+    files: RunFiles | None = None,
 ) -> tuple[dict[str, tuple[np.ndarray, tuple[str, ...], float]], list[str]]:
     """Per method, the worst test episode's per-body F_z trace (and the free fall's), read from the
-    artifacts the database lists, from runs of one physics (chosen as by `ch3_results`), and notes
-    naming it; a file whose checksum differs from the stored one is an error."""
+    artifacts the database lists (under `files`' run root, default beside the database), from runs
+    of one physics (chosen as by `ch3_results`), and notes naming it; a missing file, or one whose
+    checksum differs from the stored one, is an error (`RunFiles.verified`)."""
+    files = files or default_files(s)
     traces: dict[str, tuple[np.ndarray, tuple[str, ...], float]] = {}
     best: dict[str, float] = {}
     runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] == train]
     chosen, notes = _choose_physics(runs, physics)
     for r in runs:
-        if _physics_of(r) != chosen or not r.run_dir:
+        if _physics_of(r) != chosen:
             continue
         art = next((a for a in store_results.list_artifacts(s, r.id) if a.name == f"eval_traces/{test}"), None)
         if art is None:
             continue
-        path = Path(r.run_dir).parent / art.path
-        if not path.is_file():
-            raise UserError(f"trace file {path} of run {r.id} is missing")
-        if hashlib.sha256(path.read_bytes()).hexdigest() != art.sha256:
-            raise UserError(f"trace file {path} of run {r.id} does not match its stored checksum")
-        with np.load(path) as data:
+        with np.load(files.verified(r, art)) as data:
             bodies, dt = tuple(str(b) for b in data["bodies"]), float(data["dt"])
             for label, key in ((method_of(r), "policy_fz"), ("Free Fall", "free_fz")):
                 fz = data[key]

@@ -30,6 +30,7 @@ from ballbot_lab.report.balance import (
     load_trace,
     reward_curve,
 )
+from ballbot_lab.store.files import RunFiles
 
 PANELS = ("tilt", "motion", "actions", "tracking", "reward")
 FIGURES: dict[str, tuple[str, str]] = {
@@ -143,9 +144,10 @@ def is_ch5_figure(name: str) -> bool:
     return name in FIGURES or name.startswith("balance-")
 
 
-def ch5_figure(s: Session, name: str, sweep: str | None = None) -> Figure:
+def ch5_figure(s: Session, name: str, sweep: str | None = None, files: RunFiles | None = None) -> Figure:
     """The figure `name` ("5.5" ... "5.19", or `balance-<paradigm>[-lqr]-<panel>`) from the latest
-    finished `balance` run of its paradigm and controller (of `sweep`, if given)."""
+    finished `balance` run of its paradigm and controller (of `sweep`, if given); its trace file is
+    read under `files`' run root (default beside the database)."""
     figure_id, paradigm, controller, panel = parse_figure(name)
     record = latest_run(s, paradigm, controller, sweep)
     heading = (
@@ -157,7 +159,7 @@ def ch5_figure(s: Session, name: str, sweep: str | None = None) -> Figure:
     if panel == "reward":
         iterations, values, what = reward_curve(s, record)
         return reward_figure(iterations, values, what, title=f"{heading}\n({source})")
-    trace = load_trace(s, record)
+    trace = load_trace(s, record, files)
     shown = f"{source}; episode 0" + (f" of {trace.episodes}, the others lighter" if trace.episodes > 1 else "")
     return PANEL_BUILDERS[panel](trace, title=f"{heading}\n({shown})")
 

@@ -20,6 +20,7 @@ from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
 from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test
 from ballbot_lab.report.tables import CH3_SWEEP
+from ballbot_lab.store.files import RunFiles
 
 # The valid names as an error lists them ("clusters-kK": any stored clustering's K).
 FIGURES = (SUMMARY_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
@@ -40,23 +41,24 @@ def check_figure(name: str) -> None:
 
 
 def build_figure(
-    s: Session, name: str, *, sweep: str | None = None, physics: str | None = None
+    s: Session, name: str, *, sweep: str | None = None, physics: str | None = None, files: RunFiles | None = None
 ) -> tuple[Figure, list[str]]:
     """The figure `name` from the database behind `s`, and notes on what it was drawn from (which
     runs, what is missing). `physics`: for 3.summary and Appendix A, the physics id whose runs to
-    draw (default: the most recently finished run's); the other figures ignore it."""
+    draw (default: the most recently finished run's); the other figures ignore it. `files`: where
+    the runs' files are, each checked before it is read (default: the run root beside the database)."""
     check_figure(name)
     if name == SUMMARY_FIGURE:
         results, notes = ch3_results_of_tables(s, SUMMARY_TABLES, sweep, physics=physics)
         return ch3_summary_figure(results), notes
     if is_ch5_figure(name):
-        return ch5_figure(s, name, sweep), []
+        return ch5_figure(s, name, sweep, files), []
     if name in APPENDIX_B:
-        return appendix_b_figure(s, name, sweep), []
+        return appendix_b_figure(s, name, sweep, files), []
     if _chapter4(name):
         return ch4_figure(s, name), []
     train, test = figure_train_test(name)
-    traces, notes = ch3_traces(s, train, test, sweep, physics=physics)
+    traces, notes = ch3_traces(s, train, test, sweep, physics=physics, files=files)
     if not traces:
         notes = [*notes, f"no evaluation traces stored for {train} -> {test}; run `ballbot-lab sweep {CH3_SWEEP}`"]
     return appendix_a_figure(name, traces), notes

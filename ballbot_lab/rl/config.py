@@ -7,6 +7,10 @@ from typing import Any, Protocol
 from ballbot_lab.core.spec import run_id
 from ballbot_lab.rl.spec import PPOSpec
 
+POLICY_ARTIFACT = "policy_torchscript"
+"""The stored artifact name of a training's TorchScript policy, the file `train.load_policy` loads
+(chapter 4's multi-policy stores one per member, `cluster_<c>/policy_torchscript`)."""
+
 
 class TrainSpec(Protocol):
     """What PPO training reads of a run's spec: its seed and its `ppo` section (a `PPOSpec` or a
