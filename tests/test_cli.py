@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import sqlite3
@@ -173,6 +174,7 @@ def test_every_command_has_help_with_an_example(runner):
         ["status"],
         ["report"],
         ["db", "info"],
+        ["db", "check"],
         ["db", "upgrade"],
         ["bench", "freefall"],
         ["bench", "train"],
@@ -194,6 +196,7 @@ def test_every_command_has_help_with_an_example(runner):
         "status",
         "report",
         "db info",
+        "db check",
         "db upgrade",
         "bench freefall",
         "bench train",
@@ -267,4 +270,142 @@ def test_a_chapter_4_sweep_without_its_clustering_stops_before_any_run(runner, t
     result = runner.invoke(app, ["sweep", "ch4.toml"])
     assert result.exit_code == 2
     assert "k7" in result.output and "ballbot-lab cluster --k 7" in result.output
-    assert run_count(tmp_path / "results.sqlite") == 0
+    assert not (tmp_path / "results.sqlite").exists()  # refused before the database was created
+
+
+def listing(folder: Path) -> dict[str, str]:
+    """Every file under `folder` with its SHA-256 (what a refused command must leave as it was)."""
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def damage(db: Path) -> None:
+    """16 KB of garbage written into the middle of a database file, once every connection the
+    commands run here left open is closed (and so the file holds everything, no -wal beside it)."""
+    gc.collect()
+    assert not db.with_name(db.name + "-wal").exists()
+    data = bytearray(db.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 16384] = bytes((i * 7919) % 251 for i in range(16384))
+    db.write_bytes(bytes(data))
+
+
+def test_a_damaged_database_is_never_written_and_db_info_and_db_check_say_so(runner, tmp_path):
+    assert invoke(runner, "sweep", "tiny.toml", "--no-progress").exit_code == 0
+    (tmp_path / "more.toml").write_text(SWEEP.replace('"tiny"', '"more"').replace("[0, 1]", "[7, 8]"))
+    db = tmp_path / "results.sqlite"
+    damage(db)
+    before = listing(tmp_path)
+    for args in (["sweep", "more.toml", "--no-progress"], ["freefall", "--episodes", "2"], ["db", "upgrade"]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        assert "results.sqlite is damaged" in result.output and len(result.output.strip().splitlines()) == 1
+    for args in (["db", "info"], ["db", "check"]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2 and "is damaged" in result.output, (args, result.output)
+    # Reading commands: what they read is shown, a damaged page they meet is one line and exit 2.
+    for args in (["runs"], ["status"], ["show", "x"], ["report", "--table", "freefall"]):
+        result = runner.invoke(app, args)
+        assert result.exception is None or isinstance(result.exception, SystemExit), (args, result.output)
+        assert result.exit_code in (0, 2), (args, result.output)
+    gc.collect()
+    assert listing(tmp_path) == before
+
+
+def test_db_check_says_ok_for_a_sound_database(runner, tmp_path):
+    assert invoke(runner, "freefall", "--episodes", "2").exit_code == 0
+    result = invoke(runner, "db", "check")
+    assert result.exit_code == 0 and result.output.strip().endswith(": ok")
+    assert "quick_check: ok" in invoke(runner, "db", "info").output
+
+
+def test_refused_commands_leave_the_folder_as_it_was(runner, tmp_path):
+    assert invoke(runner, "freefall", "--episodes", "2").exit_code == 0
+    rid = json.loads(invoke(runner, "runs", "--format", "json").output)[0]["id"]
+    con = sqlite3.connect(tmp_path / "results.sqlite")
+    con.execute("UPDATE schema_info SET version = 99")
+    con.commit()
+    con.close()
+    gc.collect()  # the connections the commands above left open in this process
+    before = listing(tmp_path)
+    assert not [name for name in before if name.endswith(("-wal", "-shm"))]
+    for args in (
+        ["runs"],
+        ["show", rid],
+        ["status"],
+        ["report", "--table", "freefall"],
+        ["db", "info"],
+        ["db", "check"],
+        ["db", "upgrade"],
+        ["sweep", "tiny.toml", "--no-progress"],
+        ["sweep", "tiny.toml", "--dry-run"],
+        ["freefall", "--episodes", "2"],
+        ["evaluate", rid],
+        ["render", rid, "--out", "f.mp4"],
+    ):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2 and "schema version 99" in result.output, (args, result.output)
+        assert listing(tmp_path) == before, args
+
+
+def _unprivileged() -> list[str]:
+    """A command prefix under which file permissions apply: root ignores them unless it gives up
+    CAP_DAC_OVERRIDE (and CAP_DAC_READ_SEARCH), which setpriv does."""
+    import os
+    import shutil
+
+    if os.geteuid() != 0:
+        return []
+    if shutil.which("setpriv") is None:
+        pytest.skip("running as root without setpriv: file permissions cannot be made to apply")
+    return ["setpriv", "--bounding-set=-dac_override,-dac_read_search"]
+
+
+def test_a_read_only_database_is_read_and_writing_commands_say_read_only(runner, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    assert invoke(runner, "sweep", "tiny.toml", "--no-progress").exit_code == 0
+    rid = json.loads(invoke(runner, "runs", "--format", "json").output)[0]["id"]
+    db = tmp_path / "results.sqlite"
+    prefix = _unprivileged()
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [*prefix, sys.executable, "-m", "ballbot_lab", *args],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+
+    gc.collect()  # the connections the commands above left open in this process: no -wal now
+    reads = {
+        "file": (["runs"], ["show", rid], ["status"], ["report", "--table", "freefall"], ["db", "info"]),
+        "folder": (["runs"],),
+    }
+    writes = {
+        "file": (["sweep", "tiny.toml", "--force", "--no-progress"], ["freefall", "--episodes", "2"]),
+        "folder": (["freefall", "--episodes", "2"],),
+    }
+    for locked in ("file", "folder"):
+        (tmp_path if locked == "folder" else db).chmod(0o555 if locked == "folder" else 0o444)
+        try:
+            before = listing(tmp_path)
+            for args in reads[locked]:
+                result = cli(*args)
+                assert result.returncode == 0, (locked, args, result.stderr)
+                assert args != ["runs"] or rid in result.stdout
+            for args in writes[locked]:
+                result = cli(*args)
+                assert result.returncode == 2 and "read-only" in result.stderr, (locked, args, result.stderr)
+            assert listing(tmp_path) == before, locked
+        finally:
+            tmp_path.chmod(0o755)
+            db.chmod(0o644)

@@ -31,7 +31,7 @@ from ballbot_lab.dispatch.slurm_exec import SlurmOptions
 from ballbot_lab.experiments import experiment, spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
-from ballbot_lab.store import DEFAULT_URL
+from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -146,6 +146,7 @@ def sweep(
             typer.echo(f"  {r.id}  {status:<11}  {label}{_summary(r.spec, r.factors)}{budget}")
         return
     prepare(choice)
+    _check_inputs(db, plan)  # before the database is created: a refused sweep leaves nothing behind
     store = open_db(db, create=True)
     if executor == "slurm" and store.engine.dialect.name == "sqlite":
         typer.echo(
@@ -153,7 +154,6 @@ def sweep(
             "filesystem is not safe for that: use PostgreSQL (docs/cluster.md)",
             err=True,
         )
-    _check_inputs(store, plan)
     root = run_root_for(db, run_root)
     tasks = tasks_to_run(
         store,
@@ -370,16 +370,23 @@ def _executor_choice(
     )
 
 
-def _check_inputs(store, plan) -> None:
-    """What a sweep's runs read from the database must be there before any of them starts."""
+def _check_inputs(db: str, plan) -> None:
+    """What a sweep's runs read from the database must be there before any of them starts (and
+    before a database that does not exist yet is created)."""
     names = sorted({r.spec.clustering for r in plan.runs if getattr(r.spec, "clustering", None)})
-    with store.session() as s:
-        missing = [n for n in names if store_poses.get_clustering(s, n) is None]
+    if not names:
+        return
+    missing = names
+    if _exists(db):
+        # A server database may still be empty: initialising it leaves no file behind.
+        sqlite = normalize_url(db).startswith("sqlite:")
+        with open_db(db, create=not sqlite, read_only=sqlite) as store, store.session() as s:
+            missing = [n for n in names if store_poses.get_clustering(s, n) is None]
     if missing:
         commands = "; ".join(f"ballbot-lab cluster --k {n.removeprefix('k')}" for n in missing)
         raise UserError(
             f"sweep {plan.name} needs the clustering(s) {', '.join(missing)}, not stored in "
-            f"{store.url}: run `{commands}` first"
+            f"{mask_url(normalize_url(db))}: run `{commands}` first"
         )
 
 
@@ -412,7 +419,5 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 
 def _exists(db: str) -> bool:
-    from ballbot_lab.store import normalize_url
-
     url = normalize_url(db)
     return not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists()
