@@ -214,3 +214,50 @@ def test_two_sweeps_on_one_file_both_succeed_and_never_run_a_run_twice(workdir):
     assert b.wait(120) == 0, b.stderr.read()
     final = statuses(workdir / "results.sqlite")
     assert len(final) == 4 and all(s[0] == "done" and s[1] == 1 for s in final.values())
+
+
+def test_ctrl_c_while_the_workers_server_still_imports_ends_like_a_later_one(workdir):
+    """Ctrl-C in a terminal signals the whole foreground process group: the coordinator and the
+    forkserver it just started, which for seconds still imports the job modules. The run claimed
+    meanwhile must end `interrupted`, the sweep with exit 130 and no traceback from any process."""
+    db = workdir / "results.sqlite"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ballbot_lab", "sweep", "slow.toml", "--jobs", "1", "--no-progress"],
+        cwd=workdir,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job has
+    )
+    # The coordinator claims a run (running) before it starts the run's worker.
+    wait_for(lambda: "running" in {s[0] for s in statuses(db).values()})
+    assert not workers(proc.pid), "too late: a worker already runs (the server finished importing)"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    after = {s[0] for s in statuses(db).values()}
+    assert "running" not in after and "interrupted" in after, after
+
+
+def test_a_worker_that_cannot_be_started_fails_its_claimed_run(tmp_path, monkeypatch):
+    from ballbot_lab.core.spec import canonical_json, run_id
+    from ballbot_lab.dispatch import local
+    from ballbot_lab.dispatch.core import Task
+    from ballbot_lab.falls.spec import FreeFallSpec
+    from ballbot_lab.store import open_store
+    from ballbot_lab.store import runs as store_runs
+
+    def no_worker(*args, **kwargs):
+        raise OSError("no more processes")
+
+    monkeypatch.setattr(local, "_start", no_worker)
+    spec = FreeFallSpec(episodes=1)
+    with open_store(str(tmp_path / "results.sqlite")) as store:
+        with store.session() as s:
+            store_runs.register_run(s, run_id(spec), spec.kind, canonical_json(spec))
+        outcome = local.run_tasks(store, [Task(run_id(spec), spec)], tmp_path / "runs", progress=False)
+        with store.session() as s:
+            record = store_runs.get_run(s, run_id(spec))
+    assert outcome.failed == 1 and record is not None and record.status == "failed"  # not left `running`
+    assert "could not be started" in (record.error or "") and "no more processes" in (record.error or "")

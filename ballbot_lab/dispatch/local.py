@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -70,7 +71,10 @@ def run_tasks(
                     if not attempt:
                         outcome.skipped += 1
                         continue
-                    workers[task.run_id] = _start(ctx, task, attempt, run_root, nthread, store.url)
+                    try:
+                        workers[task.run_id] = _start(ctx, task, attempt, run_root, nthread, store.url)
+                    except Exception:  # noqa: BLE001 - the claimed run must not stay `running`
+                        _not_started(store, task.run_id, attempt, interrupted=bool(loop.stop), outcome=outcome)
                 if not workers:
                     if loop.stop:
                         continue
@@ -100,9 +104,28 @@ def run_tasks(
 def _worker_context() -> Any:
     """Workers fork from a fresh forkserver, never from this process: a process that has run torch
     (or any thread pool) can deadlock a forked child on a lock some thread held. The server imports
-    the job modules once, so starting a worker stays as cheap as a fork."""
+    the job modules once, so starting a worker stays as cheap as a fork.
+
+    The server is started here with SIGINT ignored, which it inherits (Python then installs no
+    KeyboardInterrupt handler in it) and hands on to its workers. Python's forkserver ignores
+    SIGINT itself only once it has imported those modules, seconds after it starts, and a Ctrl-C
+    to the terminal's process group before that killed it with a traceback, leaving the
+    coordinator unable to start the run it had just claimed. SIGINT is blocked meanwhile, so a
+    Ctrl-C during the start stays pending for this process's own handler, restored first."""
+    from multiprocessing import forkserver
+
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(["ballbot_lab.dispatch.worker", "ballbot_lab.cli.main"])
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()  # signal handlers can only be set from the main thread
+        return ctx
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     return ctx
 
 
@@ -145,6 +168,22 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def _not_started(store: Store, run_id: str, attempt: int, *, interrupted: bool, outcome: Outcome) -> None:
+    """A claimed run whose worker could not be started: `interrupted` when a stop request came
+    meanwhile (the start failing is then its consequence), else `failed` with the cause."""
+    with store.session() as s:
+        if interrupted:
+            store_runs.interrupt_runs(s, [run_id], attempt=attempt)
+        else:
+            store_runs.fail_run(
+                s, run_id, "its worker process could not be started:\n" + traceback.format_exc(), attempt=attempt
+            )
+    if interrupted:
+        outcome.interrupted += 1
+    else:
+        outcome.failed += 1
 
 
 def _receive(conn: Connection) -> tuple | None:
