@@ -10,10 +10,13 @@ import sys
 import textwrap
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import pytest
+from sqlalchemy import inspect as sa_inspect
 from sqlalchemy import text
 
 from ballbot_lab.core.errors import UserError
@@ -704,6 +707,34 @@ def _database_at_0004(url: str, root: Path) -> None:
         engine.dispose()
 
 
+def _alembic(url: str, how: str, revision: str, root: Path) -> None:
+    from alembic import command
+
+    from ballbot_lab.store.db import _alembic_config, make_engine
+
+    url = normalize_url(url)
+    engine, config = make_engine(url), _alembic_config(url)
+    config.attributes["run_root"] = str(root)
+    try:
+        with engine.begin() as connection:
+            config.attributes["connection"] = connection
+            getattr(command, how)(config, revision)
+    finally:
+        engine.dispose()
+
+
+@contextmanager
+def _raw(url: str) -> Iterator[Any]:
+    from ballbot_lab.store.db import make_engine
+
+    engine = make_engine(normalize_url(url))
+    try:
+        with engine.connect() as connection:
+            yield connection
+    finally:
+        engine.dispose()
+
+
 def test_migration_0005_upgrades_a_version_4_database(db_url: str, tmp_path: Path) -> None:
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext
@@ -747,6 +778,13 @@ def test_migration_0005_upgrades_a_version_4_database(db_url: str, tmp_path: Pat
                 ).scalars()
                 assert list(kinds) == ["timestamp with time zone"]
         assert info(st).alembic_revision == "0005"
+    # And back: absolute folders under the same root, naive UTC timestamps, no history table.
+    _alembic(db_url, "downgrade", "0004", root)
+    with _raw(db_url) as conn:
+        rows = {i: (d, at) for i, d, at in conn.execute(text("SELECT id, run_dir, created_at FROM runs"))}
+        assert rows["inside"][0] == str(root / "inside") and rows["outside"][0] == "/elsewhere/runs/outside"
+        assert {str(at) for _, at in rows.values()} == {"2026-12-01 10:30:15.123456"}
+        assert "run_events" not in sa_inspect(conn).get_table_names()
 
 
 def test_timestamps_are_stored_with_their_zone(db_url: str) -> None:

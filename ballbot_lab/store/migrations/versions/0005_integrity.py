@@ -66,7 +66,10 @@ _KEPT_ABSOLUTE = "run_dir_kept_absolute"
 
 
 def _run_root(bind: sa.Connection) -> Path | None:
-    """The run root to relativise against: the caller's, else runs/ beside a SQLite file."""
+    """The run root to relativise against: the caller's, else runs/ beside a SQLite file; None when
+    emitting SQL offline (`alembic upgrade --sql`), which cannot read the rows to rewrite."""
+    if context.is_offline_mode():
+        return None
     given = context.config.attributes.get("run_root")
     if given:
         return Path(given)
