@@ -42,7 +42,6 @@ from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import get_pose
 from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.poses.task import Ch4FallTask, scope_poses
-from ballbot_lab.rl.config import POLICY_ARTIFACT
 from ballbot_lab.store.poses import ClusteringRecord
 
 EVAL_BATCH = 256
@@ -128,7 +127,7 @@ def run_ch4(
             art = "" if cluster is None else f"{folder}/"
             for name, path in (
                 ("checkpoint", result.checkpoint),
-                (POLICY_ARTIFACT, result.torchscript),
+                ("policy_torchscript", result.torchscript),
                 ("policy_onnx", result.onnx),
             ):
                 artifacts.append(Artifact.of(f"{art}{name}", path))

@@ -37,7 +37,7 @@ import torch
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact
 from ballbot_lab.core.spec import spec_to_dict
-from ballbot_lab.rl.config import POLICY_ARTIFACT, TrainSpec, learning_rate_at, rsl_rl_config, schedule
+from ballbot_lab.rl.config import TrainSpec, learning_rate_at, rsl_rl_config, schedule
 
 CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tb"
@@ -254,7 +254,7 @@ def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], li
         Artifact.of(name, path)
         for name, path in (
             ("checkpoint", result.checkpoint),
-            (POLICY_ARTIFACT, result.torchscript),
+            ("policy_torchscript", result.torchscript),
             ("policy_onnx", result.onnx),
         )
     ]
