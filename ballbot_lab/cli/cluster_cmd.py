@@ -83,7 +83,7 @@ def cluster(
     """
     _check_cluster_flags(k, scan, show, rebuild, fmt)
     if show and k is not None:
-        _show(open_db(db, create=False), kmeans.clustering_name(k), fmt)
+        _show(open_db(db, create=False, read_only=True), kmeans.clustering_name(k), fmt)
         return
     spec = spec_from_dict(
         "pose_dataset",

@@ -10,10 +10,13 @@ import typer
 
 from ballbot_lab.cli.common import Db, RunRoot, open_db, run_root_for, user_errors
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.experiments import experiment
 from ballbot_lab.report import diagnose as diag
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render_report
 from ballbot_lab.store import DEFAULT_URL
+from ballbot_lab.store import results as store_results
+from ballbot_lab.store.files import RunFiles
 
 
 @user_errors
@@ -39,7 +42,7 @@ def diagnose(
     if fmt not in FORMATS:
         raise UserError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
     diag.check_writable_folder(out or Path("figures") / f"diagnose_{run}")
-    store = open_db(db, create=False)
+    store = open_db(db, create=False, read_only=True)
     with store.session() as s:
         inp = diag.diagnosis_input(s, run, test_arms)
     folder = out or Path("figures") / f"diagnose_{inp.record.id}"
@@ -47,7 +50,10 @@ def diagnose(
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UserError(f"--out {folder}: cannot create it ({err.strerror})") from None
-    run_dir = Path(inp.record.run_dir) if inp.record.run_dir else run_root_for(db, run_root) / inp.record.id
+    files = RunFiles(run_root_for(db, run_root))
+    with store.session() as s:  # the replay of the worst fall loads the policy: check it first
+        files.verify(inp.record, store_results.list_artifacts(s, inp.record.id), experiment("policy").replay_reads)
+    run_dir = files.run_dir(inp.record)
     result = diag.diagnose(inp, run_dir)
     typer.echo(render_report(result.report, fmt))
     for name, fig in result.figures.items():

@@ -14,6 +14,7 @@ from ballbot_lab.cli.common import (
     Progress,
     RunRoot,
     StaleAfter,
+    TrustChanged,
     exit_interrupted,
     open_db,
     run_root_for,
@@ -30,7 +31,7 @@ from ballbot_lab.dispatch.slurm_exec import SlurmOptions
 from ballbot_lab.experiments import experiment, spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
-from ballbot_lab.store import DEFAULT_URL
+from ballbot_lab.store import DEFAULT_URL, mask_url, normalize_url
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -129,7 +130,7 @@ def sweep(
         wait,
     )
     if dry_run:
-        store = open_db(db, create=False) if _exists(db) else None
+        store = open_db(db, create=False, read_only=True) if _exists(db) else None
         rows = preview(store, plan) if store else None
         typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs ({plan.kind})")
         for i, r in enumerate(plan.runs):
@@ -145,6 +146,7 @@ def sweep(
             typer.echo(f"  {r.id}  {status:<11}  {label}{_summary(r.spec, r.factors)}{budget}")
         return
     prepare(choice)
+    _check_inputs(db, plan)  # before the database is created: a refused sweep leaves nothing behind
     store = open_db(db, create=True)
     if executor == "slurm" and store.engine.dialect.name == "sqlite":
         typer.echo(
@@ -152,7 +154,6 @@ def sweep(
             "filesystem is not safe for that: use PostgreSQL (docs/cluster.md)",
             err=True,
         )
-    _check_inputs(store, plan)
     root = run_root_for(db, run_root)
     tasks = tasks_to_run(
         store,
@@ -281,16 +282,25 @@ def evaluate(
         list[str] | None, typer.Option("--test-arms", help="Test configuration (repeatable; default: the run's).")
     ] = None,
     run_root: RunRoot = None,
+    trust_changed: TrustChanged = False,
     db: Db = DEFAULT_URL,
 ) -> None:
     """Evaluate a stored policy or balancing run again: a policy run's policy and the free fall on the
     same seeded test falls, a balancing run's controller on its seeded test episodes; the run's
-    evaluation rows are replaced, its training curves kept.
+    evaluation rows and files are replaced, its training curves kept. The run's folder must lie under
+    the run root, and its policy must still have the checksum the run stored.
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
     store = open_db(db, create=False)
-    rid, metrics = reevaluate(store, run, run_root_for(db, run_root), episodes=episodes, test_arms=test_arms or ())
+    rid, metrics = reevaluate(
+        store,
+        run,
+        run_root_for(db, run_root),
+        episodes=episodes,
+        test_arms=test_arms or (),
+        trust_changed=trust_changed,
+    )
     typer.echo(_evaluation_summary(rid, metrics))
 
 
@@ -360,16 +370,23 @@ def _executor_choice(
     )
 
 
-def _check_inputs(store, plan) -> None:
-    """What a sweep's runs read from the database must be there before any of them starts."""
+def _check_inputs(db: str, plan) -> None:
+    """What a sweep's runs read from the database must be there before any of them starts (and
+    before a database that does not exist yet is created)."""
     names = sorted({r.spec.clustering for r in plan.runs if getattr(r.spec, "clustering", None)})
-    with store.session() as s:
-        missing = [n for n in names if store_poses.get_clustering(s, n) is None]
+    if not names:
+        return
+    missing = names
+    if _exists(db):
+        # A server database may still be empty: initialising it leaves no file behind.
+        sqlite = normalize_url(db).startswith("sqlite:")
+        with open_db(db, create=not sqlite, read_only=sqlite) as store, store.session() as s:
+            missing = [n for n in names if store_poses.get_clustering(s, n) is None]
     if missing:
         commands = "; ".join(f"ballbot-lab cluster --k {n.removeprefix('k')}" for n in missing)
         raise UserError(
             f"sweep {plan.name} needs the clustering(s) {', '.join(missing)}, not stored in "
-            f"{store.url}: run `{commands}` first"
+            f"{mask_url(normalize_url(db))}: run `{commands}` first"
         )
 
 
@@ -402,7 +419,5 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 
 def _exists(db: str) -> bool:
-    from ballbot_lab.store import normalize_url
-
     url = normalize_url(db)
     return not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists()

@@ -57,7 +57,7 @@ def load_clustering(name: str, url: str | None = None) -> ClusteringRecord:
     from ballbot_lab.store import poses as store_poses
 
     url = url or os.environ.get(DB_ENV) or DEFAULT_URL
-    with open_store(url, create=False) as store, store.session() as session:
+    with open_store(url, create=False, read_only=True) as store, store.session() as session:
         record = store_poses.get_clustering(session, name)
     if record is None:
         k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"

@@ -7,6 +7,12 @@ from typing import Any, Protocol
 from ballbot_lab.core.spec import run_id
 from ballbot_lab.rl.spec import PPOSpec
 
+POLICY_ARTIFACT = "policy_torchscript"
+"""The stored artifact name of a training's TorchScript policy, the file `train.load_policy` loads
+(chapter 4's multi-policy stores one per member, `cluster_<c>/policy_torchscript`)."""
+BEST_POLICY_ARTIFACT = "policy_best_torchscript"
+"""The same for the best-validated policy (`load_policy(run_dir, "best")`), where a training validated."""
+
 
 class TrainSpec(Protocol):
     """What PPO training reads of a run's spec: its seed and its `ppo` section (a `PPOSpec` or a

@@ -41,7 +41,14 @@ from tensordict import TensorDict
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact
 from ballbot_lab.core.spec import spec_to_dict
-from ballbot_lab.rl.config import TrainSpec, learning_rate_at, rsl_rl_config, schedule
+from ballbot_lab.rl.config import (
+    BEST_POLICY_ARTIFACT,
+    POLICY_ARTIFACT,
+    TrainSpec,
+    learning_rate_at,
+    rsl_rl_config,
+    schedule,
+)
 
 CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tb"
@@ -352,12 +359,12 @@ def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], li
     ]
     exports = [
         ("checkpoint", result.checkpoint),
-        ("policy_torchscript", result.torchscript),
+        (POLICY_ARTIFACT, result.torchscript),
         ("policy_onnx", result.onnx),
     ]
     if result.best is not None and result.best_torchscript and result.best_onnx:
         rows += [("train/best/iterations", 0, float(result.best[0])), ("train/best/score", 0, result.best[1])]
-        exports += [("policy_best_torchscript", result.best_torchscript), ("policy_best_onnx", result.best_onnx)]
+        exports += [(BEST_POLICY_ARTIFACT, result.best_torchscript), ("policy_best_onnx", result.best_onnx)]
     return rows, [Artifact.of(name, path) for name, path in exports]
 
 
