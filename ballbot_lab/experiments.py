@@ -22,7 +22,7 @@ from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.balance.trace import TRACE_ARTIFACT
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.results import Artifact, JobResult, Replay, ReplayRequest
-from ballbot_lab.core.spec import build_spec, spec_to_dict
+from ballbot_lab.core.spec import build_spec, spec_to_dict, with_legacy
 from ballbot_lab.falls.freefall_job import run_freefall
 from ballbot_lab.falls.policy_job import evaluate_controller, run_policy
 from ballbot_lab.falls.replay import replay_freefall, replay_policy
@@ -161,9 +161,12 @@ def spec_from_json(text: str) -> Any:
 
 
 def stored_spec(kind: str, data: dict[str, Any]) -> Any:
-    """The spec of a stored run; humanoid specs stored before the physics section get the physics
-    they ran on (`humanoid.spec.with_stored_physics`)."""
-    if experiment(kind).humanoid:
+    """The spec of a stored run: fields added since it was stored at the value it ran with (the spec
+    class's `LEGACY`, `core.spec.with_legacy`), humanoid specs stored before the physics section
+    with the physics they ran on (`humanoid.spec.with_stored_physics`)."""
+    e = experiment(kind)
+    data = with_legacy(e.spec_class, data)
+    if e.humanoid:
         data = with_stored_physics(data)
     return spec_from_dict(kind, data, where="stored spec")
 

@@ -77,8 +77,21 @@ def spec_to_dict(spec: Any) -> dict[str, Any]:
 
 
 def canonical_json(spec: Any) -> str:
-    """Key-sorted, whitespace-free JSON of the kind and every field: what the run id hashes."""
-    return json.dumps({"kind": spec.kind, "spec": spec_to_dict(spec)}, sort_keys=True, separators=(",", ":"))
+    """Key-sorted, whitespace-free JSON of the kind and every field: what the run id hashes and the
+    database stores. A field at its legacy value (the spec class's `LEGACY`) is left out, so that a
+    spec stored before the field existed keeps its id; `with_legacy` reads it back."""
+    data = spec_to_dict(spec)
+    for name, value in getattr(type(spec), "LEGACY", {}).items():
+        if data.get(name) == value:
+            del data[name]
+    return json.dumps({"kind": spec.kind, "spec": data}, sort_keys=True, separators=(",", ":"))
+
+
+def with_legacy(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    """Stored spec data of class `cls` with every absent `LEGACY` field at its legacy value: what the
+    runs stored before that field existed did (the inverse of `canonical_json` leaving them out)."""
+    legacy: dict[str, Any] = getattr(cls, "LEGACY", {})
+    return {**legacy, **data} if legacy else data
 
 
 def run_id(spec: Any) -> str:
