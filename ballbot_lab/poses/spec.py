@@ -66,8 +66,9 @@ CH4_MEMBER_ITERATIONS = 300
 
 @dataclass(frozen=True)
 class Ch4SimSpec(SimSpec):
-    """SimSpec with the chapter 4 defaults (Table 4.1): 200 Hz simulator, 12.5 Hz controller, 5 s.
-    Its own class, so that a sweep overriding one field keeps these defaults for the others."""
+    """SimSpec with the chapter 4 defaults: 12.5 Hz controller and 5 s episodes (Table 4.1), the
+    200 Hz simulator (section 4.3.1's text; Table 4.1 does not list it). Its own class, so that a
+    sweep overriding one field keeps these defaults for the others."""
 
     sim_hz: float = 200.0
     control_hz: float = 12.5
@@ -76,10 +77,14 @@ class Ch4SimSpec(SimSpec):
 
 @dataclass(frozen=True)
 class Ch4PPOSpec(PPOSpec):
-    """PPOSpec with the Table 4.1 defaults: 4096 envs, 24 steps per update, mini-batch 16384, KL
-    8e-3, MLP [512, 256, 128] ELU; total_steps = 5200 iterations (CH4_EPISODE_ITERATIONS) of 4096 x
-    24 steps per policy (a multi-policy sweep sets 300 iterations, CH4_MEMBER_ITERATIONS, per member).
-    The other fields keep Table 3.1's values (the thesis gives no others)."""
+    """PPOSpec with the chapter 4 defaults. From Table 4.1: 4096 envs, 24 steps per update,
+    mini-batch 16384, KL 8e-3. From section 4.3.1's text: MLP [512, 256, 128] ELU. From section
+    4.3.4: total_steps = 5200 iterations (CH4_EPISODE_ITERATIONS, our reading of its "5200
+    episodes") of 4096 x 24 steps per policy (a multi-policy sweep sets 300 iterations,
+    CH4_MEMBER_ITERATIONS, per member). The thesis gives nothing else for chapter 4: `epochs` = 4
+    is carried over from Table 3.1 (our choice), and learning_rate, gamma, lam, clip, entropy_coef,
+    init_noise_std and save_interval are ours (`rl.spec.PPOSpec`; neither Table 3.1 nor 4.1 gives
+    them)."""
 
     num_envs: int = 4096
     horizon: int = 24
@@ -118,7 +123,7 @@ class Ch4PolicySpec:
     count_ball: bool = False
     """Count the ball's floor contact in rewards and metrics (see FreeFallSpec)."""
     sim: Ch4SimSpec = field(default_factory=Ch4SimSpec)
-    """Table 4.1: 12.5 Hz controller, 200 Hz simulator, 5 s episodes."""
+    """12.5 Hz controller, 5 s episodes (Table 4.1), 200 Hz simulator (section 4.3.1)."""
     physics: PhysicsSpec = field(default_factory=PhysicsSpec)
     init: FallInit = field(default_factory=FallInit)
     ground: GroundRule = field(default_factory=GroundRule)
@@ -126,7 +131,7 @@ class Ch4PolicySpec:
     """Table 4.2: w_eb = -0.005, w_ej = -0.05, w_m (our w_v, the joint-velocity term) = -0.005."""
     action: ActionSpec = field(default_factory=ActionSpec)
     ppo: Ch4PPOSpec = field(default_factory=Ch4PPOSpec)
-    """Table 4.1 (see Ch4PPOSpec)."""
+    """Table 4.1 and what the thesis leaves open (see Ch4PPOSpec)."""
     eval_episodes: int = 20
     """Test falls per grid pose (thesis: 20)."""
     eval_seed: int = 1_000_000
