@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from sqlalchemy.orm import Session
 
 from ballbot_lab.balance.job import evaluate_balance, run_balance
 from ballbot_lab.balance.replay import replay_balance
@@ -28,6 +30,7 @@ from ballbot_lab.falls.policy_job import evaluate_controller, run_policy
 from ballbot_lab.falls.replay import replay_freefall, replay_policy
 from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec
 from ballbot_lab.humanoid.spec import with_stored_physics
+from ballbot_lab.poses.job import check_inputs as check_ch4_inputs
 from ballbot_lab.poses.job import run_ch4
 from ballbot_lab.poses.spec import Ch4PolicySpec, PoseDatasetSpec
 
@@ -53,6 +56,9 @@ class Experiment:
     """The metric and artifact name prefixes `evaluate` writes, and so replaces."""
     replay: Callable[[Any, Path, ReplayRequest], Replay] | None = None
     """`replay(spec, run_dir, request)`: one episode as states to draw (`ballbot-lab render`)."""
+    inputs: Callable[[Session, Sequence[Any]], list[str]] | None = None
+    """`inputs(session, specs)`: what runs of these specs read from the database and it lacks, one
+    sentence each; a sweep with any stops before its first run (None: they read nothing)."""
 
     @property
     def sweepable(self) -> bool:
@@ -107,6 +113,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             run_ch4,
             lambda s: f"training the {s.method} method on clustering {s.clustering}, then evaluating",
             humanoid=True,
+            inputs=check_ch4_inputs,
         ),
         Experiment(
             BalanceSpec.kind,

@@ -5,6 +5,8 @@ SQLite), and Tables 4.3 / 4.4 in every format."""
 from __future__ import annotations
 
 import datetime
+import hashlib
+import json
 import re
 from pathlib import Path
 
@@ -15,7 +17,7 @@ import pytest
 from ballbot_lab.core import thesis
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import canonical_json, run_id
+from ballbot_lab.core.spec import canonical_json, run_id, spec_to_dict
 from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.experiments import EXPERIMENTS, spec_from_dict, spec_from_json
@@ -23,8 +25,8 @@ from ballbot_lab.falls.task import OBS_DIM
 from ballbot_lab.poses import kmeans
 from ballbot_lab.poses.dataset import build_dataset, dataset_id
 from ballbot_lab.poses.grid import interval_bounds, joint_ranges, pose_of
-from ballbot_lab.poses.job import chosen_clusters, load_clustering, run_ch4, summary_rows
-from ballbot_lab.poses.spec import PoseDatasetSpec
+from ballbot_lab.poses.job import check_inputs, chosen_clusters, load_clustering, run_ch4, summary_rows
+from ballbot_lab.poses.spec import Ch4PolicySpec, PoseDatasetSpec
 from ballbot_lab.poses.task import (
     Ch4FallTask,
     Curriculum,
@@ -84,7 +86,12 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
     assert p.iterations == 300
     assert (spec.sim.sim_hz, spec.sim.control_hz, spec.sim.episode_s) == (200.0, 12.5, 4.0)
     assert spec_from_dict("ch4_policy", {}).ppo.iterations == 5200
-    assert (spec.eval_episodes, spec.curriculum_max_episodes, spec.clustering) == (20, 1200, "k12")
+    assert (spec.eval_episodes, spec.curriculum_max_episodes, spec.clustering, spec.grid) == (
+        20,
+        1200,
+        "k12",
+        "centres",
+    )
     assert spec_from_json(canonical_json(spec)) == spec
     assert run_id(spec_from_dict("ch4_policy", {"clusters": [3, 1]})) == run_id(
         spec_from_dict("ch4_policy", {"clusters": [1, 3]})
@@ -100,12 +107,23 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
         ({"clusters": [1], "top_clusters": 1}, "not both"),
         ({"eval_episodes": 0}, "eval_episodes"),
         ({"curriculum_max_episodes": 0}, "curriculum_max_episodes"),
+        ({"grid": "centre"}, "did you mean 'centres'"),
         ({"ppo": {"minibatch_size": 1000}}, "multiple"),
     ],
 )
 def test_spec_rejects_bad_values_naming_the_key(data, needle):
     with pytest.raises(UserError, match=needle):
         spec_from_dict("ch4_policy", data)
+
+
+def test_a_spec_stored_before_the_grid_existed_keeps_its_id_and_is_on_the_ends_grid():
+    old = spec_to_dict(Ch4PolicySpec(method="single", clusters=(2,)))
+    del old["grid"]
+    text = json.dumps({"kind": "ch4_policy", "spec": old}, sort_keys=True, separators=(",", ":"))
+    spec = spec_from_json(text)
+    assert run_id(spec) == hashlib.sha256(text.encode()).hexdigest()[:16]
+    assert canonical_json(spec) == text and spec.grid == "ends"
+    assert run_id(Ch4PolicySpec(method="single", clusters=(2,))) != run_id(spec)
 
 
 def test_sweeps_expand():
@@ -128,12 +146,12 @@ def test_multi_samples_stay_in_their_clusters_intervals_and_map_back():
     task = Ch4FallTask(spec, 2, labels=ALL, k=3, nthread=1, seed=0)
     rng = np.random.default_rng(0)
     arms = np.array([task.draw_arms(rng) for _ in range(300)])
-    ids = pose_of(arms)
+    ids = pose_of(arms, spec.grid)
     assert {ALL[int(p)] for p in ids} == {1}
     assert len(set(ids.tolist())) > 50  # many poses of the cluster, not one
     np.testing.assert_array_equal(arms[:, :7], arms[:, 7:])  # symmetric
     assert np.all(arms[:, [4, 5, 6]] == 0)  # wrists
-    low, high = interval_bounds()
+    low, high = interval_bounds(spec.grid)
     idx = np.stack(np.unravel_index(ids, (5, 5, 5, 5)), axis=1)
     values = arms[:, :4]
     assert np.all((values >= low[np.arange(4), idx]) & (values <= high[np.arange(4), idx]))
@@ -141,11 +159,13 @@ def test_multi_samples_stay_in_their_clusters_intervals_and_map_back():
 
 def test_uniform_draws_cover_the_ranges_or_the_poses_in_scope():
     r = joint_ranges()
-    arms = uniform_arms(np.random.default_rng(1), list(range(625)), 2000)
+    arms = uniform_arms(np.random.default_rng(1), list(range(625)), "centres", 2000)
     assert np.all((arms[:, :4] >= r[:, 0]) & (arms[:, :4] <= r[:, 1]))
     assert np.allclose(arms[:, :4].mean(axis=0), r.mean(axis=1), atol=0.1 * (r[:, 1] - r[:, 0]).max())
     some = [0, 312, 624]
-    assert set(pose_of(uniform_arms(np.random.default_rng(2), some, 300)).tolist()) == set(some)
+    for grid in ("centres", "ends"):
+        drawn = uniform_arms(np.random.default_rng(2), some, grid, 300)
+        assert set(pose_of(drawn, grid).tolist()) == set(some)
 
 
 def test_curriculum_stages_randomise_the_first_joints_only():
@@ -186,7 +206,7 @@ def test_cluster_obs_appends_the_one_hot_cluster():
     task.reset()
     obs = task.observe()
     assert obs.shape == (8, OBS_DIM + 3) == (8, task.obs_dim)
-    clusters = [ALL[int(p)] for p in pose_of(obs[:, :14])]
+    clusters = [ALL[int(p)] for p in pose_of(obs[:, :14], spec.grid)]
     np.testing.assert_array_equal(obs[:, OBS_DIM:].argmax(axis=1), clusters)
     assert np.all(obs[:, OBS_DIM:].sum(axis=1) == 1)
     assert task.step(np.zeros((8, 14))).obs.shape == (8, OBS_DIM + 3)
@@ -216,8 +236,10 @@ def test_summary_metrics():
 def test_missing_clustering_names_the_command(tmp_path: Path):
     url = str(tmp_path / "results.sqlite")
     open_store(url).close()
-    with pytest.raises(UserError, match=r"ballbot-lab cluster --k 12"):
-        load_clustering("k12", url)
+    with pytest.raises(UserError, match=r"ballbot-lab cluster --k 12`"):
+        load_clustering(Ch4PolicySpec(), url)
+    with pytest.raises(UserError, match=r"ballbot-lab cluster --k 12 --grid ends"):
+        load_clustering(Ch4PolicySpec(grid="ends"), url)
 
 
 def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, monkeypatch):
@@ -256,10 +278,35 @@ def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, mon
     assert multi["summary/poses"] == len(SPREAD)
     assert {multi["policy/cluster_0"], multi["policy/cluster_1"]} == {0.0, 1.0}
     assert {"cluster_0/policy_torchscript", "cluster_1/policy_torchscript"} <= names
-    assert sorted(results["method"]) == ["cluster_obs", "multi"]
+    assert sorted(results["method"]) == ["cluster_obs", "multi"] and results.attrs["other_grid"] == 0
     _, frame, notes = ch4_table("4.4", results, paper=False, sweep_hint="sweeps/ch4-quick.toml")
     assert frame.iloc[0, 1] != "-" and frame.iloc[3, 1] == "-"
     assert any("sweeps/ch4-quick.toml" in n for n in notes)
+
+    # a run on the other grid is refused before it trains (its clustering's labels are other poses),
+    # and a sweep of such runs before any starts
+    ends = spec_from_dict("ch4_policy", {"method": "single", "grid": "ends", "eval_episodes": 1, "ppo": TINY_PPO})
+    with pytest.raises(UserError, match=r"'centres' grid, but the run's grid is 'ends'.*--grid ends"):
+        run_ch4(ends, tmp_path / "ends_run", nthread=1)
+    assert not (tmp_path / "ends_run").exists()
+    with open_store(url) as again, again.session() as s:
+        problems = check_inputs(s, [ends, specs[0], spec_from_dict("ch4_policy", {"clustering": "k4"})])
+    assert len(problems) == 2
+    assert "k4 are not stored: run `ballbot-lab cluster --k 4`" in problems[0] and "'ends'" in problems[1]
+
+    # a finished run of the other grid fills no row: left out and counted
+    with open_store(url) as again:
+        with again.session() as s:
+            store_runs.register_run(s, run_id(ends), ends.kind, canonical_json(ends))
+            attempt = store_runs.claim_run(s, run_id(ends), host="test", pid=1)
+            store_runs.finish_run(s, run_id(ends), versions={}, run_dir=None, attempt=attempt)
+            store_results.add_metrics(s, run_id(ends), [("summary/t_delta_m", 0, 0.5), ("summary/ts", 0, 1.0)])
+        with again.session() as s:
+            mixed = ch4_results(s, "4.4")
+    assert mixed.attrs["other_grid"] == 1 and run_id(ends) not in set(mixed["run_id"])
+    assert mixed.loc[mixed["method"] == "single"].empty
+    notes = ch4_table("4.4", mixed, paper=False, sweep_hint="sweeps/ch4-quick.toml")[2]
+    assert any("Left out: 1 finished run(s) on another pose grid" in n for n in notes)
 
     # Appendix B film strips from the stored policies (and the free fall); a method not run is named
     with open_store(url) as again, again.session() as s:

@@ -3,6 +3,8 @@ the figures, and the schema 1 -> 2 migration. Real MuJoCo, real SQLite files und
 
 from __future__ import annotations
 
+import hashlib
+import json
 import sqlite3
 from pathlib import Path
 
@@ -14,14 +16,15 @@ from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import canonical_json, run_id
-from ballbot_lab.experiments import spec_from_dict, spec_from_json
+from ballbot_lab.core.spec import canonical_json, run_id, spec_to_dict
+from ballbot_lab.experiments import spec_from_dict, spec_from_json, stored_spec
 from ballbot_lab.humanoid import constants as C
 from ballbot_lab.humanoid.model import load_fall_model
 from ballbot_lab.humanoid.spec import PhysicsSpec
 from ballbot_lab.poses import kmeans
 from ballbot_lab.poses.dataset import build_dataset, dataset_id, dataset_poses
 from ballbot_lab.poses.grid import (
+    GRIDS,
     N_POSES,
     get_pose,
     grid_values,
@@ -32,7 +35,7 @@ from ballbot_lab.poses.grid import (
     sample_pose,
     sample_poses,
 )
-from ballbot_lab.poses.spec import PoseDatasetSpec
+from ballbot_lab.poses.spec import LEGACY_GRID, PoseDatasetSpec
 from ballbot_lab.report.ch4_figures import ch4_figure, cluster_scatter_figure, silhouette_figure
 from ballbot_lab.store import SCHEMA_VERSION, Store, info, normalize_url, open_store
 from ballbot_lab.store import poses as store_poses
@@ -56,24 +59,49 @@ def tiny(**kw) -> PoseDatasetSpec:
 # --------------------------------------------------------------------------- grid and intervals
 
 
-def test_pose_grid_has_625_symmetric_poses_inside_the_joint_ranges():
-    grid = pose_grid()
-    assert len(grid) == N_POSES == 625
-    assert [p.id for p in grid] == list(range(625))
-    assert len({p.indices for p in grid}) == 625
-    assert [pose_id(p.indices) for p in grid] == list(range(625))
-    assert grid[1].indices == (0, 0, 0, 1) and grid[5].indices == (0, 0, 1, 0)  # lexicographic
-    assert get_pose(137) == grid[137]
+@pytest.mark.parametrize("grid", GRIDS)
+def test_pose_grid_has_625_symmetric_poses_inside_the_joint_ranges(grid):
+    poses = pose_grid(grid)
+    assert len(poses) == N_POSES == 625
+    assert [p.id for p in poses] == list(range(625))
+    assert len({p.indices for p in poses}) == 625
+    assert [pose_id(p.indices) for p in poses] == list(range(625))
+    assert poses[1].indices == (0, 0, 0, 1) and poses[5].indices == (0, 0, 1, 0)  # lexicographic
+    assert get_pose(137, grid) == poses[137]
 
     m = load_fall_model(PhysicsSpec(hz=200.0)).model
-    q = np.array([p.qpos14() for p in grid])
+    q = np.array([p.qpos14() for p in poses])
     assert np.array_equal(q[:, :7], q[:, 7:])  # same values on both arms
     assert np.all(q[:, 4:7] == 0) and np.all(q[:, 11:14] == 0)  # wrists at 0
     ranges = np.array([m.joint(j).range for j in C.ARM_JOINTS])
     assert np.all(q >= ranges[:, 0] - 1e-12) and np.all(q <= ranges[:, 1] + 1e-12)
-    for j in range(4):  # both range ends are grid values, 5 equally spaced
-        assert q[:, j].min() == pytest.approx(ranges[j, 0]) and q[:, j].max() == pytest.approx(ranges[j, 1])
-        assert np.allclose(np.diff(grid_values()[j]), np.diff(grid_values()[j])[0])
+    for j in range(4):  # 5 equally spaced values
+        assert np.allclose(np.diff(grid_values(grid)[j]), np.diff(grid_values(grid)[j])[0])
+
+
+def test_centres_grid_is_the_centres_of_5_equal_intervals_and_no_pose_sits_at_a_limit():
+    m = load_fall_model(PhysicsSpec(hz=200.0)).model
+    r = np.array([m.joint(C.ARM_JOINTS[j]).range for j in range(4)])
+    width = (r[:, 1] - r[:, 0]) / 5
+    centres = grid_values("centres")
+    np.testing.assert_allclose(centres, r[:, :1] + width[:, None] * np.array([0.5, 1.5, 2.5, 3.5, 4.5]))
+    low, high = interval_bounds("centres")
+    np.testing.assert_allclose(high - low, np.repeat(width[:, None], 5, axis=1), atol=1e-12)  # all alike
+    np.testing.assert_allclose((low + high) / 2, centres, atol=1e-12)  # each value is its interval's centre
+    np.testing.assert_allclose(low[:, 0], r[:, 0]) and np.testing.assert_allclose(high[:, -1], r[:, 1])
+
+    def at_a_limit(grid: str) -> float:
+        q = np.array([p.values for p in pose_grid(grid)])
+        return float((np.isclose(q, r[:, 0]) | np.isclose(q, r[:, 1])).any(axis=1).mean())
+
+    assert at_a_limit("centres") == 0.0
+    assert at_a_limit("ends") == pytest.approx(1 - 0.6**4)  # the legacy grid: 87 % touch a limit
+    ends = grid_values("ends")  # both range ends are values; the end intervals are half as wide
+    np.testing.assert_allclose(ends[:, [0, -1]], r)
+    lo_e, hi_e = interval_bounds("ends")
+    np.testing.assert_allclose((hi_e - lo_e)[:, 0] * 2, (hi_e - lo_e)[:, 1])
+    with pytest.raises(UserError, match="did you mean 'centres'"):
+        grid_values("centers")
 
 
 def test_same_values_on_both_arms_give_mirrored_hands():
@@ -82,21 +110,23 @@ def test_same_values_on_both_arms_give_mirrored_hands():
     d = mujoco.MjData(m)
     adr = [m.joint(j).qposadr[0] for j in C.ARM_JOINTS]
     left, right = (m.body(b).id for b in C.HAND_BODIES)
-    for p in (pose_grid()[i] for i in SPREAD + (77, 318)):
-        d.qpos[:] = m.qpos0
-        d.qpos[adr] = p.qpos14()
-        mujoco.mj_kinematics(m, d)
-        assert np.allclose(d.xpos[left] * [1, -1, 1], d.xpos[right], atol=1e-9), p
+    for grid in GRIDS:
+        for p in (pose_grid(grid)[i] for i in SPREAD + (77, 318)):
+            d.qpos[:] = m.qpos0
+            d.qpos[adr] = p.qpos14()
+            mujoco.mj_kinematics(m, d)
+            assert np.allclose(d.xpos[left] * [1, -1, 1], d.xpos[right], atol=1e-9), p
 
 
-def test_samples_stay_in_their_intervals_and_map_back_to_their_pose():
+@pytest.mark.parametrize("grid", GRIDS)
+def test_samples_stay_in_their_intervals_and_map_back_to_their_pose(grid):
     rng = np.random.default_rng(0)
     ids = np.repeat(np.arange(625), 40)
-    angles = sample_poses(rng, ids)
+    angles = sample_poses(rng, ids, grid)
     assert angles.shape == (len(ids), 14)
-    assert np.array_equal(pose_of(angles), ids)
-    low, high = interval_bounds()
-    idx = np.array([p.indices for p in pose_grid()])[ids]
+    assert np.array_equal(pose_of(angles, grid), ids)
+    low, high = interval_bounds(grid)
+    idx = np.array([p.indices for p in pose_grid(grid)])[ids]
     for j in range(4):
         x = angles[:, j]
         assert np.all(x >= low[j, idx[:, j]]) and np.all(x <= high[j, idx[:, j]])
@@ -104,33 +134,57 @@ def test_samples_stay_in_their_intervals_and_map_back_to_their_pose():
     assert np.array_equal(angles[:, :7], angles[:, 7:])
     # noise fills the interval: not just the grid value
     assert np.ptp(angles[ids == 312, 0]) > 0.5 * (high[0, 2] - low[0, 2])
-    single = sample_pose(rng, get_pose(312))
-    assert single.shape == (14,) and pose_of(single) == 312
-    assert pose_of(pose_grid()[99].qpos14()) == 99
+    single = sample_pose(rng, get_pose(312, grid), grid)
+    assert single.shape == (14,) and pose_of(single, grid) == 312
+    assert pose_of(pose_grid(grid)[99].qpos14(), grid) == 99
     # a midpoint belongs to the upper pose; values beyond the range to the end poses
-    edge = get_pose(0).qpos14()
+    edge = get_pose(0, grid).qpos14()
     edge[0] = high[0, 0]
-    assert pose_of(edge) == get_pose(0).id + 125
+    assert pose_of(edge, grid) == get_pose(0, grid).id + 125
     edge[0] = -10.0
-    assert pose_of(edge) == 0
+    assert pose_of(edge, grid) == 0
+    with pytest.raises(ValueError, match="grid"):
+        get_pose(get_pose(3, grid), next(g for g in GRIDS if g != grid))
 
 
 # --------------------------------------------------------------------------- spec and dataset
 
 
 def test_pose_dataset_spec_round_trips_and_validates():
-    spec = spec_from_dict("pose_dataset", {"episodes_per_pose": 2, "poses": [5, 1]})
+    data = {"episodes_per_pose": 2, "poses": [5, 1]}
+    spec = spec_from_dict("pose_dataset", data)
     assert spec.poses == (1, 5) and spec.sim.sim_hz == 200.0 and spec.sim.control_hz == 200.0
     assert spec_from_json(canonical_json(spec)) == spec
     assert run_id(spec) == run_id(spec_from_dict("pose_dataset", {"episodes_per_pose": 2, "poses": [1, 5]}))
     assert PoseDatasetSpec().episodes_per_pose == 20 and len(dataset_poses(PoseDatasetSpec())) == 625
+    assert spec.grid == "centres" and run_id(spec) != run_id(spec_from_dict("pose_dataset", {**data, "grid": "ends"}))
     for bad, needle in (
+        ({"grid": "end"}, "did you mean 'ends'"),
         ({"poses": [625]}, "625"),
         ({"episodes_per_pose": 0}, "episodes_per_pose"),
         ({"pose": [1]}, "poses"),
     ):
         with pytest.raises(UserError, match=needle):
             spec_from_dict("pose_dataset", bad)
+
+
+def old_run_id(kind: str, data: dict) -> str:
+    """The run id the code before a field existed gave a spec: the hash of its JSON without it."""
+    text = json.dumps({"kind": kind, "spec": data}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def test_a_dataset_stored_before_the_grid_field_is_the_ends_grid_and_keeps_its_id():
+    old = spec_to_dict(PoseDatasetSpec(episodes_per_pose=3))
+    del old["grid"]
+    spec = stored_spec("pose_dataset", old)
+    assert spec.grid == LEGACY_GRID == "ends"
+    assert dataset_id(spec) == old_run_id("pose_dataset", old)
+    assert json.loads(canonical_json(spec))["spec"] == json.loads(json.dumps(old))  # stored as before
+    assert spec_from_json(canonical_json(spec)) == spec
+    new = PoseDatasetSpec(episodes_per_pose=3)
+    assert new.grid == "centres" and dataset_id(new) != dataset_id(spec)
+    assert json.loads(canonical_json(new))["spec"]["grid"] == "centres"
 
 
 def test_interrupted_build_resumes_and_matches_an_uninterrupted_one(tmp_path: Path, store: Store):
@@ -166,7 +220,7 @@ def test_interrupted_build_resumes_and_matches_an_uninterrupted_one(tmp_path: Pa
     fm = load_fall_model(spec.physics)
     assert [f.pose_id for f in features] == list(SPREAD)
     for f in features:
-        assert f.values == get_pose(f.pose_id).values
+        assert f.values == get_pose(f.pose_id, spec.grid).values
         assert (f.episodes, f.flagged) == (2, 0)
         assert 0.2 < f.time_median < spec.sim.episode_s and f.time_mean == pytest.approx(f.time_median)
         assert f.body_median in fm.body_ids or f.body_median * 2 == int(f.body_median * 2)
@@ -192,7 +246,7 @@ def synthetic_dataset(store: Store) -> str:
     spec = PoseDatasetSpec(seed=12345)
     did = dataset_id(spec)
     rows = []
-    for p in pose_grid():
+    for p in pose_grid(spec.grid):
         t, b, f = centres[p.id % 4] + rng.normal(0, [0.03, 1.0, 150.0])
         rows.append(
             store_poses.PoseFeatureRow(
@@ -231,9 +285,12 @@ def test_clustering_is_stored_deterministic_and_looked_up_by_pose(store: Store):
 
     rng = np.random.default_rng(1)
     ids = rng.integers(0, 625, 500)
-    angles = sample_poses(rng, ids)
-    assert np.array_equal(kmeans.cluster_of(first, angles), [first.labels[p] for p in ids])
-    assert kmeans.cluster_of(first, angles[0]) == first.labels[int(ids[0])]
+    with store.session() as s:
+        grid = kmeans.clustering_grid(s, first)
+    assert grid == "centres"
+    angles = sample_poses(rng, ids, grid)
+    assert np.array_equal(kmeans.cluster_of(first, angles, grid), [first.labels[p] for p in ids])
+    assert kmeans.cluster_of(first, angles[0], grid) == first.labels[int(ids[0])]
     with store.session() as s:
         k12 = kmeans.cluster(s, did, 12, seed=0)
     assert -1.0 <= k12.silhouette <= 1.0 and set(k12.labels.values()) == set(range(12))
@@ -296,7 +353,8 @@ def test_cli_cluster_show_and_scan_on_a_tiny_dataset(tmp_path: Path):
     assert "all 24 poses stored already" in again.output  # reused, not simulated again
     show = invoke("cluster", "--k", "3", "--show", "--db", db)
     assert show.exit_code == 0, show.output
-    assert "cluster 0 (" in show.output and "0[0000]" in show.output and "shoulder_sagittal: 0=-180" in show.output
+    assert "cluster 0 (" in show.output and "0[0000]" in show.output and "centres grid" in show.output
+    assert "shoulder_sagittal: 0=-153  1=-99  2=-45  3=9  4=63" in show.output  # range -180..90, 54 deg apart
     scan = invoke("cluster", "--scan", *common)
     assert scan.exit_code == 0, scan.output
     assert "best k:" in scan.output and "skipped k = 24, 26" in scan.output

@@ -16,7 +16,7 @@ from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.experiments import spec_from_dict
 from ballbot_lab.poses import kmeans
 from ballbot_lab.poses.dataset import BuildResult, ProgressCallback, build_dataset
-from ballbot_lab.poses.grid import N_POSES
+from ballbot_lab.poses.grid import GRIDS, N_POSES
 from ballbot_lab.poses.spec import PoseDatasetSpec
 from ballbot_lab.report.clusters import TITLE, cluster_header, cluster_table, member_lines, scan_table
 from ballbot_lab.report.format import FORMATS, render
@@ -61,6 +61,14 @@ def cluster(
         int, typer.Option("--dataset-seed", min=0, help="Seed of the free falls of the dataset.")
     ] = 0,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Free falls per pose (thesis: 20).")] = 20,
+    grid: Annotated[
+        str,
+        typer.Option(
+            "--grid",
+            help=f"Pose grid: {', '.join(GRIDS)} (centres of 5 equal intervals per joint, or the legacy 5 values "
+            "with both range ends; docs/ch4.md).",
+        ),
+    ] = PoseDatasetSpec.grid,
     poses: Annotated[
         str,
         typer.Option(
@@ -87,14 +95,14 @@ def cluster(
         return
     spec = spec_from_dict(
         "pose_dataset",
-        {"episodes_per_pose": episodes, "seed": dataset_seed, "poses": _parse_poses(poses)},
+        {"grid": grid, "episodes_per_pose": episodes, "seed": dataset_seed, "poses": _parse_poses(poses)},
         where="cluster",
     )
     store = open_db(db, create=True)
     built = _build(store, spec, rebuild, progress)
     with store.session() as s:
         if k is None:
-            frame, notes = scan_table(kmeans.scan(s, built.dataset_id, seed=seed), built.poses, seed)
+            frame, notes = scan_table(kmeans.scan(s, built.dataset_id, seed=seed), built.poses, seed, spec.grid)
             typer.echo(render(frame, fmt, "Silhouette by k", notes))
             return
         record = kmeans.cluster(s, built.dataset_id, k, seed)
@@ -150,12 +158,14 @@ def _build(store: Store, spec: PoseDatasetSpec, rebuild: bool, progress: bool) -
         raise
     if built.simulated:
         typer.echo(
-            f"pose dataset {built.dataset_id}: simulated {built.simulated} of {built.poses} poses "
+            f"pose dataset {built.dataset_id} ({spec.grid} grid): simulated {built.simulated} of {built.poses} poses "
             f"({built.episodes} episodes, {built.sim_steps} simulator steps) in {built.wall_s:.1f} s",
             err=True,
         )
     else:
-        typer.echo(f"pose dataset {built.dataset_id}: all {built.poses} poses stored already", err=True)
+        typer.echo(
+            f"pose dataset {built.dataset_id} ({spec.grid} grid): all {built.poses} poses stored already", err=True
+        )
     return built
 
 
@@ -194,6 +204,7 @@ def _show(store: Store, name: str, fmt: str) -> None:
                 f"make it with `ballbot-lab cluster --k {name[1:]}`"
             )
         rows = store_poses.pose_features(s, record.dataset_id)
-    typer.echo(cluster_header(record, len(rows)))
+        grid = kmeans.clustering_grid(s, record)
+    typer.echo(cluster_header(record, len(rows), grid))
     typer.echo(render(cluster_table(record, rows), fmt, TITLE.format(record.name), []))
-    typer.echo("\n".join(member_lines(record)))
+    typer.echo("\n".join(member_lines(record, grid)))

@@ -20,7 +20,7 @@ from ballbot_lab.cli.common import (
     user_errors,
 )
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import canonical_json
+from ballbot_lab.core.spec import spec_to_dict
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
@@ -31,7 +31,6 @@ from ballbot_lab.experiments import experiment, spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
 from ballbot_lab.store import DEFAULT_URL
-from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import load_spec_file, load_sweep
@@ -362,15 +361,13 @@ def _executor_choice(
 
 def _check_inputs(store, plan) -> None:
     """What a sweep's runs read from the database must be there before any of them starts."""
-    names = sorted({r.spec.clustering for r in plan.runs if getattr(r.spec, "clustering", None)})
+    inputs = experiment(plan.kind).inputs
+    if inputs is None:
+        return
     with store.session() as s:
-        missing = [n for n in names if store_poses.get_clustering(s, n) is None]
-    if missing:
-        commands = "; ".join(f"ballbot-lab cluster --k {n.removeprefix('k')}" for n in missing)
-        raise UserError(
-            f"sweep {plan.name} needs the clustering(s) {', '.join(missing)}, not stored in "
-            f"{store.url}: run `{commands}` first"
-        )
+        problems = inputs(s, [r.spec for r in plan.runs])
+    if problems:
+        raise UserError(f"sweep {plan.name} cannot start on {store.url}: " + "; ".join(problems))
 
 
 def _fail(record: store_runs.RunRecord) -> int:
@@ -383,8 +380,9 @@ def _summary(spec: object, factors: tuple[str, ...] = ()) -> str:
     (`factors`, also where they equal the defaults), those that differ from the kind's defaults,
     and arms and seed."""
     ours, defaults = (
-        _flat(json.loads(canonical_json(spec))["spec"]),
-        _flat(json.loads(canonical_json(type(spec)()))["spec"]),
+        # every field as JSON has it, those at a legacy value too (the canonical JSON leaves them out)
+        _flat(json.loads(json.dumps(spec_to_dict(spec)))),
+        _flat(json.loads(json.dumps(spec_to_dict(type(spec)())))),
     )
 
     def shown(key: str, value: Any) -> bool:

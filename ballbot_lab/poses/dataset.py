@@ -1,10 +1,12 @@
 """The pose dataset job (thesis section 4.3.3): free falls from every grid pose, summarised per pose.
 
-Every pose falls `episodes_per_pose` times with no policy, its arms held in the pose by their
-servos, from a tilt drawn per episode (`FallInit`). Per episode we keep the time of impact (when
-the largest vertical contact force F_z occurs, the thesis' definition), the body of impact (the
-MuJoCo body id carrying that maximum) and the maximum F_z itself; per pose, the mean and median
-time and body and the mean and 95th percentile of the force (`store_poses.PoseFeatureRow`).
+The poses are those of the spec's `grid` (`poses/grid.py`); the dataset id hashes the spec, grid
+included, so the datasets of the two grids live side by side in one database. Every pose falls
+`episodes_per_pose` times with no policy, its arms held in the pose by their servos, from a tilt
+drawn per episode (`FallInit`). Per episode we keep the time of impact (when the largest vertical
+contact force F_z occurs, the thesis' definition), the body of impact (the MuJoCo body id carrying
+that maximum) and the maximum F_z itself; per pose, the mean and median time and body and the mean
+and 95th percentile of the force (`store_poses.PoseFeatureRow`).
 
 All episodes of `CHUNK_POSES` poses step together in one `sim.engine.free_falls` batch (500 robots with the
 defaults). Each chunk is stored as soon as it is simulated, through its own short session, so an
@@ -92,7 +94,7 @@ def initial_states(spec: PoseDatasetSpec, pose_ids: Sequence[int]) -> tuple[np.n
     ctrl = np.zeros((n, fm.model.nu))
     i = 0
     for p in pose_ids:
-        arms = get_pose(p).qpos14()
+        arms = get_pose(p, spec.grid).qpos14()
         for e in range(spec.episodes_per_pose):
             q, v = tilt_state(fm, np.random.default_rng(pose_episode_seed(spec.seed, p, e)), spec.init)
             q[fm.arm_qpos_adr] = arms
@@ -123,8 +125,8 @@ def simulate_poses(spec: PoseDatasetSpec, pose_ids: Sequence[int], nthread: int 
     return impacts, falls.sim_steps
 
 
-def summarise(pose_id: int, impacts: EpisodeImpacts) -> PoseFeatureRow:
-    """The features of one pose from its episodes; NaN where every episode was flagged."""
+def summarise(pose_id: int, impacts: EpisodeImpacts, grid: str) -> PoseFeatureRow:
+    """The features of one pose of `grid` from its episodes; NaN where every episode was flagged."""
     ok = ~impacts.flagged
     t, b, f = impacts.time[ok], impacts.body[ok].astype(float), impacts.force[ok]
 
@@ -133,7 +135,7 @@ def summarise(pose_id: int, impacts: EpisodeImpacts) -> PoseFeatureRow:
 
     return PoseFeatureRow(
         pose_id=pose_id,
-        values=get_pose(pose_id).values,
+        values=get_pose(pose_id, grid).values,
         episodes=int(ok.sum()),
         flagged=int((~ok).sum()),
         time_mean=stat(np.mean, t),
@@ -156,7 +158,9 @@ def features_of_poses(
         part = slice(j * e, (j + 1) * e)
         rows.append(
             summarise(
-                p, EpisodeImpacts(impacts.time[part], impacts.body[part], impacts.force[part], impacts.flagged[part])
+                p,
+                EpisodeImpacts(impacts.time[part], impacts.body[part], impacts.force[part], impacts.flagged[part]),
+                spec.grid,
             )
         )
     return rows, steps

@@ -4,6 +4,10 @@ Training (`poses/task.py` draws the poses): `multi` trains one policy per cluste
 `run_dir/cluster_<c>/` with the full PPO budget; every other method trains one policy in
 `run_dir/train/`. The cluster-size study is `multi` restricted to the highest-force `clusters`.
 
+The clustering is read from the database by name; its dataset must be of the spec's `grid`
+(`stored_clustering`), else the run stops before training with a UserError, and so does a sweep of
+such runs before any starts (`check_inputs`).
+
 Evaluation (thesis section 4.3.3): for every grid pose in scope (the poses of `spec.clusters`, or all
 the clustering's poses), `eval_episodes` falls from the exact grid pose (no noise), episode e with the
 tilt drawn from (eval_seed, e), run with the policy (for multi: the one of the pose's cluster) and as
@@ -28,10 +32,11 @@ import dataclasses
 import functools
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy.orm import Session
 
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
@@ -40,8 +45,10 @@ from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.falls.task import ACT_DIM, run_episodes
 from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import get_pose
+from ballbot_lab.poses.kmeans import clustering_grid
 from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.poses.task import Ch4FallTask, scope_poses
+from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store.poses import ClusteringRecord
 
 EVAL_BATCH = 256
@@ -51,17 +58,57 @@ Rows = list[tuple[str, int, float]]
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
-def load_clustering(name: str, url: str | None = None) -> ClusteringRecord:
-    """The stored clustering `name`; UserError naming the command that stores it if it is absent."""
+def cluster_command(name: str, grid: str) -> str:
+    """The command that stores clustering `name` on `grid`."""
+    k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"
+    return f"ballbot-lab cluster --k {k}" + ("" if grid == Ch4PolicySpec.grid else f" --grid {grid}")
+
+
+def stored_clustering(session: Session, spec: Ch4PolicySpec) -> ClusteringRecord | None:
+    """The clustering `spec` names, or None if it is not stored; UserError if its dataset was built
+    on another grid than the spec's (its labels would belong to other poses)."""
+    record = store_poses.get_clustering(session, spec.clustering)
+    if record is None:
+        return None
+    grid = clustering_grid(session, record)
+    if grid != spec.grid:
+        raise UserError(
+            f"clustering {record.name} was made from pose dataset {record.dataset_id} on the {grid!r} grid, "
+            f"but the run's grid is {spec.grid!r}: run `{cluster_command(record.name, spec.grid)}` "
+            f"(it replaces {record.name}) or set grid = {grid!r}"
+        )
+    return record
+
+
+def check_inputs(session: Session, specs: Sequence[Ch4PolicySpec]) -> list[str]:
+    """What the runs `specs` need from the database and lack: the clusterings they name, stored from a
+    dataset of their grid; one sentence per problem (none: every run can start)."""
+    problems: list[str] = []
+    missing: dict[str, str] = {}
+    for spec in specs:
+        try:
+            if stored_clustering(session, spec) is None:
+                missing.setdefault(spec.clustering, spec.grid)
+        except UserError as e:
+            problems.append(str(e))
+    if missing:
+        commands = "; ".join(cluster_command(n, g) for n, g in sorted(missing.items()))
+        problems.insert(0, f"the clustering(s) {', '.join(sorted(missing))} are not stored: run `{commands}` first")
+    return list(dict.fromkeys(problems))
+
+
+def load_clustering(spec: Ch4PolicySpec, url: str | None = None) -> ClusteringRecord:
+    """The stored clustering of `spec` (`stored_clustering`); UserError naming the command that stores
+    it if it is absent or of another grid."""
     from ballbot_lab.store import DEFAULT_URL, open_store
-    from ballbot_lab.store import poses as store_poses
 
     url = url or os.environ.get(DB_ENV) or DEFAULT_URL
     with open_store(url, create=False) as store, store.session() as session:
-        record = store_poses.get_clustering(session, name)
+        record = stored_clustering(session, spec)
     if record is None:
-        k = name[1:] if name.startswith("k") and name[1:].isdigit() else "K"
-        raise UserError(f"no clustering {name!r} in {url}: run `ballbot-lab cluster --k {k}` first")
+        raise UserError(
+            f"no clustering {spec.clustering!r} in {url}: run `{cluster_command(spec.clustering, spec.grid)}` first"
+        )
     return record
 
 
@@ -92,12 +139,13 @@ def run_ch4(
 ) -> JobResult:
     """Train `spec`'s method (unless `train` is false: use the policies in run_dir) and evaluate it
     on every pose in scope; returns the rows and files to store. `clustering`: the record itself
-    (tests, callers holding a session), else read by name from the database (`load_clustering`)."""
+    (tests, callers holding a session, who check its grid with `stored_clustering`), else read by
+    name from the database (`load_clustering`, which refuses one of another grid)."""
     from ballbot_lab.rl.train import load_policy
 
+    clustering = clustering or load_clustering(spec)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    clustering = clustering or load_clustering(spec.clustering)
     labels, k = clustering.labels, clustering.k
     spec = dataclasses.replace(spec, clusters=chosen_clusters(spec, clustering))
     scope = scope_poses(labels, spec.clusters)
@@ -278,5 +326,5 @@ def _falls(task: Ch4FallTask, states: list, policy: Policy) -> tuple[np.ndarray,
 
 def _test_state(task: Ch4FallTask, spec: Ch4PolicySpec, pose: int, episode: int) -> tuple[np.ndarray, np.ndarray, str]:
     qpos, qvel = tilt_state(task.fm, np.random.default_rng(episode_seed(spec.eval_seed, episode)), spec.init)
-    qpos[task.fm.arm_qpos_adr] = get_pose(pose).qpos14()
+    qpos[task.fm.arm_qpos_adr] = get_pose(pose, spec.grid).qpos14()
     return qpos, qvel, "ch4"

@@ -6,9 +6,10 @@ poses (the scaler is stored with the clustering), then clustered by seeded K-mea
 (scikit-learn). The silhouette score (eq. 4.2) rates each clustering; `scan` computes it for
 k = 2, 4, ..., 68 and names the best k's.
 
-A stored clustering is looked up by name (`k12` for k = 12). `cluster_of` gives the cluster of any
-arm pose through the grid pose whose joint intervals contain it (`poses.pose_of`), the query the
-multi-policy and the cluster-id observation of chapter 4 need.
+A stored clustering is looked up by name (`k12` for k = 12); `clustering_grid` names the grid of
+the dataset it was made from. `cluster_of` gives the cluster of any arm pose through the pose of
+that grid whose joint intervals contain it (`poses.grid.pose_of`), the query the multi-policy and
+the cluster-id observation of chapter 4 need.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from threadpoolctl import threadpool_limits
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.poses.grid import N_POSES, pose_of
+from ballbot_lab.poses.spec import stored_grid
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store.poses import ClusteringRecord, PoseFeatureRow, ScanRow
 
@@ -172,16 +174,25 @@ def scan(session: Session, dataset_id: str, ks: Iterable[int] = SCAN_KS, seed: i
     )
 
 
-def cluster_of(clustering: ClusteringRecord, angles14: np.ndarray) -> int | np.ndarray:
-    """The cluster of an arm pose, (14,) -> int, or of many, (n, 14) -> (n,): the label of the grid
-    pose whose joint intervals contain the left arm's shoulder and elbow angles.
+def clustering_grid(session: Session, clustering: ClusteringRecord) -> str:
+    """The grid of the dataset `clustering` was made from (`poses/grid.py`)."""
+    record = store_poses.get_pose_dataset(session, clustering.dataset_id)
+    if record is None:  # the clusterings table's foreign key keeps the dataset while a clustering exists
+        raise UserError(f"clustering {clustering.name}: its dataset {clustering.dataset_id} is not stored")
+    return stored_grid(record.spec["spec"])
+
+
+def cluster_of(clustering: ClusteringRecord, angles14: np.ndarray, grid: str) -> int | np.ndarray:
+    """The cluster of an arm pose, (14,) -> int, or of many, (n, 14) -> (n,): the label of the pose of
+    `grid` (the clustering's, `clustering_grid`) whose joint intervals contain the left arm's
+    shoulder and elbow angles.
 
     Raises UserError for a pose the clustering does not cover (a dataset of a subset of poses).
     """
     table = np.full(N_POSES, -1, int)
     for p, lab in clustering.labels.items():
         table[p] = lab
-    ids = pose_of(angles14)
+    ids = pose_of(angles14, grid)
     labels = table[ids]
     if np.any(labels < 0):
         missing = np.unique(np.asarray(ids)[np.asarray(labels) < 0])

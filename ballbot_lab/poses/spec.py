@@ -4,13 +4,23 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.falls.spec import ActionSpec, RewardSpec
 from ballbot_lab.humanoid.spec import FallInit, GroundRule, PhysicsSpec
+from ballbot_lab.poses.grid import check_grid
 from ballbot_lab.rl.spec import PPOSpec
+
+LEGACY_GRID = "ends"
+"""The grid of the datasets and runs stored before the grid had a name (`poses/grid.py`)."""
+
+
+def stored_grid(data: dict[str, Any]) -> str:
+    """The grid of a stored pose-dataset or ch4_policy spec (its "spec" part): specs stored before
+    the field existed were built on the legacy grid."""
+    return str(data.get("grid", LEGACY_GRID))
 
 
 @dataclass(frozen=True)
@@ -19,7 +29,14 @@ class PoseDatasetSpec:
     (`cluster.poses`), no policy, summarised per pose into the features K-means clusters."""
 
     kind: ClassVar[str] = "pose_dataset"
+    LEGACY: ClassVar[dict[str, Any]] = {"grid": LEGACY_GRID}
+    """Fields added after datasets were stored, at the value those had (`core.spec.canonical_json`
+    leaves them out there, so an old dataset keeps its id)."""
 
+    grid: str = "centres"
+    """The pose grid (`poses/grid.py`): "centres", each joint's range cut into 5 equal intervals
+    represented by their centres (our reading of the thesis' "5 equally spaced intervals"), or
+    "ends", 5 equally spaced values with both range ends (the legacy reading)."""
     episodes_per_pose: int = 20
     """Free falls per pose (thesis: 20)."""
     seed: int = 0
@@ -35,6 +52,7 @@ class PoseDatasetSpec:
     ground: GroundRule = field(default_factory=GroundRule)
 
     def validate(self, where: str = "spec") -> None:
+        check_grid(self.grid, f"{where}.grid")
         if self.episodes_per_pose < 1:
             raise UserError(f"{where}.episodes_per_pose must be at least 1, got {self.episodes_per_pose}")
         if self.seed < 0:
@@ -103,13 +121,19 @@ class Ch4PolicySpec:
     Training poses per method: `multi` one policy per cluster, each from grid poses of its cluster plus
     noise inside the joint intervals; `cluster_obs` uniformly random shoulder/elbow poses with the
     pose's cluster (one-hot of k) appended to the observation; `single` the same without it;
-    `curriculum` joint 1 randomised, then 1-2, 1-3, 1-4 (`envs/ch4_task.py`).
+    `curriculum` joint 1 randomised, then 1-2, 1-3, 1-4 (`poses/task.py`).
     """
 
     kind: ClassVar[str] = "ch4_policy"
+    LEGACY: ClassVar[dict[str, Any]] = {"grid": LEGACY_GRID}
+    """Fields added after runs were stored, at the value those runs had (`core.spec.canonical_json`
+    leaves them out there, so an old run keeps its id and is read as what it ran)."""
 
     method: str = "multi"
     """multi, cluster_obs, single or curriculum (Table 4.4 rows)."""
+    grid: str = "centres"
+    """The pose grid (`poses/grid.py`, "centres" or the legacy "ends"): the poses the policies are
+    trained and tested on. The clustering must come from a dataset of the same grid."""
     clustering: str = "k12"
     """Name of a stored clustering (`ballbot-lab cluster --k 12` stores k12)."""
     clusters: tuple[int, ...] = ()
@@ -164,6 +188,7 @@ class Ch4PolicySpec:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         if self.eval_episodes < 1:
             raise UserError(f"{where}.eval_episodes must be at least 1, got {self.eval_episodes}")
+        check_grid(self.grid, f"{where}.grid")
         if self.curriculum_max_episodes < 1:
             raise UserError(f"{where}.curriculum_max_episodes must be at least 1, got {self.curriculum_max_episodes}")
         self.sim.validate(f"{where}.sim")

@@ -1,6 +1,7 @@
 """The chapter 4 fall task: `FallTask` whose falls start from arm poses drawn per method (thesis 4.3.4).
 
-Initial arm poses (both arms alike, wrists at 0; grid and intervals in `cluster.poses`):
+Initial arm poses (both arms alike, wrists at 0; grid and intervals in `poses/grid.py`, of the
+spec's `grid`):
 
 | method      | pose at each episode start                                                        |
 |-------------|-----------------------------------------------------------------------------------|
@@ -31,6 +32,7 @@ from ballbot_lab.falls.task import OBS_DIM, FallTask, StepResult
 from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import (
     GRID_SUFFIXES,
+    GRID_VALUES,
     N_POSES,
     both_arms,
     interval_bounds,
@@ -94,17 +96,17 @@ def scope_poses(labels: dict[int, int], clusters: tuple[int, ...]) -> list[int]:
     return poses
 
 
-def uniform_arms(rng: np.random.Generator, poses: list[int], n: int = 1) -> np.ndarray:
-    """(n, 14) symmetric arm poses uniform over the union of the interval boxes of `poses`."""
-    low, high = interval_bounds()
+def uniform_arms(rng: np.random.Generator, poses: list[int], grid: str, n: int = 1) -> np.ndarray:
+    """(n, 14) symmetric arm poses uniform over the union of the interval boxes of `poses` of `grid`."""
+    low, high = interval_bounds(grid)
     if len(poses) == N_POSES:
         r = joint_ranges()
         return both_arms(rng.uniform(r[:, 0], r[:, 1], size=(n, len(GRID_SUFFIXES))))
-    idx = np.stack(np.unravel_index(np.asarray(poses), (5,) * len(GRID_SUFFIXES)), axis=1)
+    idx = np.stack(np.unravel_index(np.asarray(poses), (GRID_VALUES,) * len(GRID_SUFFIXES)), axis=1)
     joints = np.arange(len(GRID_SUFFIXES))
     volume = np.prod(high[joints, idx] - low[joints, idx], axis=1)
     chosen = rng.choice(np.asarray(poses), size=n, p=volume / volume.sum())
-    return sample_poses(rng, chosen)
+    return sample_poses(rng, chosen, grid)
 
 
 def curriculum_arms(rng: np.random.Generator, stage: int) -> np.ndarray:
@@ -158,11 +160,11 @@ class Ch4FallTask(FallTask):
         """(14,) the arm pose of a new training fall, per method."""
         method = self.spec.method
         if method == "multi":
-            return sample_poses(rng, np.array([self.poses[int(rng.integers(len(self.poses)))]]))[0]
+            return sample_poses(rng, np.array([self.poses[int(rng.integers(len(self.poses)))]]), self.spec.grid)[0]
         if method == "curriculum":
             assert self.curriculum is not None
             return curriculum_arms(rng, self.curriculum.stage)
-        return uniform_arms(rng, self.poses)[0]
+        return uniform_arms(rng, self.poses, self.spec.grid)[0]
 
     def draw_state(self, rng: np.random.Generator, arms: str = "along") -> tuple[np.ndarray, np.ndarray, str]:
         qpos, qvel = tilt_state(self.fm, rng, self.spec.init)
@@ -173,7 +175,7 @@ class Ch4FallTask(FallTask):
         super().reset(ids, states)
         ids = np.arange(self.n) if ids is None else np.asarray(ids)
         if len(ids):
-            grid = np.atleast_1d(pose_of(self._qpos[ids][:, self.fm.arm_qpos_adr]))
+            grid = np.atleast_1d(pose_of(self._qpos[ids][:, self.fm.arm_qpos_adr], self.spec.grid))
             # a curriculum pose may fall on a grid pose a subset clustering lacks: cluster 0 (unused there)
             self.cluster_id[ids] = np.maximum(self._table[grid], 0)
 

@@ -3,8 +3,8 @@ stretched out in front of the body, as in the thesis), drawn offscreen from the 
 
 B.1 is the free fall (no policy), B.2 the multi-policy, B.3 the single policy with cluster
 information, B.4 the single policy without it, B.5 the curriculum. The policy of a method is the
-one of its latest finished `ch4_policy` run in the database; the fall's tilt is episode 0 of that
-run's test falls.
+one of its latest finished `ch4_policy` run on the default pose grid (`Ch4PolicySpec.grid`) in the
+database; the fall's tilt is episode 0 of that run's test falls.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from ballbot_lab.falls.task import ACT_DIM, run_episodes
 from ballbot_lab.humanoid import constants as C
 from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import pose_of
-from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
+from ballbot_lab.poses.job import cluster_command, stored_clustering
+from ballbot_lab.poses.spec import Ch4PolicySpec, stored_grid, training_spec
 from ballbot_lab.poses.task import Ch4FallTask
-from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import runs as store_runs
 
 FIGURES = {"B.1": None, "B.2": "multi", "B.3": "cluster_obs", "B.4": "single", "B.5": "curriculum"}
@@ -55,14 +55,13 @@ def appendix_b_figure(s: Session, figure_id: str, sweep: str | None = None) -> F
     method = FIGURES[figure_id]
     record = _latest_run(s, method, sweep)
     spec = stored_spec("ch4_policy", record.spec["spec"]) if record else Ch4PolicySpec(method="single")
-    clustering = store_poses.get_clustering(s, spec.clustering)
+    clustering = stored_clustering(s, spec)
     if clustering is None:
         raise UserError(
-            f"no clustering {spec.clustering!r} stored; run `ballbot-lab cluster --k "
-            f"{spec.clustering.removeprefix('k')}` first"
+            f"no clustering {spec.clustering!r} stored; run `{cluster_command(spec.clustering, spec.grid)}` first"
         )
     arms = arms_outstretched()
-    cluster = clustering.labels.get(int(pose_of(arms)), 0)
+    cluster = clustering.labels.get(int(pose_of(arms, spec.grid)), 0)
     train_spec = training_spec(dataclasses.replace(spec, clusters=()))
     task = Ch4FallTask(train_spec, 1, labels=clustering.labels, k=clustering.k, nthread=1)
     qpos, qvel = tilt_state(task.fm, np.random.default_rng(episode_seed(spec.eval_seed, 0)), spec.init)
@@ -102,8 +101,13 @@ def _latest_run(s: Session, method: str | None, sweep: str | None) -> store_runs
         for r in store_runs.list_runs(s, sweep=sweep, status="done", kind="ch4_policy")
         if method is None or r.spec["spec"]["method"] == method
     ]
-    if not runs:
+    ours = [r for r in runs if stored_grid(r.spec["spec"]) == Ch4PolicySpec.grid]
+    if not ours:
         if method is None:
             return None
-        raise UserError(f"no finished {method} run stored; run `ballbot-lab sweep sweeps/ch4-quick.toml`")
-    return max(runs, key=lambda r: r.ended_at or r.created_at)
+        other = f" ({len(runs)} on another pose grid)" if runs else ""
+        raise UserError(
+            f"no finished {method} run on the {Ch4PolicySpec.grid} pose grid stored{other}; "
+            "run `ballbot-lab sweep sweeps/ch4-quick.toml`"
+        )
+    return max(ours, key=lambda r: r.ended_at or r.created_at)

@@ -1,9 +1,11 @@
 """Tables 4.3 (cluster-size study) and 4.4 (the four methods): store -> DataFrame -> table.
 
-`ch4_results` reads the summaries of finished `ch4_policy` runs (`poses/job.py`); `ch4_table` lays
-them out as the thesis does. All values are stored as fractions (eq. 4.7); the tables print
-T-Delta-M and TS in percent and the success / failure means and stds as fractions (Table 4.4's
-units; Table 4.3 prints some columns in other units, its thesis rows are converted).
+`ch4_results` reads the summaries of finished `ch4_policy` runs (`poses/job.py`) on the default
+pose grid (`Ch4PolicySpec.grid`; runs of another grid test other poses and are left out, counted in
+the frame's `attrs["other_grid"]`); `ch4_table` lays them out as the thesis does. All values are
+stored as fractions (eq. 4.7); the tables print T-Delta-M and TS in percent and the success /
+failure means and stds as fractions (Table 4.4's units; Table 4.3 prints some columns in other
+units, its thesis rows are converted).
 """
 
 from __future__ import annotations
@@ -49,12 +51,14 @@ def row_of(table_id: str, spec: Ch4PolicySpec) -> str | None:
 
 def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd.DataFrame:
     """One row per table row with results (columns `RESULT_COLUMNS`): the summary of the latest
-    finished run that fills it (of `sweep`, if given)."""
+    finished run on the default pose grid that fills it (of `sweep`, if given). `attrs["other_grid"]`
+    counts the finished runs that would fill a row but are on another grid."""
     rows: dict[str, dict] = {}
     runs = store_runs.list_runs(session, sweep=sweep, status="done", kind=Ch4PolicySpec.kind)
     specs = [(r, stored_spec(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
     rows_of = [(r, s, row_of(table_id, s)) for r, s in specs]
-    found = [(r, s, row) for r, s, row in rows_of if row is not None]
+    filling = [(r, s, row) for r, s, row in rows_of if row is not None]
+    found = [(r, s, row) for r, s, row in filling if s.grid == Ch4PolicySpec.grid]
     metrics = store_results.metrics_of_runs(session, [r.id for r, _, _ in found], prefix="summary/")
     for r, spec, row in found:
         values = {key.removeprefix("summary/"): value for key, _, value in metrics[r.id]}
@@ -68,7 +72,9 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
             "eval_episodes": spec.eval_episodes,
             **{k: values.get(k) for k in SUMMARY},
         }
-    return pd.DataFrame(list(rows.values()), columns=list(RESULT_COLUMNS))
+    frame = pd.DataFrame(list(rows.values()), columns=list(RESULT_COLUMNS))
+    frame.attrs["other_grid"] = len(filling) - len(found)
+    return frame
 
 
 def ch4_table(
@@ -120,6 +126,12 @@ def ch4_table(
                 if table_id == "4.3"
                 else " (after `ballbot-lab cluster --k 12`)."
             )
+        )
+    other = int(results.attrs.get("other_grid", 0))
+    if other:
+        notes.append(
+            f"Left out: {other} finished run(s) on another pose grid than {Ch4PolicySpec.grid!r} (docs/ch4.md); "
+            "a table holds one grid's poses."
         )
     counts = sorted({int(r["eval_episodes"]) for r in by_row.values()})
     if counts and counts != [THESIS_EPISODES]:

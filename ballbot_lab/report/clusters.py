@@ -42,30 +42,35 @@ def cluster_table(record: ClusteringRecord, rows: list[PoseFeatureRow]) -> pd.Da
     return frame.assign(**{column: frame[column].map(f.format) for column, f in formats.items()})
 
 
-def cluster_header(record: ClusteringRecord, poses: int) -> str:
-    """One line naming a stored clustering."""
+def cluster_header(record: ClusteringRecord, poses: int, grid: str) -> str:
+    """One line naming a stored clustering and the grid of its dataset."""
     return (
         f"clustering {record.name}: k = {record.k}, seed {record.seed}, silhouette {record.silhouette:.3f}, "
-        f"dataset {record.dataset_id} ({poses} poses), made {record.created_at:%Y-%m-%d %H:%M} UTC"
+        f"dataset {record.dataset_id} ({poses} poses, {grid} grid), made {record.created_at:%Y-%m-%d %H:%M} UTC"
     )
 
 
-def member_lines(record: ClusteringRecord) -> list[str]:
-    """The grid legend, then each cluster's member poses as id[abcd] (grid index of each joint)."""
-    values = np.degrees(grid_values())
-    lines = ["Members as id[abcd]: grid index a..d of " + ", ".join(GRID_SUFFIXES) + "; grid values in degrees:"]
+def member_lines(record: ClusteringRecord, grid: str) -> list[str]:
+    """The grid legend (of `grid`, the clustering's dataset's), then each cluster's member poses as
+    id[abcd] (grid index of each joint)."""
+    values = np.degrees(grid_values(grid))
+    lines = [
+        "Members as id[abcd]: grid index a..d of "
+        + ", ".join(GRID_SUFFIXES)
+        + f"; values of the {grid} grid in degrees:"
+    ]
     lines += [
         f"  {joint}: " + "  ".join(f"{i}={v:.0f}" for i, v in enumerate(values[j]))
         for j, joint in enumerate(GRID_SUFFIXES)
     ]
     for label in range(record.k):
         members = sorted(p for p, lab in record.labels.items() if lab == label)
-        compact = " ".join(f"{p}[{''.join(map(str, get_pose(p).indices))}]" for p in members)
+        compact = " ".join(f"{p}[{''.join(map(str, get_pose(p, grid).indices))}]" for p in members)
         lines.append(f"cluster {label} ({len(members)} poses): {compact}")
     return lines
 
 
-def scan_table(result: ScanResult, poses: int, seed: int) -> tuple[pd.DataFrame, list[str]]:
+def scan_table(result: ScanResult, poses: int, seed: int, grid: str) -> tuple[pd.DataFrame, list[str]]:
     """The silhouette per k, and notes naming the best k's, the skipped ones and the dataset."""
     frame = pd.DataFrame({"k": [r.k for r in result.rows], "silhouette": [f"{r.silhouette:.4f}" for r in result.rows]})
     score = {r.k: r.silhouette for r in result.rows}
@@ -74,7 +79,7 @@ def scan_table(result: ScanResult, poses: int, seed: int) -> tuple[pd.DataFrame,
     ]
     if result.skipped:
         notes.append(f"skipped k = {', '.join(map(str, result.skipped))}: the dataset has {poses} poses")
-    notes.append(f"dataset {result.dataset_id}, K-means seed {seed}; stored")
+    notes.append(f"dataset {result.dataset_id} ({grid} grid), K-means seed {seed}; stored")
     return frame, notes
 
 
