@@ -31,6 +31,7 @@ from ballbot_lab.poses.task import (
     Ch4FallTask,
     Curriculum,
     curriculum_arms,
+    curriculum_of,
     uniform_arms,
 )
 from ballbot_lab.report.appendix_b import appendix_b_figure
@@ -86,12 +87,8 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
     assert p.iterations == 300
     assert (spec.sim.sim_hz, spec.sim.control_hz, spec.sim.episode_s) == (200.0, 12.5, 4.0)
     assert spec_from_dict("ch4_policy", {}).ppo.iterations == 5200
-    assert (spec.eval_episodes, spec.curriculum_max_episodes, spec.clustering, spec.grid) == (
-        20,
-        1200,
-        "k12",
-        "centres",
-    )
+    assert (spec.eval_episodes, spec.curriculum_max_episodes, spec.clustering) == (20, 1200, "k12")
+    assert (spec.grid, spec.curriculum_cap_unit, spec.curriculum_threshold_unit) == ("centres", "iterations", "N2")
     assert spec_from_json(canonical_json(spec)) == spec
     assert run_id(spec_from_dict("ch4_policy", {"clusters": [3, 1]})) == run_id(
         spec_from_dict("ch4_policy", {"clusters": [1, 3]})
@@ -108,6 +105,10 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
         ({"eval_episodes": 0}, "eval_episodes"),
         ({"curriculum_max_episodes": 0}, "curriculum_max_episodes"),
         ({"grid": "centre"}, "did you mean 'centres'"),
+        ({"curriculum_cap_unit": "episodes"}, "curriculum_cap_unit"),
+        ({"curriculum_threshold_unit": "N"}, "curriculum_threshold_unit"),
+        ({"curriculum_threshold": -0.022}, "N\\^2"),
+        ({"method": "curriculum", "reward": {"variant": "mean"}}, "baseline and momentum"),
         ({"ppo": {"minibatch_size": 1000}}, "multiple"),
     ],
 )
@@ -116,14 +117,31 @@ def test_spec_rejects_bad_values_naming_the_key(data, needle):
         spec_from_dict("ch4_policy", data)
 
 
-def test_a_spec_stored_before_the_grid_existed_keeps_its_id_and_is_on_the_ends_grid():
-    old = spec_to_dict(Ch4PolicySpec(method="single", clusters=(2,)))
-    del old["grid"]
+def test_the_curriculum_threshold_is_physical_and_follows_the_reward_scale():
+    spec = spec_from_dict("ch4_policy", {"method": "curriculum"})
+    assert spec.threshold_sc == 4.4e5  # "r_eb <= 2200" read as |w_eb| max S_c = 2200, w_eb = -0.005
+    assert spec.threshold_reward == pytest.approx(1e-5 * -0.005 * 4.4e5) == pytest.approx(-0.022)
+    rescaled = spec_from_dict("ch4_policy", {"method": "curriculum", "reward": {"scale": 1e-6}})
+    assert rescaled.threshold_sc == 4.4e5 and rescaled.threshold_reward == pytest.approx(-0.0022)
+    assert curriculum_of(rescaled, 8).threshold == rescaled.threshold_reward
+
+
+def test_a_spec_stored_before_the_grid_and_units_existed_keeps_its_id_and_what_it_ran():
+    old = spec_to_dict(Ch4PolicySpec(method="curriculum", clusters=(2,)))
+    for name in ("grid", "curriculum_cap_unit", "curriculum_threshold_unit"):
+        del old[name]
+    old["curriculum_threshold"] = -0.022  # the scaled r_eb it was given in
     text = json.dumps({"kind": "ch4_policy", "spec": old}, sort_keys=True, separators=(",", ":"))
     spec = spec_from_json(text)
     assert run_id(spec) == hashlib.sha256(text.encode()).hexdigest()[:16]
-    assert canonical_json(spec) == text and spec.grid == "ends"
-    assert run_id(Ch4PolicySpec(method="single", clusters=(2,))) != run_id(spec)
+    assert canonical_json(spec) == text
+    assert (spec.grid, spec.curriculum_cap_unit, spec.curriculum_threshold_unit) == ("ends", "robot_episodes", "reward")
+    assert spec.threshold_reward == -0.022 and spec.threshold_sc == pytest.approx(4.4e5)
+    legacy = curriculum_of(spec, 16)
+    assert (legacy.max_episodes, legacy.max_steps) == (1200 * 16, 0)  # finished episodes, as it ran
+    now = curriculum_of(spec_from_dict("ch4_policy", {"method": "curriculum"}), 16)
+    assert (now.max_episodes, now.max_steps) == (0, 1200 * 24)  # 1200 iterations of 24 steps
+    assert run_id(Ch4PolicySpec(method="curriculum", clusters=(2,))) != run_id(spec)
 
 
 def test_sweeps_expand():
@@ -177,19 +195,26 @@ def test_curriculum_stages_randomise_the_first_joints_only():
 
 
 def test_curriculum_advances_on_the_threshold_and_on_the_cap():
-    c = Curriculum(threshold=-0.022, max_episodes=100, window=10)
+    c = Curriculum(threshold=-0.022, window=10, max_steps=5)
     assert not c.update(np.full(9, -0.01))  # window not full yet
     assert c.update(np.full(1, -0.01)) and c.stage == 2 and c.advances[-1] == (1, 10, "threshold")
-    for _ in range(9):
+    assert (c.stages[0].windows, c.stages[0].met, c.stages[0].steps) == (1, 1, 2)
+    for _ in range(4):
         assert not c.update(np.full(10, -0.5))  # above the damage threshold: stays
-    assert c.update(np.full(10, -0.5)) and c.stage == 3 and c.advances[-1] == (2, 100, "cap")
-    c.update(np.full(10, 0.0))
-    assert c.stage == 4 and not c.update(np.full(10, 0.0)) and c.stage == 4  # last stage stays
+    assert c.update(np.full(10, -0.5)) and c.stage == 3 and c.advances[-1] == (2, 50, "cap")
+    assert (c.stages[1].windows, c.stages[1].met, c.stages[1].best) == (5, 0, -0.5)
+    assert not c.update(np.zeros(0), steps=4) and c.update(np.zeros(0))  # steps alone reach the cap
+    assert c.stage == 4 and c.stages[2].ended_by == "cap" and c.stages[2].windows == 0
+    for _ in range(3):
+        assert not c.update(np.full(10, 0.0))  # the last stage stays, its met windows still counted
+    assert c.stage == 4 and c.stages[3].met == 3 and c.stages[3].ended_by == ""
+    legacy = Curriculum(threshold=-0.022, window=10, max_episodes=20)  # finished episodes (legacy)
+    assert not legacy.update(np.full(10, -0.5), steps=100) and legacy.update(np.full(10, -0.5))
 
 
 def test_curriculum_task_feeds_finished_episodes_and_draws_from_the_current_stage():
     spec = spec_from_dict(
-        "ch4_policy", {"method": "curriculum", "curriculum_max_episodes": 1, "curriculum_threshold": -1e9}
+        "ch4_policy", {"method": "curriculum", "curriculum_max_episodes": 1000, "curriculum_threshold": 1e30}
     )
     task = Ch4FallTask(spec, 4, labels=ALL, k=3, nthread=1, seed=0)
     task.reset()
@@ -198,6 +223,10 @@ def test_curriculum_task_feeds_finished_episodes_and_draws_from_the_current_stag
         done = task.step(np.zeros((4, 14))).done
         task.reset(np.flatnonzero(done))
     assert task.curriculum.advances[0][2] == "threshold"
+    first = task.curriculum.stages[0]
+    assert first.windows == first.met == 1 and first.episodes >= 4 and first.steps >= 1
+    task.step(np.zeros((2, 14)), np.array([0, 1]))  # a subset (test falls) is no control step of the batch
+    assert task.curriculum.stages[1].steps == 0
 
 
 def test_cluster_obs_appends_the_one_hot_cluster():
@@ -402,12 +431,20 @@ def test_curriculum_job_records_its_stages(tmp_path: Path):
         {
             "method": "curriculum",
             "eval_episodes": 1,
-            "curriculum_max_episodes": 1,
+            "curriculum_max_episodes": 1,  # one PPO iteration per stage
+            "curriculum_threshold": 1.0,  # 1 N^2: never met, the cap ends every stage
             "ppo": {**TINY_PPO, "total_steps": 16 * 8 * 7},
         },
     )
     rows = run_ch4(spec, tmp_path / "run", nthread=1, clustering=record({p: 0 for p in SPREAD[:2]}, 1)).metrics
     values = {(k, step): v for k, step, v in rows}
-    assert values[("curriculum/final_stage", 0)] >= 2
-    assert values[("curriculum/advance", 1)] >= 16  # the cap: one episode per robot
+    assert values[("curriculum/final_stage", 0)] == 4
+    assert [values[("curriculum/iterations", s)] for s in (1, 2, 3, 4)] == [1, 1, 1, 4]  # the last: the rest
+    assert [values[("curriculum/by_threshold", s)] for s in (1, 2, 3)] == [0, 0, 0]
+    assert all(values[("curriculum/threshold_met", s)] == 0 for s in (1, 2, 3, 4))
+    assert values[("curriculum/threshold_sc", 0)] == 1.0
+    assert values[("curriculum/threshold_reward", 0)] == pytest.approx(1e-5 * -0.005)
+    assert ("curriculum/advance", 4) not in values and values[("curriculum/advance", 1)] >= 0
+    windows = [s for s in (1, 2, 3, 4) if values[("curriculum/windows", s)]]
+    assert all(values[("curriculum/best_sc", s)] > 1.0 for s in windows)  # a fall's max S_c, N^2
     assert values[("summary/poses", 0)] == 2

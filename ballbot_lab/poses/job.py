@@ -21,9 +21,14 @@ Metric rows: `pose/<id>/mcf`, `pose/<id>/free_mcf`, `pose/<id>/delta`, `pose/<id
 `summary/s_delta_std`, `summary/f_delta_m`, `summary/f_delta_std` (absent when there are no successes
 / failures), `summary/poses`, `summary/successes`; `policy/cluster_<c>` = c for each member (which
 policy serves which cluster; artifacts `cluster_<c>/policy_torchscript` ...), training curves
-`train/<key>` (multi: `train/cluster_<c>/<key>`); for the curriculum `curriculum/advance` (step =
-stage left, value = finished episodes it ran, all robots), `curriculum/by_threshold` (1: the
-threshold, 0: the cap ended it) and `curriculum/final_stage`.
+`train/<key>` (multi: `train/cluster_<c>/<key>`); for the curriculum `curriculum/threshold_sc` (the
+threshold as a max S_c, N^2), `curriculum/threshold_reward` (the same in r_eb units), per stage
+(step = stage) `curriculum/iterations` (PPO iterations it ran), `curriculum/episodes` (finished
+episodes, all robots), `curriculum/windows` (threshold tests, windows of `ppo.num_envs` finished
+episodes), `curriculum/threshold_met` (windows that met it), `curriculum/best_sc` (the lowest window
+mean of max S_c, N^2; absent without a window), for each stage left `curriculum/advance` (value =
+finished episodes it ran) and `curriculum/by_threshold` (1: the threshold, 0: the cap ended it),
+and `curriculum/final_stage`.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ from ballbot_lab.humanoid.engine import tilt_state
 from ballbot_lab.poses.grid import get_pose
 from ballbot_lab.poses.kmeans import clustering_grid
 from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
-from ballbot_lab.poses.task import Ch4FallTask, scope_poses
+from ballbot_lab.poses.task import Ch4FallTask, Curriculum, scope_poses
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store.poses import ClusteringRecord
 
@@ -210,13 +215,34 @@ def _train_member(
     ]
     curriculum = tasks[-1].curriculum if tasks else None
     if curriculum is not None:
-        for stage, episodes, reason in curriculum.advances:
-            rows += [
-                ("curriculum/advance", stage, float(episodes)),
-                ("curriculum/by_threshold", stage, float(reason == "threshold")),
-            ]
-        rows.append(("curriculum/final_stage", 0, float(curriculum.stage)))
+        rows += curriculum_rows(member, curriculum)
     return rows, files
+
+
+def curriculum_rows(spec: Ch4PolicySpec, curriculum: Curriculum) -> Rows:
+    """The curriculum's threshold and, per stage, how long it ran, how often its windows met the
+    threshold and how it ended (the module docstring lists the keys)."""
+    to_sc = spec.threshold_sc / spec.threshold_reward
+    rows: Rows = [
+        ("curriculum/threshold_sc", 0, spec.threshold_sc),
+        ("curriculum/threshold_reward", 0, spec.threshold_reward),
+    ]
+    for log in curriculum.stages:
+        rows += [
+            ("curriculum/iterations", log.stage, log.steps / spec.ppo.horizon),
+            ("curriculum/episodes", log.stage, float(log.episodes)),
+            ("curriculum/windows", log.stage, float(log.windows)),
+            ("curriculum/threshold_met", log.stage, float(log.met)),
+        ]
+        if log.windows:
+            rows.append(("curriculum/best_sc", log.stage, log.best * to_sc))
+        if log.ended_by:
+            rows += [
+                ("curriculum/advance", log.stage, float(log.episodes)),
+                ("curriculum/by_threshold", log.stage, float(log.ended_by == "threshold")),
+            ]
+    rows.append(("curriculum/final_stage", 0, float(curriculum.stage)))
+    return rows
 
 
 def evaluate(

@@ -76,10 +76,22 @@ CH4_METHODS = ("multi", "cluster_obs", "single", "curriculum")
 """The rows of Table 4.4: multi-policy, single policy with / without the cluster id, curriculum."""
 CH4_EPISODE_ITERATIONS = 5200
 """The thesis' training length of the single, cluster-id and curriculum policies ("5200 episodes",
-section 4.3.4), read as PPO iterations: with 4 stages of at most 1200 the curriculum could not
-reach 5200 fall episodes per robot otherwise, and 5.4 days match thousands of updates."""
+section 4.3.4). Every training count of chapter 4 (this 5200, the members' 300, the curriculum's 1200
+per scenario) is read in one unit, PPO iterations (one rollout of `horizon` control steps of every
+robot, then one update): a PPO training's length is set in iterations before it starts (a count of
+finished falls is known only afterwards); the 1200 per stage must be in the unit of the 5200 they
+are part of (3 capped stages x 1200 = 3600 leave the last stage at least 1600 of 5200); and chapter
+5's "episodes" are read the same way (docs/balance.md)."""
 CH4_MEMBER_ITERATIONS = 300
 """The thesis' training length of each multi-policy member and of the cluster-size study (300)."""
+CH4_STAGE_ITERATIONS = 1200
+"""The thesis' cap on a curriculum stage ("1200 episodes per scenario"), in PPO iterations."""
+CURRICULUM_CAP_UNITS = ("iterations", "robot_episodes")
+"""What `curriculum_max_episodes` counts: PPO iterations (our reading), or finished episodes per
+robot (the legacy reading, of curriculum runs stored before the unit had a name)."""
+THRESHOLD_UNITS = ("N2", "reward")
+"""What `curriculum_threshold` is in: the maximum S_c in N^2 (physical), or the scaled end reward
+r_eb (the legacy unit, of runs stored before the unit had a name)."""
 
 
 @dataclass(frozen=True)
@@ -125,7 +137,11 @@ class Ch4PolicySpec:
     """
 
     kind: ClassVar[str] = "ch4_policy"
-    LEGACY: ClassVar[dict[str, Any]] = {"grid": LEGACY_GRID}
+    LEGACY: ClassVar[dict[str, Any]] = {
+        "grid": LEGACY_GRID,
+        "curriculum_cap_unit": "robot_episodes",
+        "curriculum_threshold_unit": "reward",
+    }
     """Fields added after runs were stored, at the value those runs had (`core.spec.canonical_json`
     leaves them out there, so an old run keeps its id and is read as what it ran)."""
 
@@ -160,13 +176,24 @@ class Ch4PolicySpec:
     """Test falls per grid pose (thesis: 20)."""
     eval_seed: int = 1_000_000
     """Seed of the test falls: episode e of every pose draws its tilt from (eval_seed, e)."""
-    curriculum_threshold: float = -0.022
-    """Stage advance when the mean end reward r_eb of the last `ppo.num_envs` finished episodes
-    reaches this (>=). The thesis advances at "r_eb <= 2200", a damage magnitude: we read it as
-    |w_b| max S_c = 2200 (weighted, as the end reward of order 10^2 it describes), i.e. max S_c =
-    4.4e5 N^2 (about 660 N); our r_eb = scale * w_b * max S_c, so -1e-5 * 2200 = -0.022."""
-    curriculum_max_episodes: int = 1200
-    """...or when a stage has run this many episodes per robot (finished episodes / num_envs)."""
+    curriculum_threshold: float = 4.4e5
+    """A stage ends when the mean damage of a window of `ppo.num_envs` finished episodes is at most
+    this (in `curriculum_threshold_unit`). The thesis advances at "r_eb <= 2200", a damage magnitude
+    (eq. 4.4 defines r_eb = max S_c without its weight). We read 2200 as the weighted magnitude,
+    |w_eb| max S_c, the scale of the end reward of order 10^2 the thesis describes: max S_c <=
+    2200 / 0.005 = 4.4e5 N^2, about 660 N if one body carries the impact (docs/ch4.md gives the
+    unweighted reading, 2200 N^2, and why not)."""
+    curriculum_threshold_unit: str = "N2"
+    """"N2": `curriculum_threshold` is a max S_c in N^2, turned into reward units through the spec's
+    own reward (`threshold_reward`); "reward": it is the scaled r_eb itself (legacy: -0.022 was
+    4.4e5 N^2 at scale 1e-5 and w_b -0.005)."""
+    curriculum_max_episodes: int = CH4_STAGE_ITERATIONS
+    """...or when the stage has run this many of the thesis' "episodes" (1200 per scenario), in
+    `curriculum_cap_unit`. The last stage runs to the end of the training."""
+    curriculum_cap_unit: str = "iterations"
+    """What `curriculum_max_episodes` counts: "iterations", PPO iterations (the unit of every chapter
+    4 training count, see CH4_EPISODE_ITERATIONS), or "robot_episodes", finished episodes divided
+    by `ppo.num_envs` (the legacy reading)."""
 
     def validate(self, where: str = "spec") -> None:
         if self.method not in CH4_METHODS:
@@ -191,6 +218,27 @@ class Ch4PolicySpec:
         check_grid(self.grid, f"{where}.grid")
         if self.curriculum_max_episodes < 1:
             raise UserError(f"{where}.curriculum_max_episodes must be at least 1, got {self.curriculum_max_episodes}")
+        for name, choices in (
+            ("curriculum_cap_unit", CURRICULUM_CAP_UNITS),
+            ("curriculum_threshold_unit", THRESHOLD_UNITS),
+        ):
+            value = getattr(self, name)
+            if value not in choices:
+                raise UserError(
+                    f"{where}.{name} = {value!r}: choose one of {', '.join(choices)}{closest(value, choices)}"
+                )
+        if self.curriculum_threshold_unit == "N2" and not self.curriculum_threshold > 0:
+            raise UserError(
+                f"{where}.curriculum_threshold is a max S_c in N^2: it must be > 0, got {self.curriculum_threshold}"
+            )
+        if self.method == "curriculum":
+            if self.reward.variant not in ("baseline", "momentum"):
+                raise UserError(
+                    f"{where}.reward.variant = {self.reward.variant!r}: the curriculum threshold is on "
+                    "r_eb = w_b max S_c, the end term of the baseline and momentum variants only"
+                )
+            if not self.reward.w_b < 0:
+                raise UserError(f"{where}.reward.w_b must be < 0 for the curriculum threshold, got {self.reward.w_b}")
         self.sim.validate(f"{where}.sim")
         self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
@@ -202,6 +250,21 @@ class Ch4PolicySpec:
     def normalized(self) -> Ch4PolicySpec:
         """Clusters in label order, so that the same set gives the same run id."""
         return dataclasses.replace(self, clusters=tuple(sorted(self.clusters)))
+
+    @property
+    def threshold_sc(self) -> float:
+        """The curriculum threshold as a max S_c, N^2."""
+        if self.curriculum_threshold_unit == "N2":
+            return self.curriculum_threshold
+        return self.curriculum_threshold / (self.reward.scale * self.reward.w_b)
+
+    @property
+    def threshold_reward(self) -> float:
+        """The curriculum threshold in the units of the task's r_eb term: scale x w_b x max S_c
+        (negative; a window advances when its mean r_eb is at least this)."""
+        if self.curriculum_threshold_unit == "reward":
+            return self.curriculum_threshold
+        return self.reward.scale * self.reward.w_b * self.curriculum_threshold
 
     @property
     def arms(self) -> str:

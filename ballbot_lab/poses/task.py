@@ -14,11 +14,13 @@ spec's `grid`):
 scope smaller than the whole grid is uniform over the union of its poses' interval boxes (a pose
 drawn with probability proportional to its box's volume, then uniform inside it).
 
-The curriculum advances (`Curriculum`) when the mean end reward r_eb of the last `ppo.num_envs`
-finished episodes reaches `spec.curriculum_threshold`, or when the stage has run
-`spec.curriculum_max_episodes` episodes per robot. The rsl-rl VecEnv restarts finished robots with
-`task.reset(done)` right after `task.step`, so `step` feeds the curriculum and `reset` draws from
-the stage it is in then.
+The curriculum advances (`Curriculum`) when the mean end reward r_eb of a window of `ppo.num_envs`
+finished episodes reaches the spec's threshold (`Ch4PolicySpec.threshold_reward`: the max S_c
+threshold in N^2 times the reward's scale and w_b), or when the stage has run
+`spec.curriculum_max_episodes` PPO iterations (`horizon` control steps of every robot; legacy:
+finished episodes per robot). The rsl-rl VecEnv steps every robot once per control step and
+restarts finished robots with `task.reset(done)` right after `task.step`, so `step` feeds the
+curriculum and `reset` draws from the stage it is in then.
 """
 
 from __future__ import annotations
@@ -47,43 +49,93 @@ CURRICULUM_STAGES = len(GRID_SUFFIXES)
 
 
 @dataclass
+class StageLog:
+    """What one curriculum stage did: how long it ran, how its threshold tests went, how it ended."""
+
+    stage: int
+    steps: int = 0
+    """Control steps of the whole batch (an iteration is `horizon` of them)."""
+    episodes: int = 0
+    """Finished (unflagged) episodes of all robots."""
+    windows: int = 0
+    """Threshold tests: windows of `Curriculum.window` finished episodes."""
+    met: int = 0
+    """Windows whose mean r_eb met the threshold (the first one ends the stage, but the last stage's
+    keep being counted)."""
+    best: float = float("-inf")
+    """The highest window mean of r_eb (the least damage), reward units; -inf before a window."""
+    ended_by: str = ""
+    """"threshold", "cap", or "" for the stage the training ended in."""
+
+
+@dataclass
 class Curriculum:
-    """Stage bookkeeping of the curriculum method, fed with the r_eb of finished episodes."""
+    """Stage bookkeeping of the curriculum method, fed once per control step of the batch with the
+    r_eb of the episodes that finished in it."""
 
     threshold: float
-    """Advance when the mean r_eb of a window reaches this (>=; r_eb is <= 0)."""
-    max_episodes: int
-    """Total finished episodes after which a stage ends regardless (episodes per robot x robots)."""
+    """Advance when the mean r_eb of a window reaches this (>=; r_eb is <= 0), reward units."""
     window: int
     """Finished episodes averaged for the threshold test."""
-    stage: int = 1
-    stage_episodes: int = 0
-    advances: list[tuple[int, int, str]] = field(default_factory=list)
-    """(stage left, episodes it ran, "threshold" or "cap") for every advance."""
+    max_steps: int = 0
+    """Control steps of the batch after which a stage ends regardless (iterations x horizon); 0: no
+    such cap."""
+    max_episodes: int = 0
+    """Finished episodes after which a stage ends regardless (the legacy cap, episodes per robot x
+    robots); 0: no such cap."""
+    stages: list[StageLog] = field(default_factory=lambda: [StageLog(1)])
     _sum: float = 0.0
     _count: int = 0
 
-    def update(self, r_eb: np.ndarray) -> bool:
-        """Count finished episodes' end rewards; True if the stage advanced."""
-        if self.stage >= CURRICULUM_STAGES or len(r_eb) == 0:
-            return False
-        self.stage_episodes += len(r_eb)
+    @property
+    def stage(self) -> int:
+        return self.stages[-1].stage
+
+    @property
+    def advances(self) -> list[tuple[int, int, str]]:
+        """(stage left, finished episodes it ran, "threshold" or "cap") for every advance."""
+        return [(s.stage, s.episodes, s.ended_by) for s in self.stages if s.ended_by]
+
+    def update(self, r_eb: np.ndarray, steps: int = 1) -> bool:
+        """Count `steps` control steps and the end rewards of the episodes finished in them; True
+        if the stage advanced."""
+        log = self.stages[-1]
+        log.steps += steps
+        log.episodes += len(r_eb)
         self._sum += float(np.sum(r_eb))
         self._count += len(r_eb)
         reason = None
         if self._count >= self.window:
-            if self._sum / self._count >= self.threshold:
+            mean = self._sum / self._count
+            log.windows += 1
+            log.best = max(log.best, mean)
+            if mean >= self.threshold:
+                log.met += 1
                 reason = "threshold"
             self._sum, self._count = 0.0, 0
-        if reason is None and self.stage_episodes >= self.max_episodes:
+        if reason is None and (
+            (self.max_steps and log.steps >= self.max_steps)
+            or (self.max_episodes and log.episodes >= self.max_episodes)
+        ):
             reason = "cap"
-        if reason is None:
+        if reason is None or self.stage >= CURRICULUM_STAGES:
             return False
-        self.advances.append((self.stage, self.stage_episodes, reason))
-        self.stage += 1
-        self.stage_episodes = 0
+        log.ended_by = reason
+        self.stages.append(StageLog(self.stage + 1))
         self._sum, self._count = 0.0, 0
         return True
+
+
+def curriculum_of(spec: Ch4PolicySpec, num_envs: int) -> Curriculum:
+    """The curriculum of a spec trained with `num_envs` robots: its threshold in reward units, its
+    cap in control steps (iterations) or finished episodes (legacy)."""
+    iterations = spec.curriculum_cap_unit == "iterations"
+    return Curriculum(
+        threshold=spec.threshold_reward,
+        window=num_envs,
+        max_steps=spec.curriculum_max_episodes * spec.ppo.horizon if iterations else 0,
+        max_episodes=0 if iterations else spec.curriculum_max_episodes * num_envs,
+    )
 
 
 def scope_poses(labels: dict[int, int], clusters: tuple[int, ...]) -> list[int]:
@@ -144,11 +196,7 @@ class Ch4FallTask(FallTask):
         for p, lab in self.labels.items():
             self._table[p] = lab
         self.with_cluster = spec.method == "cluster_obs"
-        self.curriculum = (
-            Curriculum(spec.curriculum_threshold, spec.curriculum_max_episodes * num_envs, num_envs)
-            if spec.method == "curriculum"
-            else None
-        )
+        self.curriculum = curriculum_of(spec, num_envs) if spec.method == "curriculum" else None
         self.cluster_id = np.zeros(num_envs, int)
         super().__init__(spec, num_envs, nthread=nthread, seed=seed, trace_steps=trace_steps)
 
@@ -192,5 +240,6 @@ class Ch4FallTask(FallTask):
         result = super().step(actions, ids)
         if self.curriculum is not None:
             finished = result.done & ~result.flagged
-            self.curriculum.update(result.terms["r_eb"][finished])
+            # a control step of the batch only when every robot stepped (training; tests step subsets)
+            self.curriculum.update(result.terms["r_eb"][finished], steps=int(ids is None or len(ids) == self.n))
         return result
