@@ -358,10 +358,16 @@ def test_cli_cluster_show_and_scan_on_a_tiny_dataset(tmp_path: Path):
     scan = invoke("cluster", "--scan", *common)
     assert scan.exit_code == 0, scan.output
     assert "best k:" in scan.output and "skipped k = 24, 26" in scan.output
+    ends = invoke("cluster", "--k", "3", "--grid", "ends", *common)  # the legacy grid: its own dataset
+    assert ends.exit_code == 0, ends.output
+    assert "(ends grid): simulated 24 of 24 poses" in ends.output
+    shown = invoke("cluster", "--k", "3", "--show", "--db", db).output
+    assert "ends grid" in shown and "shoulder_sagittal: 0=-180" in shown  # k3 now of the ends dataset
     con = sqlite3.connect(db)
     try:
         assert con.execute("SELECT count(*) FROM cluster_labels").fetchone()[0] == 24
         assert con.execute("SELECT count(*) FROM silhouette_scans").fetchone()[0] == 11  # k = 2..22
+        assert con.execute("SELECT count(*) FROM pose_datasets").fetchone()[0] == 2
     finally:
         con.close()
 
@@ -391,7 +397,7 @@ def test_cli_bad_input_exits_2_naming_the_problem(tmp_path: Path, args, needle):
 def test_cli_cluster_has_help_with_an_example():
     result = invoke("cluster", "--help")
     assert result.exit_code == 0 and "Example: ballbot-lab cluster --k 12" in result.output
-    for option in ("--k", "--scan", "--show", "--rebuild", "--seed", "--episodes", "--db"):
+    for option in ("--k", "--scan", "--show", "--rebuild", "--seed", "--episodes", "--grid", "--db"):
         assert option in result.output
 
 
