@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from sqlalchemy.orm import Session
 
 from ballbot_lab.balance.job import evaluate_balance, run_balance
 from ballbot_lab.balance.replay import replay_balance
@@ -22,12 +24,13 @@ from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.balance.trace import TRACE_ARTIFACT
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.results import Artifact, JobResult, Replay, ReplayRequest
-from ballbot_lab.core.spec import build_spec, spec_to_dict
+from ballbot_lab.core.spec import build_spec, spec_to_dict, with_legacy
 from ballbot_lab.falls.freefall_job import run_freefall
 from ballbot_lab.falls.policy_job import evaluate_controller, run_policy
 from ballbot_lab.falls.replay import replay_freefall, replay_policy
-from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec, with_stored_validation
+from ballbot_lab.falls.spec import FreeFallSpec, PolicySpec
 from ballbot_lab.humanoid.spec import with_stored_physics
+from ballbot_lab.poses.job import check_inputs as check_ch4_inputs
 from ballbot_lab.poses.job import run_ch4
 from ballbot_lab.poses.spec import Ch4PolicySpec, PoseDatasetSpec
 from ballbot_lab.rl.config import BEST_POLICY_ARTIFACT, POLICY_ARTIFACT
@@ -58,10 +61,12 @@ class Experiment:
     """`replay(spec, run_dir, request)`: one episode as states to draw (`ballbot-lab render`)."""
     replay_reads: tuple[str, ...] = ()
     """The stored artifacts `replay` loads (by name), checked against their checksums first."""
+    inputs: Callable[[Session, Sequence[Any]], list[str]] | None = None
+    """`inputs(session, specs)`: what runs of these specs read from the database and it lacks, one
+    sentence each; a sweep with any stops before its first run (None: they read nothing)."""
     upgrades: tuple[Callable[[dict[str, Any]], dict[str, Any]], ...] = ()
-    """Applied in order to a stored spec's data before it is read: each gives a spec stored before a
-    section existed the value it ran with (not today's default). Humanoid kinds get
-    `humanoid.spec.with_stored_physics` first."""
+    """Rewrites of a stored spec's data, applied in order after the legacy fill (`with_legacy`) and
+    the physics upgrade, for a stored value whose meaning changed (not a field that was added)."""
 
     @property
     def sweepable(self) -> bool:
@@ -104,7 +109,6 @@ EXPERIMENTS: dict[str, Experiment] = {
             evaluate_reads=(POLICY_ARTIFACT, BEST_POLICY_ARTIFACT),
             replay=replay_policy,
             replay_reads=(POLICY_ARTIFACT, BEST_POLICY_ARTIFACT),
-            upgrades=(with_stored_validation,),
         ),
         Experiment(
             PoseDatasetSpec.kind,
@@ -119,6 +123,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             run_ch4,
             lambda s: f"training the {s.method} method on clustering {s.clustering}, then evaluating",
             humanoid=True,
+            inputs=check_ch4_inputs,
         ),
         Experiment(
             BalanceSpec.kind,
@@ -175,10 +180,14 @@ def spec_from_json(text: str) -> Any:
 
 
 def stored_spec(kind: str, data: dict[str, Any]) -> Any:
-    """The spec of a stored run; humanoid specs stored before the physics section get the physics
-    they ran on (`humanoid.spec.with_stored_physics`)."""
+    """The spec of a stored run: fields added since it was stored at the value it ran with (the spec
+    class's `LEGACY`, `core.spec.with_legacy`), humanoid specs stored before the physics section
+    with the physics they ran on (`humanoid.spec.with_stored_physics`)."""
     e = experiment(kind)
-    for upgrade in ((with_stored_physics,) if e.humanoid else ()) + e.upgrades:
+    data = with_legacy(e.spec_class, data)
+    if e.humanoid:
+        data = with_stored_physics(data)
+    for upgrade in e.upgrades:
         data = upgrade(data)
     return spec_from_dict(kind, data, where="stored spec")
 

@@ -4,6 +4,7 @@ test falls evaluate, and that validating changes nothing of the training itself.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 
 import numpy as np
@@ -114,8 +115,12 @@ def test_best_needs_a_validation_and_old_specs_read_as_last():
         spec_from_dict("policy", {"eval": {"checkpoint": "lats"}})
     stored = dataclasses.asdict(PolicySpec())
     del stored["validation"], stored["eval"]["checkpoint"]
+    del stored["ppo"]["bf16"]
     old = stored_spec("policy", stored)
-    assert old.validation.every == 0 and old.eval.checkpoint == "last"
+    assert old.validation.every == 0 and old.eval.checkpoint == "last" and not old.ppo.bf16
+    # and keeps the run id it was stored under: the id of exactly the data that was stored
+    as_stored = json.dumps({"kind": "policy", "spec": stored}, sort_keys=True, separators=(",", ":"))
+    assert canonical_json(old) == as_stored and run_id(old) == hashlib.sha256(as_stored.encode()).hexdigest()[:16]
     # the reflex trains nothing: its validation and checkpoint settings do not enter its run id
     reflex = spec_from_dict("policy", {"controller": "reflex", "validation": {"every": 3}})
     assert reflex.validation == ValidationSpec() and reflex.eval.checkpoint == EvalSpec().checkpoint

@@ -76,25 +76,42 @@ def spec_to_dict(spec: Any) -> dict[str, Any]:
     return dataclasses.asdict(spec)
 
 
-ADDED_LATER = "added_later"
-"""Field metadata key: a field added after runs were stored, whose default is what those runs did.
-At its default it is left out of the canonical JSON, so the run ids of specs that leave it there
-stay what they were (`field(default=..., metadata={ADDED_LATER: True})`)."""
+LEGACY = "LEGACY"
+"""A spec class (or section class) may name, in a class attribute `LEGACY: ClassVar[dict]`, fields
+added after runs were stored, each with the value (plain data) those runs had. `canonical_json`
+leaves such a field out while it holds that value, so a spec stored before the field existed keeps
+its run id; `with_legacy` fills it back when a stored spec is read, so it reads as what it ran."""
 
 
 def canonical_json(spec: Any) -> str:
-    """Key-sorted, whitespace-free JSON of the kind and every field (but `ADDED_LATER` fields at
-    their default): what the run id hashes and the database stores."""
+    """Key-sorted, whitespace-free JSON of the kind and every field (but fields at their `LEGACY`
+    value, at any depth): what the run id hashes and the database stores."""
     return json.dumps({"kind": spec.kind, "spec": _identity(spec)}, sort_keys=True, separators=(",", ":"))
 
 
 def _identity(spec: Any) -> dict[str, Any]:
+    legacy: dict[str, Any] = getattr(type(spec), LEGACY, {})
     out: dict[str, Any] = {}
     for f in dataclasses.fields(spec):
         value = getattr(spec, f.name)
-        if f.metadata.get(ADDED_LATER) and f.default is not dataclasses.MISSING and value == f.default:
+        section = dataclasses.is_dataclass(value) and not isinstance(value, type)
+        data = _identity(value) if section else value
+        plain = spec_to_dict(value) if section else value
+        if f.name in legacy and json.loads(json.dumps(plain)) == legacy[f.name]:
             continue
-        out[f.name] = _identity(value) if dataclasses.is_dataclass(value) else value
+        out[f.name] = data
+    return out
+
+
+def with_legacy(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    """Stored spec data of class `cls` with every absent `LEGACY` field (at any depth) at its legacy
+    value: what the runs stored before that field existed did (the inverse of `canonical_json`)."""
+    out = {**getattr(cls, LEGACY, {}), **data}
+    hints = typing.get_type_hints(cls)
+    for name, value in out.items():
+        section = hints.get(name)
+        if isinstance(section, type) and dataclasses.is_dataclass(section) and isinstance(value, dict):
+            out[name] = with_legacy(section, value)
     return out
 
 

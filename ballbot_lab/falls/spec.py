@@ -141,6 +141,9 @@ class ValidationSpec:
 class EvalSpec:
     """Test episodes of a trained (or scripted) controller and of the free fall on the same seeds."""
 
+    LEGACY: ClassVar[dict[str, Any]] = {"checkpoint": "last"}
+    """Runs stored before the choice existed evaluated their last policy (`core.spec.LEGACY`)."""
+
     episodes: int = 100
     """Test falls per test configuration, each paired with the free fall from the same start. The
     thesis tests 10; 100 make a reduction's 95 % interval a few points wide (`eval.episodes = 10`
@@ -179,6 +182,8 @@ class PolicySpec:
     """
 
     kind: ClassVar[str] = "policy"
+    LEGACY: ClassVar[dict[str, Any]] = {"validation": {"every": 0, "falls": 32, "seed": 2_000_000}}
+    """Runs stored before validation existed trained without one (`core.spec.LEGACY`)."""
 
     arms: str = "along"
     """Training configuration: along, left_bent, right_bent, both_bent or mixed."""
@@ -255,11 +260,3 @@ class PolicySpec:
         return {"baseline": "Baseline", "momentum": "Momentum-Based", "mean": "Mean-Based", "dense": "Dense"}[
             self.reward.variant
         ]
-
-
-def with_stored_validation(data: dict[str, Any]) -> dict[str, Any]:
-    """A stored policy spec as the current code reads it: specs stored before validation existed
-    trained without one and evaluated their last policy."""
-    if "validation" in data or "ppo" not in data:
-        return data
-    return {**data, "validation": {"every": 0}, "eval": {**data.get("eval", {}), "checkpoint": "last"}}

@@ -4,13 +4,23 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.falls.spec import ActionSpec, RewardSpec
 from ballbot_lab.humanoid.spec import FallInit, GroundRule, PhysicsSpec
+from ballbot_lab.poses.grid import check_grid
 from ballbot_lab.rl.spec import PPOSpec
+
+LEGACY_GRID = "ends"
+"""The grid of the datasets and runs stored before the grid had a name (`poses/grid.py`)."""
+
+
+def stored_grid(data: dict[str, Any]) -> str:
+    """The grid of a stored pose-dataset or ch4_policy spec (its "spec" part): specs stored before
+    the field existed were built on the legacy grid."""
+    return str(data.get("grid", LEGACY_GRID))
 
 
 @dataclass(frozen=True)
@@ -19,7 +29,14 @@ class PoseDatasetSpec:
     (`cluster.poses`), no policy, summarised per pose into the features K-means clusters."""
 
     kind: ClassVar[str] = "pose_dataset"
+    LEGACY: ClassVar[dict[str, Any]] = {"grid": LEGACY_GRID}
+    """Fields added after datasets were stored, at the value those had (`core.spec.canonical_json`
+    leaves them out there, so an old dataset keeps its id)."""
 
+    grid: str = "centres"
+    """The pose grid (`poses/grid.py`): "centres", each joint's range cut into 5 equal intervals
+    represented by their centres (our reading of the thesis' "5 equally spaced intervals"), or
+    "ends", 5 equally spaced values with both range ends (the legacy reading)."""
     episodes_per_pose: int = 20
     """Free falls per pose (thesis: 20)."""
     seed: int = 0
@@ -35,6 +52,7 @@ class PoseDatasetSpec:
     ground: GroundRule = field(default_factory=GroundRule)
 
     def validate(self, where: str = "spec") -> None:
+        check_grid(self.grid, f"{where}.grid")
         if self.episodes_per_pose < 1:
             raise UserError(f"{where}.episodes_per_pose must be at least 1, got {self.episodes_per_pose}")
         if self.seed < 0:
@@ -58,16 +76,29 @@ CH4_METHODS = ("multi", "cluster_obs", "single", "curriculum")
 """The rows of Table 4.4: multi-policy, single policy with / without the cluster id, curriculum."""
 CH4_EPISODE_ITERATIONS = 5200
 """The thesis' training length of the single, cluster-id and curriculum policies ("5200 episodes",
-section 4.3.4), read as PPO iterations: with 4 stages of at most 1200 the curriculum could not
-reach 5200 fall episodes per robot otherwise, and 5.4 days match thousands of updates."""
+section 4.3.4). Every training count of chapter 4 (this 5200, the members' 300, the curriculum's 1200
+per scenario) is read in one unit, PPO iterations (one rollout of `horizon` control steps of every
+robot, then one update): a PPO training's length is set in iterations before it starts (a count of
+finished falls is known only afterwards); the 1200 per stage must be in the unit of the 5200 they
+are part of (3 capped stages x 1200 = 3600 leave the last stage at least 1600 of 5200); and chapter
+5's "episodes" are read the same way (docs/balance.md)."""
 CH4_MEMBER_ITERATIONS = 300
 """The thesis' training length of each multi-policy member and of the cluster-size study (300)."""
+CH4_STAGE_ITERATIONS = 1200
+"""The thesis' cap on a curriculum stage ("1200 episodes per scenario"), in PPO iterations."""
+CURRICULUM_CAP_UNITS = ("iterations", "robot_episodes")
+"""What `curriculum_max_episodes` counts: PPO iterations (our reading), or finished episodes per
+robot (the legacy reading, of curriculum runs stored before the unit had a name)."""
+THRESHOLD_UNITS = ("N2", "reward")
+"""What `curriculum_threshold` is in: the maximum S_c in N^2 (physical), or the scaled end reward
+r_eb (the legacy unit, of runs stored before the unit had a name)."""
 
 
 @dataclass(frozen=True)
 class Ch4SimSpec(SimSpec):
-    """SimSpec with the chapter 4 defaults (Table 4.1): 200 Hz simulator, 12.5 Hz controller, 5 s.
-    Its own class, so that a sweep overriding one field keeps these defaults for the others."""
+    """SimSpec with the chapter 4 defaults: 12.5 Hz controller and 5 s episodes (Table 4.1), the
+    200 Hz simulator (section 4.3.1's text; Table 4.1 does not list it). Its own class, so that a
+    sweep overriding one field keeps these defaults for the others."""
 
     sim_hz: float = 200.0
     control_hz: float = 12.5
@@ -76,10 +107,14 @@ class Ch4SimSpec(SimSpec):
 
 @dataclass(frozen=True)
 class Ch4PPOSpec(PPOSpec):
-    """PPOSpec with the Table 4.1 defaults: 4096 envs, 24 steps per update, mini-batch 16384, KL
-    8e-3, MLP [512, 256, 128] ELU; total_steps = 5200 iterations (CH4_EPISODE_ITERATIONS) of 4096 x
-    24 steps per policy (a multi-policy sweep sets 300 iterations, CH4_MEMBER_ITERATIONS, per member).
-    The other fields keep Table 3.1's values (the thesis gives no others)."""
+    """PPOSpec with the chapter 4 defaults. From Table 4.1: 4096 envs, 24 steps per update,
+    mini-batch 16384, KL 8e-3. From section 4.3.1's text: MLP [512, 256, 128] ELU. From section
+    4.3.4: total_steps = 5200 iterations (CH4_EPISODE_ITERATIONS, our reading of its "5200
+    episodes") of 4096 x 24 steps per policy (a multi-policy sweep sets 300 iterations,
+    CH4_MEMBER_ITERATIONS, per member). The thesis gives nothing else for chapter 4: `epochs` = 4
+    is carried over from Table 3.1 (our choice), and learning_rate, gamma, lam, clip, entropy_coef,
+    init_noise_std and save_interval are ours (`rl.spec.PPOSpec`; neither Table 3.1 nor 4.1 gives
+    them)."""
 
     num_envs: int = 4096
     horizon: int = 24
@@ -98,13 +133,23 @@ class Ch4PolicySpec:
     Training poses per method: `multi` one policy per cluster, each from grid poses of its cluster plus
     noise inside the joint intervals; `cluster_obs` uniformly random shoulder/elbow poses with the
     pose's cluster (one-hot of k) appended to the observation; `single` the same without it;
-    `curriculum` joint 1 randomised, then 1-2, 1-3, 1-4 (`envs/ch4_task.py`).
+    `curriculum` joint 1 randomised, then 1-2, 1-3, 1-4 (`poses/task.py`).
     """
 
     kind: ClassVar[str] = "ch4_policy"
+    LEGACY: ClassVar[dict[str, Any]] = {
+        "grid": LEGACY_GRID,
+        "curriculum_cap_unit": "robot_episodes",
+        "curriculum_threshold_unit": "reward",
+    }
+    """Fields added after runs were stored, at the value those runs had (`core.spec.canonical_json`
+    leaves them out there, so an old run keeps its id and is read as what it ran)."""
 
     method: str = "multi"
     """multi, cluster_obs, single or curriculum (Table 4.4 rows)."""
+    grid: str = "centres"
+    """The pose grid (`poses/grid.py`, "centres" or the legacy "ends"): the poses the policies are
+    trained and tested on. The clustering must come from a dataset of the same grid."""
     clustering: str = "k12"
     """Name of a stored clustering (`ballbot-lab cluster --k 12` stores k12)."""
     clusters: tuple[int, ...] = ()
@@ -118,7 +163,7 @@ class Ch4PolicySpec:
     count_ball: bool = False
     """Count the ball's floor contact in rewards and metrics (see FreeFallSpec)."""
     sim: Ch4SimSpec = field(default_factory=Ch4SimSpec)
-    """Table 4.1: 12.5 Hz controller, 200 Hz simulator, 5 s episodes."""
+    """12.5 Hz controller, 5 s episodes (Table 4.1), 200 Hz simulator (section 4.3.1)."""
     physics: PhysicsSpec = field(default_factory=PhysicsSpec)
     init: FallInit = field(default_factory=FallInit)
     ground: GroundRule = field(default_factory=GroundRule)
@@ -126,18 +171,29 @@ class Ch4PolicySpec:
     """Table 4.2: w_eb = -0.005, w_ej = -0.05, w_m (our w_v, the joint-velocity term) = -0.005."""
     action: ActionSpec = field(default_factory=ActionSpec)
     ppo: Ch4PPOSpec = field(default_factory=Ch4PPOSpec)
-    """Table 4.1 (see Ch4PPOSpec)."""
+    """Table 4.1 and what the thesis leaves open (see Ch4PPOSpec)."""
     eval_episodes: int = 20
     """Test falls per grid pose (thesis: 20)."""
     eval_seed: int = 1_000_000
     """Seed of the test falls: episode e of every pose draws its tilt from (eval_seed, e)."""
-    curriculum_threshold: float = -0.022
-    """Stage advance when the mean end reward r_eb of the last `ppo.num_envs` finished episodes
-    reaches this (>=). The thesis advances at "r_eb <= 2200", a damage magnitude: we read it as
-    |w_b| max S_c = 2200 (weighted, as the end reward of order 10^2 it describes), i.e. max S_c =
-    4.4e5 N^2 (about 660 N); our r_eb = scale * w_b * max S_c, so -1e-5 * 2200 = -0.022."""
-    curriculum_max_episodes: int = 1200
-    """...or when a stage has run this many episodes per robot (finished episodes / num_envs)."""
+    curriculum_threshold: float = 4.4e5
+    """A stage ends when the mean damage of a window of `ppo.num_envs` finished episodes is at most
+    this (in `curriculum_threshold_unit`). The thesis advances at "r_eb <= 2200", a damage magnitude
+    (eq. 4.4 defines r_eb = max S_c without its weight). We read 2200 as the weighted magnitude,
+    |w_eb| max S_c, the scale of the end reward of order 10^2 the thesis describes: max S_c <=
+    2200 / 0.005 = 4.4e5 N^2, about 660 N if one body carries the impact (docs/ch4.md gives the
+    unweighted reading, 2200 N^2, and why not)."""
+    curriculum_threshold_unit: str = "N2"
+    """"N2": `curriculum_threshold` is a max S_c in N^2, turned into reward units through the spec's
+    own reward (`threshold_reward`); "reward": it is the scaled r_eb itself (legacy: -0.022 was
+    4.4e5 N^2 at scale 1e-5 and w_b -0.005)."""
+    curriculum_max_episodes: int = CH4_STAGE_ITERATIONS
+    """...or when the stage has run this many of the thesis' "episodes" (1200 per scenario), in
+    `curriculum_cap_unit`. The last stage runs to the end of the training."""
+    curriculum_cap_unit: str = "iterations"
+    """What `curriculum_max_episodes` counts: "iterations", PPO iterations (the unit of every chapter
+    4 training count, see CH4_EPISODE_ITERATIONS), or "robot_episodes", finished episodes divided
+    by `ppo.num_envs` (the legacy reading)."""
 
     def validate(self, where: str = "spec") -> None:
         if self.method not in CH4_METHODS:
@@ -159,8 +215,30 @@ class Ch4PolicySpec:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         if self.eval_episodes < 1:
             raise UserError(f"{where}.eval_episodes must be at least 1, got {self.eval_episodes}")
+        check_grid(self.grid, f"{where}.grid")
         if self.curriculum_max_episodes < 1:
             raise UserError(f"{where}.curriculum_max_episodes must be at least 1, got {self.curriculum_max_episodes}")
+        for name, choices in (
+            ("curriculum_cap_unit", CURRICULUM_CAP_UNITS),
+            ("curriculum_threshold_unit", THRESHOLD_UNITS),
+        ):
+            value = getattr(self, name)
+            if value not in choices:
+                raise UserError(
+                    f"{where}.{name} = {value!r}: choose one of {', '.join(choices)}{closest(value, choices)}"
+                )
+        if self.curriculum_threshold_unit == "N2" and not self.curriculum_threshold > 0:
+            raise UserError(
+                f"{where}.curriculum_threshold is a max S_c in N^2: it must be > 0, got {self.curriculum_threshold}"
+            )
+        if self.method == "curriculum":
+            if self.reward.variant not in ("baseline", "momentum"):
+                raise UserError(
+                    f"{where}.reward.variant = {self.reward.variant!r}: the curriculum threshold is on "
+                    "r_eb = w_b max S_c, the end term of the baseline and momentum variants only"
+                )
+            if not self.reward.w_b < 0:
+                raise UserError(f"{where}.reward.w_b must be < 0 for the curriculum threshold, got {self.reward.w_b}")
         self.sim.validate(f"{where}.sim")
         self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
@@ -172,6 +250,21 @@ class Ch4PolicySpec:
     def normalized(self) -> Ch4PolicySpec:
         """Clusters in label order, so that the same set gives the same run id."""
         return dataclasses.replace(self, clusters=tuple(sorted(self.clusters)))
+
+    @property
+    def threshold_sc(self) -> float:
+        """The curriculum threshold as a max S_c, N^2."""
+        if self.curriculum_threshold_unit == "N2":
+            return self.curriculum_threshold
+        return self.curriculum_threshold / (self.reward.scale * self.reward.w_b)
+
+    @property
+    def threshold_reward(self) -> float:
+        """The curriculum threshold in the units of the task's r_eb term: scale x w_b x max S_c
+        (negative; a window advances when its mean r_eb is at least this)."""
+        if self.curriculum_threshold_unit == "reward":
+            return self.curriculum_threshold
+        return self.reward.scale * self.reward.w_b * self.curriculum_threshold
 
     @property
     def arms(self) -> str:

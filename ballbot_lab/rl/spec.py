@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import ADDED_LATER
 
 
 @dataclass(frozen=True)
@@ -15,6 +15,9 @@ class PPOSpec:
     kl_target, hidden and total_steps are the thesis' Table 3.1 (chapter 4's Table 4.1 in
     `Ch4PPOSpec`); the thesis gives none of the others (activation, learning_rate, gamma, lam, clip,
     entropy_coef, init_noise_std): those defaults are ours, rsl-rl's usual values, and marked so."""
+
+    LEGACY: ClassVar[dict[str, Any]] = {"bf16": False}
+    """Fields added after runs were stored, at the value those runs had (`core.spec.LEGACY`)."""
 
     num_envs: int = 8192
     """Robots simulated in parallel."""
@@ -46,7 +49,7 @@ class PPOSpec:
     """Ours (rsl-rl's default initial action std), not in Table 3.1."""
     save_interval: int = 50
     """Iterations between checkpoints (an interrupted training resumes from the last)."""
-    bf16: bool = field(default=False, metadata={ADDED_LATER: True})
+    bf16: bool = False
     """Ours: run the PPO update's forward passes under bfloat16 autocast (CPU or CUDA; the weights,
     the optimizer and the rollouts stay float32). Off by default: on the 2-core development CPU
     (no bf16 instructions) it made the update 2.5x slower (docs/training.md); `bench train` measures
