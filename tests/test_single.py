@@ -98,7 +98,17 @@ def _policy(path: Path, seed: int) -> None:
 
 def _stored_ppo_run(store, root: Path, seed: int) -> str:
     """A done PPO policy run stored as the coordinator stores one, its policy a small linear one."""
-    spec = spec_from_dict("policy", {**REFLEX, "controller": "ppo", "seed": seed})
+    # the last policy is the one evaluated: the run has no validation (and so no best export)
+    spec = spec_from_dict(
+        "policy",
+        {
+            **REFLEX,
+            "controller": "ppo",
+            "seed": seed,
+            "validation": {"every": 0},
+            "eval": {**REFLEX.get("eval", {}), "checkpoint": "last"},
+        },
+    )
     rid = run_id(spec)
     with store.session() as s:
         store_runs.register_run(s, rid, "policy", canonical_json(spec))
