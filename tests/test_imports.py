@@ -134,9 +134,9 @@ def test_the_ray_and_slurm_executors_do_not_import_the_local_one():
 
 
 # The layers, bottom first: a unit imports only units of lower layers (none of its own layer but
-# itself). cli -> bench / report -> dispatch -> sweep -> experiments -> the chapter packages ->
-# rl / humanoid -> store -> core. The report reads the store and the chapters' specs and metrics,
-# never an executor.
+# itself). cli -> bench / report -> studies -> dispatch -> sweep -> experiments -> the chapter
+# packages -> rl / humanoid -> store -> core. The report reads the store and the chapters' specs and
+# metrics, never an executor; a study (tune) may hand its runs to an executor.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("core",),
     ("store",),
@@ -145,8 +145,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("poses",),
     ("experiments",),
     ("sweep",),
-    ("studies",),
     ("dispatch",),
+    ("studies",),
     ("bench", "report"),
     ("cli",),
     ("__main__",),
