@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ballbot_lab.cli import cluster_cmd, inspect_cmds, physics_cmds, render_cmd, run_cmds
+from ballbot_lab.cli import cluster_cmd, inspect_cmds, physics_cmds, render_cmd, run_cmds, tune_cmd
 from ballbot_lab.cli.bench_cmds import bench_app
 
 app = typer.Typer(
@@ -25,6 +25,7 @@ app.command()(inspect_cmds.report)
 app.command()(render_cmd.render)
 app.command()(cluster_cmd.cluster)
 app.command()(physics_cmds.calibrate)
+app.command()(tune_cmd.tune)
 app.add_typer(inspect_cmds.db_app, name="db")
 app.add_typer(bench_app, name="bench")
 app.add_typer(physics_cmds.physics_app, name="physics")
