@@ -258,15 +258,22 @@ def _parse(data: dict[str, Any], path: Path, source: str) -> TuneFile:
 
 def _probe(tune: TuneFile) -> None:
     """Expand specs at the ends of every range (and every choice) as a sweep would, so that a value
-    a spec refuses stops the command now, and check the base trains with a validation."""
+    a spec refuses stops the command now; the base must train a policy with a validation."""
+    if tune.base.get("controller", "ppo") != "ppo":
+        raise UserError(f'base.controller = {tune.base["controller"]!r}: tune trains policies (controller = "ppo")')
+    if tune.base.get("validation.every") == 0:
+        raise UserError("base.validation.every = 0: the objective is the validation; set validation.every > 0")
     width = max(len(p.extremes()) for p in tune.search)
-    cases = [{p.name: p.extremes()[min(i, len(p.extremes()) - 1)] for p in tune.search} for i in range(width)]
-    for run in trial_sweep(tune, cases).runs:
-        spec: PolicySpec = run.spec
-        if spec.controller != "ppo":
-            raise UserError(f'base.controller = {spec.controller!r}: tune trains policies (controller = "ppo")')
-        if spec.validation.every == 0:
-            raise UserError("base.validation.every = 0: the objective is the validation; set validation.every > 0")
+    for i in range(width):
+        case = {p.name: p.extremes()[min(i, len(p.extremes()) - 1)] for p in tune.search}
+        try:
+            trial_sweep(tune, [case])
+        except UserError as exc:
+            # "run (field=value, ...).key: problem" -> the problem first, so that its key finds its line
+            found = re.match(r"run \((.*?)\)\.(.*)", str(exc), re.S)
+            if found is None:
+                raise
+            raise UserError(f"{found.group(2)} (for a trial at {found.group(1)})") from None
 
 
 def _search(table: dict[str, Any], base: dict[str, Any]) -> tuple[Param, ...]:
@@ -396,16 +403,26 @@ def _seeds(value: Any) -> tuple[int, ...]:
 
 def _line_hint(source: str, message: str) -> str:
     """' (line N)' for the first key the message names that is set on a line of the file (bare,
-    quoted or dotted, or inside an inline table)."""
+    quoted or dotted, or inside an inline table); a key under a table ("pruner.startup_trials") is
+    looked for in that table first."""
+    lines = source.splitlines()
     for key in re.findall(r"[A-Za-z_][\w.]*", message):
         leaf = key.split(".")[-1]
         if len(leaf) < 3:
             continue
-        for number, line in enumerate(source.splitlines(), start=1):
-            if re.match(rf'\s*"?([\w.]*\.)?{re.escape(leaf)}"?\s*=', line) or re.search(
-                rf"[{{,]\s*{re.escape(leaf)}\s*=", line
-            ):
-                return f" (line {number})"
+        table = key.partition(".")[0]
+        header = next((i for i, line in enumerate(lines) if line.strip().startswith(f"[{table}]")), None)
+        spans = [(0, len(lines))]
+        if "." in key and header is not None:
+            end = next((i for i in range(header + 1, len(lines)) if lines[i].lstrip().startswith("[")), len(lines))
+            spans.insert(0, (header + 1, end))
+        for start, stop in spans:
+            for number in range(start, stop):
+                line = lines[number]
+                if re.match(rf'\s*"?([\w.]*\.)?{re.escape(leaf)}"?\s*=', line) or re.search(
+                    rf"[{{,]\s*{re.escape(leaf)}\s*=", line
+                ):
+                    return f" (line {number + 1})"
     return ""
 
 
