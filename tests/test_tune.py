@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.executors import ExecutorChoice
 from ballbot_lab.store import open_store
 from ballbot_lab.store import results as store_results
@@ -226,6 +227,34 @@ def test_tune_refuses_slurm_and_names_the_executors(tmp_path):
     result = cli("tune", str(tmp_path / "tiny.toml"), "--executor", "slurm", "--db", str(tmp_path / "r.sqlite"))
     assert result.exit_code == 2 and "local or ray" in result.output
     assert not (tmp_path / "r.sqlite").exists()
+
+
+def test_integer_fields_get_integer_ranges_and_other_fields_choices(tmp_path):
+    search = """
+[search]
+ppo.epochs = { low = 1, high = 3 }
+"reward.variant" = { choices = ["baseline", "dense"] }
+"ppo.activation" = { low = 16, high = 32 }
+"""
+    text = TUNE.replace("epochs = 1, ", "")  # searched instead
+    (tmp_path / "t.toml").write_text(text.replace(SEARCH, search))
+    with pytest.raises(
+        UserError, match=r"search.ppo.activation: ppo.activation is not a number; search it with choices"
+    ):
+        tuning.load_tune(tmp_path / "t.toml")
+    (tmp_path / "t.toml").write_text(
+        text.replace(SEARCH, search.replace('"ppo.activation" = { low = 16, high = 32 }', ""))
+    )
+    tune = tuning.load_tune(tmp_path / "t.toml")
+    study = optuna.create_study(direction="maximize")
+    trial = study.ask()
+    values = {p.name: p.suggest(trial) for p in tune.search}
+    assert isinstance(values["ppo.epochs"], int) and values["reward.variant"] in ("baseline", "dense")
+    (run,) = tuning.trial_sweep(tune, [values]).runs
+    assert (run.spec.ppo.epochs, run.spec.reward.variant) == (values["ppo.epochs"], values["reward.variant"])
+    (tmp_path / "t.toml").write_text(text.replace(SEARCH, "[search]\nppo.epochs = { low = 1.5, high = 3 }\n"))
+    with pytest.raises(UserError, match="integer field: low and high must be integers"):
+        tuning.load_tune(tmp_path / "t.toml")
 
 
 def test_a_trial_behind_the_median_is_told_pruned_where_it_falls_behind():

@@ -83,7 +83,7 @@ PG_SCHEMA = "ballbot_optuna"
 """The PostgreSQL schema of the study tables (Optuna's own `alembic_version` among them)."""
 CURVE = f"train/{KEY}"
 BEST = "train/best/score"
-_NOT_SEARCHABLE = ("seed", "kind", "controller", "ppo.total_steps")
+_NOT_SEARCHABLE = ("seed", "controller", "ppo.total_steps")
 """Fields a search may not vary: the seeds and the budget are the tune file's own; a reflex has no
 validation."""
 _NOT_SEARCHABLE_SECTIONS = ("validation.", "eval.")
@@ -526,6 +526,8 @@ def _exists(where: StudyStorage) -> bool:
     try:
         with engine.connect() as connection:
             return where.schema in inspect(connection).get_schema_names()
+    except Exception as exc:  # a server unreachable or refusing us: say which URL, as `open_db` does
+        raise UserError(f"cannot open database {mask_url(where.url)}: {exc}") from None
     finally:
         engine.dispose()
 
