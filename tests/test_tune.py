@@ -10,6 +10,7 @@ import socket
 import sqlite3
 import subprocess
 import sys
+from contextlib import closing
 from pathlib import Path
 
 import optuna
@@ -150,7 +151,9 @@ def test_a_second_study_of_the_same_name_needs_resume_and_resume_needs_the_same_
 def test_resume_asks_interrupted_trials_again_and_adds_trials_to_the_same_study(study, tmp_path):
     root, db, _, _ = study
     for name in ("results.sqlite", "results.optuna.sqlite"):
-        shutil.copy(root / name, tmp_path / name)
+        # through SQLite's backup: a plain copy would miss what is still in the -wal file
+        with closing(sqlite3.connect(root / name)) as src, closing(sqlite3.connect(tmp_path / name)) as dst:
+            src.backup(dst)
     shutil.copytree(root / "runs", tmp_path / "runs")
     db = tmp_path / "results.sqlite"
     tune = tuning.load_tune(root / "tiny.toml")
