@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.balance.job import evaluate_balance, run_balance
 from ballbot_lab.balance.replay import replay_balance
-from ballbot_lab.balance.spec import BalanceSpec
+from ballbot_lab.balance.spec import BalanceSpec, upgrade_stored_balance
 from ballbot_lab.balance.trace import TRACE_ARTIFACT
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.results import Artifact, JobResult, Replay, ReplayRequest
@@ -135,6 +135,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             evaluate_reads=(POLICY_ARTIFACT,),
             replay=replay_balance,
             replay_reads=(TRACE_ARTIFACT,),
+            upgrades=(upgrade_stored_balance,),
         ),
     )
 }
@@ -182,7 +183,9 @@ def spec_from_json(text: str) -> Any:
 def stored_spec(kind: str, data: dict[str, Any]) -> Any:
     """The spec of a stored run: fields added since it was stored at the value it ran with (the spec
     class's `LEGACY`, `core.spec.with_legacy`), humanoid specs stored before the physics section
-    with the physics they ran on (`humanoid.spec.with_stored_physics`)."""
+    with the physics they ran on (`humanoid.spec.with_stored_physics`), then the kind's own
+    `Experiment.upgrades` (e.g. balance specs stored before the thesis' planar model,
+    `balance.spec.upgrade_stored_balance`)."""
     e = experiment(kind)
     data = with_legacy(e.spec_class, data)
     if e.humanoid:

@@ -179,8 +179,9 @@ def test_rest_pose_carries_the_weight_on_the_floor(paradigm):
 # --- kinematics -----------------------------------------------------------------------------
 
 
-def test_planar_ball_rate_matrix_is_the_identity():
-    bm = bal.load_balance_model("planar")
+@pytest.mark.parametrize("paradigm", bal.PLANAR_PARADIGMS)
+def test_planar_ball_rate_matrix_is_the_identity(paradigm):
+    bm = bal.load_balance_model(paradigm)
     assert np.array_equal(bal.ball_rate_to_actions(bm), np.eye(3))
     assert bal.wheel_speeds_for_ball_velocity(bm, np.array([0.23, 0.0])) == pytest.approx([0.0, 2.0, 0.0])
 
@@ -280,8 +281,8 @@ def test_ideal_omni_actuator_velocity_is_the_wheel_rate_about_its_axle():
     assert max(np.linalg.norm(d.qvel[a : a + 2]) for a in wheel_dofs) > 1.0
 
 
-def test_planar_actuators_track_the_ball_rate_relative_to_the_trunk():
-    bm = bal.load_balance_model("planar", upright_rig=True)
+def test_planar_fixed_actuators_track_the_ball_rate_relative_to_the_trunk():
+    bm = bal.load_balance_model("planar_fixed", upright_rig=True)
     m = bm.model
     d = bal.make_data(bm)
     command = np.array([2.0, -3.0, 1.0])
@@ -297,7 +298,127 @@ def test_planar_actuators_track_the_ball_rate_relative_to_the_trunk():
     assert measured == pytest.approx(relative, abs=1e-9)
 
 
-@pytest.mark.parametrize("paradigm", ["planar", "aniso_capsules", "ideal_omni"])
+def _relative_ball_rate(bm: bal.BalanceModel, d: mujoco.MjData) -> np.ndarray:
+    """The ball's angular velocity relative to the trunk, trunk frame (after mj_forward)."""
+    w_ball, w_trunk = np.zeros(6), np.zeros(6)
+    mujoco.mj_objectVelocity(bm.model, d, mujoco.mjtObj.mjOBJ_BODY, bm.ball_body, w_ball, 0)
+    mujoco.mj_objectVelocity(bm.model, d, mujoco.mjtObj.mjOBJ_BODY, bm.trunk_body, w_trunk, 0)
+    return d.xmat[bm.trunk_body].reshape(3, 3).T @ (w_ball[:3] - w_trunk[:3])
+
+
+def _rotation(axis, angle_deg: float) -> np.ndarray:
+    quat, mat = np.zeros(4), np.zeros(9)
+    mujoco.mju_axisAngle2Quat(quat, np.asarray(axis, float), math.radians(angle_deg))
+    mujoco.mju_quat2Mat(mat, quat)
+    return mat.reshape(3, 3)
+
+
+def _turn_ball(bm: bal.BalanceModel, d: mujoco.MjData, hinge_deg: tuple[float, float, float]) -> np.ndarray:
+    """Turn the ball relative to the trunk by roll, then pitch, then yaw `hinge_deg` (each about the
+    axis as the earlier turns left it: the hinge chain's convention), in either planar model; the
+    relative rotation (trunk frame)."""
+    m = bm.model
+    rot = np.eye(3)
+    for axis, angle in zip(np.eye(3), hinge_deg):
+        rot = rot @ _rotation(axis, angle)
+    if bm.paradigm == "planar":
+        for name, angle in zip(bal.PLANAR_HINGES, hinge_deg):
+            d.qpos[m.jnt_qposadr[m.joint(name).id]] = math.radians(angle)
+    else:
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, rot.flatten())
+        adr = m.jnt_qposadr[m.joint("ball_joint").id]
+        d.qpos[adr : adr + 4] = quat
+    mujoco.mj_forward(m, d)
+    return rot
+
+
+def _actuator_axes(bm: bal.BalanceModel, d: mujoco.MjData) -> np.ndarray:
+    """Measured: per actuator (rows), the relative ball rate (trunk frame) of a motion that moves that
+    actuator alone at 1 rad/s with the trunk at rest."""
+    m = bm.model
+    trunk_dofs = m.jnt_dofadr[m.joint(bal.TRUNK_JOINT).id] + np.arange(6)
+    ball_dofs = [i for i in range(m.nv) if i not in trunk_dofs]  # the ball joint's 3 or the 3 hinges
+    jac = np.zeros((3, len(ball_dofs)))  # d(actuator velocity) / d(ball dof velocity)
+    for i, dof in enumerate(ball_dofs):
+        d.qvel[:] = 0.0
+        d.qvel[dof] = 1.0
+        mujoco.mj_forward(m, d)
+        jac[:, i] = d.actuator_velocity[list(bm.actuators)]
+    rows = []
+    for k in range(3):
+        d.qvel[:] = 0.0
+        d.qvel[ball_dofs] = np.linalg.solve(jac, np.eye(3)[k])
+        mujoco.mj_forward(m, d)
+        assert d.actuator_velocity[list(bm.actuators)] == pytest.approx(np.eye(3)[k], abs=1e-9)
+        rows.append(_relative_ball_rate(bm, d))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("turn", [(90.0, 0.0, 0.0), (0.0, 60.0, 0.0), (30.0, -50.0, 120.0)])
+def test_planar_drive_axes_turn_with_the_ball_planar_fixed_axes_do_not(turn):
+    # The thesis' reading (section 5.4): the roll, pitch and yaw frames change with the rotation of
+    # the ball. In the hinge chain roll stays trunk x, pitch is y turned by the roll angle, yaw is
+    # the ball's own z; in planar_fixed every actuator stays on its trunk axis.
+    chain, fixed = bal.load_balance_model("planar"), bal.load_balance_model("planar_fixed")
+    d_chain, d_fixed = bal.make_data(chain), bal.make_data(fixed)
+    rot = _turn_ball(chain, d_chain, turn)
+    assert _turn_ball(fixed, d_fixed, turn) == pytest.approx(rot)
+    # the ball really turned the same way in both models
+    for bm, d in ((chain, d_chain), (fixed, d_fixed)):
+        relative = d.xmat[bm.trunk_body].reshape(3, 3).T @ d.xmat[bm.ball_body].reshape(3, 3)
+        assert relative == pytest.approx(rot, abs=1e-9)
+
+    expected = np.array([[1.0, 0.0, 0.0], _rotation([1, 0, 0], turn[0]) @ [0.0, 1.0, 0.0], rot[:, 2]])
+    assert _actuator_axes(chain, d_chain) == pytest.approx(expected, abs=1e-9)
+    assert bal.planar_drive_axes(chain, d_chain) == pytest.approx(expected, abs=1e-9)
+    assert _actuator_axes(fixed, d_fixed) == pytest.approx(np.eye(3), abs=1e-9)
+    assert np.array_equal(bal.planar_drive_axes(fixed, d_fixed), np.eye(3))
+
+
+def test_planar_rolled_sideways_pitch_spins_the_ball_about_the_vertical():
+    # 90 deg of roll (the ball rolled 0.18 m sideways): the "pitch" hinge now turns the ball about
+    # trunk z and the "yaw" hinge about -y, so a pitch command yaws and a yaw command rolls along x.
+    bm = bal.load_balance_model("planar")
+    d = bal.make_data(bm)
+    _turn_ball(bm, d, (90.0, 0.0, 0.0))
+    assert bal.planar_drive_axes(bm, d) == pytest.approx(np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]), abs=1e-12)
+    with pytest.raises(ValueError, match="not a planar model"):
+        bal.planar_drive_axes(bal.load_balance_model("ideal_omni"), d)
+
+
+def test_planar_steps_through_gimbal_lock_without_warnings():
+    # At 90 deg of pitch the roll and yaw hinges coincide; the hinges' armature keeps the mass matrix
+    # regular there (without it MuJoCo warns of a singular inertia matrix and the step blows up).
+    bm = bal.load_balance_model("planar", upright_rig=True)
+    m = bm.model
+    d = bal.make_data(bm)
+    _turn_ball(bm, d, (0.0, 90.0, 0.0))
+    axes = bal.planar_drive_axes(bm, d)
+    assert abs(axes[0] @ axes[2]) == pytest.approx(1.0)
+    rng = np.random.default_rng(0)
+    for i in range(200):
+        if i % 4 == 0:
+            d.ctrl[list(bm.actuators)] = rng.uniform(-0.5, 0.5, 3) * bm.action_limit
+        mujoco.mj_step(m, d)
+    assert np.all(np.isfinite(d.qpos)) and _warnings(d) == [0] * len(d.warning)
+
+
+def test_planar_actuators_measure_the_hinge_rates():
+    bm = bal.load_balance_model("planar", upright_rig=True)
+    m = bm.model
+    d = bal.make_data(bm)
+    d.ctrl[list(bm.actuators)] = [2.0, -3.0, 1.0]
+    for _ in range(40):
+        mujoco.mj_step(m, d)
+    mujoco.mj_forward(m, d)
+    dofs = [m.jnt_dofadr[m.joint(name).id] for name in bal.PLANAR_HINGES]
+    assert d.actuator_velocity[list(bm.actuators)] == pytest.approx(d.qvel[dofs], abs=1e-12)
+    # the ball turns about the chain's current axes at those rates
+    assert _relative_ball_rate(bm, d) == pytest.approx(d.qvel[dofs] @ bal.planar_drive_axes(bm, d), abs=1e-9)
+
+
+@pytest.mark.parametrize("paradigm", ["planar", "aniso_capsules", "ideal_omni", "planar_fixed"])
 def test_yaw_command_turns_the_free_trunk_about_plus_z(paradigm):
     bm = bal.load_balance_model(paradigm)
     m = bm.model
@@ -333,8 +454,9 @@ def test_random_full_range_actions_keep_the_ball_caged(paradigm):
         assert np.all(np.isfinite(d.qpos)) and _warnings(d) == [0] * len(d.warning)
 
 
-def test_planar_trunk_falls_from_a_small_tilt_with_zero_ctrl():
-    bm = bal.load_balance_model("planar")
+@pytest.mark.parametrize("paradigm", bal.PLANAR_PARADIGMS)
+def test_planar_trunk_falls_from_a_small_tilt_with_zero_ctrl(paradigm):
+    bm = bal.load_balance_model(paradigm)
     m = bm.model
     d = bal.make_data(bm)
     adr = m.jnt_qposadr[m.joint(bal.TRUNK_JOINT).id]

@@ -6,6 +6,7 @@ and the CLI; the transcribed captions and outcomes against the thesis text."""
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
-from ballbot_lab.core.spec import canonical_json, run_id
+from ballbot_lab.core.spec import canonical_json, spec_to_dict
 from ballbot_lab.dispatch.core import store_result
 from ballbot_lab.experiments import spec_from_dict
 from ballbot_lab.report import balance, ch5_figures
@@ -147,21 +148,40 @@ def _trace(path: Path, paradigm: str, seed: int) -> None:
     )
 
 
-def _store_runs(url: str, root: Path, runs: dict, sweep: str = SWEEP) -> dict[tuple, str]:
-    """Register `runs` as one sweep and store each result as the coordinator does; their ids."""
+def _stored_json(spec, before_version_2: bool) -> str:
+    """The spec JSON a run stores; `before_version_2`: as a run stored before `model_version` existed."""
+    if not before_version_2:
+        return canonical_json(spec)
+    data = spec_to_dict(spec)
+    del data["model_version"]
+    return json.dumps({"kind": "balance", "spec": data}, sort_keys=True, separators=(",", ":"))
+
+
+def _store_runs(
+    url: str, root: Path, runs: dict, sweep: str = SWEEP, *, before_version_2: bool = False
+) -> dict[tuple, str]:
+    """Register `runs` as one sweep and store each result as the coordinator does; their ids. The specs'
+    test episodes are 40 s, the length the synthetic metrics below were written for."""
     ids = {}
     with open_store(url) as store:
-        specs = {
-            key: spec_from_dict("balance", {"paradigm": key[0], "controller": key[1], "seed": key[2]}) for key in runs
+        texts = {
+            key: _stored_json(
+                spec_from_dict(
+                    "balance",
+                    {"paradigm": key[0], "controller": key[1], "seed": key[2], "eval": {"duration_s": 40.0}},
+                ),
+                before_version_2,
+            )
+            for key in runs
         }
         with store.session() as s:
             sweep_id = store_runs.upsert_sweep(s, sweep, f"sweeps/{sweep}.toml", "")
             store_runs.register_runs(
-                s, sweep_id, [(run_id(sp), "balance", canonical_json(sp)) for sp in specs.values()]
+                s, sweep_id, [(hashlib.sha256(t.encode()).hexdigest()[:16], "balance", t) for t in texts.values()]
             )
         for key, values in runs.items():
             paradigm, controller, seed = key
-            rid = ids[key] = run_id(specs[key])
+            rid = ids[key] = hashlib.sha256(texts[key].encode()).hexdigest()[:16]
             with store.session() as s:
                 assert store_runs.claim_run(s, rid, host="test", pid=1)
             run_dir = root / rid
@@ -228,9 +248,11 @@ def test_table_rows_equal_the_stored_metrics(stored):
         ("sphere_rollers", "PPO"),
         ("aniso_capsules", "PPO"),
         ("ideal_omni", "PPO"),
+        ("planar_fixed", "PPO"),
         ("planar", "LQR (planar design)"),
         ("aniso_capsules", "LQR (planar design)"),
         ("ideal_omni", "LQR (planar design)"),
+        ("planar_fixed", "LQR (planar design)"),
     ]
     rows = _rows(frame)
     planar = rows[("planar", "PPO")]
@@ -266,12 +288,12 @@ def test_missing_paradigms_are_named_with_the_sweep(stored):
     report = _table(url)
     rows = _rows(report.frame)
     lqr = "LQR (planar design)"
-    for key in (("ideal_omni", "PPO"), ("aniso_capsules", lqr), ("ideal_omni", lqr)):
+    for key in (("ideal_omni", "PPO"), ("planar_fixed", "PPO"), ("aniso_capsules", lqr), ("planar_fixed", lqr)):
         assert rows[key]["Runs (seeds)"] == "no run stored"
         assert set(rows[key].values()) - {"no run stored", *key} == {"-"}
     note = next(n for n in report.notes if n.startswith("No runs stored"))
     assert BALANCE_SWEEP in note and "ideal_omni PPO" in note and "aniso_capsules LQR" in note
-    assert "planar PPO" not in note
+    assert "planar_fixed PPO" in note and "planar PPO" not in note
     assert any(n.startswith("1 test episode ended flagged") for n in report.notes)
 
 
@@ -308,7 +330,24 @@ def test_paper_rows_carry_the_thesis_outcomes(stored):
     text = "\n".join(report.notes)
     for paradigm, outcome in THESIS_OUTCOMES.items():
         assert (outcome.summary if outcome else f"{paradigm}: ours") in text
-    assert len(_table(url).frame) == 7
+    assert rows["planar_fixed (thesis)"]["Runs (seeds)"] == "(ours: not in the thesis)"
+    assert len(_table(url).frame) == 9
+
+
+def test_a_planar_run_stored_before_the_hinge_chain_counts_as_planar_fixed(tmp_path):
+    # Stored before model_version 2, "planar" was the trunk-fixed model: the table and the figures
+    # must show it as planar_fixed (and its test as the 40 s it ran), not as the thesis' planar.
+    url = str(tmp_path / "results.sqlite")
+    old = _store_runs(url, tmp_path / "runs", {("planar", "ppo", 0): RUNS[("planar", "ppo", 0)]}, before_version_2=True)
+    with open_store(url, create=False) as store, store.session() as s:
+        results = balance_results(s)
+        assert results[["paradigm", "duration_s"]].values.tolist() == [["planar_fixed", 40.0]]
+        rows = _rows(build_table(s, "balance").frame)
+        assert rows[("planar_fixed", "PPO")]["Balanced (s)"] == "40.0 of 40"
+        assert rows[("planar", "PPO")]["Runs (seeds)"] == "no run stored"
+        assert old[("planar", "ppo", 0)] in ch5_figure(s, "balance-planar_fixed-tilt").get_suptitle()
+        with pytest.raises(UserError, match="no finished balance run of planar with PPO"):
+            ch5_figure(s, "5.5")
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -477,7 +516,7 @@ def test_thesis_outcomes_are_quoted_from_their_sections():
     number = re.compile(r"\d+(?:\.\d+)?")
     for paradigm, outcome in THESIS_OUTCOMES.items():
         if outcome is None:
-            assert paradigm == "ideal_omni"
+            assert paradigm in ("ideal_omni", "planar_fixed")  # ours
             continue
         body = _section(text, outcome.section)
         plain = _plain(body).replace("°", "deg")

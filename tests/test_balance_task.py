@@ -172,7 +172,7 @@ def yawed(
     return qpos, qvel
 
 
-@pytest.mark.parametrize("paradigm", ["planar", "aniso_capsules"])
+@pytest.mark.parametrize("paradigm", ["planar", "aniso_capsules", "planar_fixed"])
 def test_observation_does_not_depend_on_heading(paradigm):
     # The actuators act in the trunk frame, so what the policy sees must not change when the whole
     # robot is turned about the vertical: a world-frame velocity would (the heading is unobserved).
@@ -188,7 +188,7 @@ def test_observation_does_not_depend_on_heading(paradigm):
     assert not np.allclose(v[1], v[0], atol=1e-3)  # while the world-frame velocities differ
 
 
-@pytest.mark.parametrize("paradigm", ["planar", "sphere_rollers", "aniso_capsules", "ideal_omni"])
+@pytest.mark.parametrize("paradigm", ["planar", "sphere_rollers", "aniso_capsules", "ideal_omni", "planar_fixed"])
 def test_reset_state_is_physically_consistent(paradigm):
     spec = BalanceSpec(paradigm=paradigm)
     task = BalanceTask(spec, 3, nthread=1)
@@ -254,8 +254,9 @@ def test_same_seed_same_trajectory_bitwise():
 
 
 # ---------------------------------------------------------------------- episode ends
-def test_zero_action_planar_falls_and_ends_at_the_tilt_limit():
-    task = BalanceTask(PLANAR, 1, nthread=1)
+@pytest.mark.parametrize("paradigm", ["planar", "planar_fixed"])
+def test_zero_action_planar_falls_and_ends_at_the_tilt_limit(paradigm):
+    task = BalanceTask(BalanceSpec(paradigm=paradigm), 1, nthread=1)
     task.reset_to(np.array([0]), [task.physics.tilted_state(3.0, 120.0)])
     tilts = []
     for _ in range(200):
@@ -423,7 +424,7 @@ def test_lqr_design_is_stable_and_the_projection_exact():
     assert np.abs(np.linalg.eigvals(design.A)).max() > 1.0  # the open loop falls
 
 
-@pytest.mark.parametrize("paradigm", ["planar", "aniso_capsules", "ideal_omni"])
+@pytest.mark.parametrize("paradigm", ["planar_fixed", "aniso_capsules", "ideal_omni"])
 def test_lqr_balances_40_s_from_a_3_deg_tilt(paradigm):
     spec = BalanceSpec(paradigm=paradigm, controller="lqr")
     task = BalanceTask(spec, 2, nthread=1)
@@ -435,6 +436,24 @@ def test_lqr_balances_40_s_from_a_3_deg_tilt(paradigm):
     assert np.nanmax(np.abs(tr.actions)) < min(0.5, 1.0 - ACTION_MARGIN)  # far from saturating
     drift = np.linalg.norm(tr.ball_xy[:, -1] - tr.ball_xy[:, 0], axis=1)
     assert np.all(drift < 0.05)  # back on its spot
+
+
+def test_lqr_on_the_hinge_chain_balances_one_plane_and_falls_from_two():
+    # The thesis' planar model (section 5.4): its pitch and yaw frames turn with the ball. The planar
+    # LQR, which drives every hinge as the trunk-fixed plane of its name, holds a push within one
+    # plane (the ball turns about one hinge only) but falls within seconds of a diagonal one, which
+    # turns both (measured 2.1 s at 45 deg; planar_fixed balances both starts).
+    results = {}
+    for paradigm in ("planar", "planar_fixed"):
+        task = BalanceTask(short(BalanceSpec(paradigm=paradigm, controller="lqr"), 6.0), 2, nthread=1)
+        states = [task.physics.tilted_state(3.0, 90.0, 5.0), task.physics.tilted_state(3.0, 45.0, 5.0)]
+        results[paradigm] = run_balance_episodes(task, states, lqr_controller(task), task.max_control_steps)
+    chain, fixed = results["planar"], results["planar_fixed"]
+    assert fixed.ended == ("time_out", "time_out")
+    assert np.nanmax(fixed.tilt_deg[:, fixed.t >= 5.0]) < 0.2
+    assert chain.ended == ("time_out", "fell")
+    assert np.nanmax(chain.tilt_deg[0, chain.t >= 5.0]) < 0.2
+    assert 1.0 < chain.length[1] * task.control_dt < 4.0
 
 
 def test_a_broken_state_is_flagged_with_zero_reward_and_finite_obs():

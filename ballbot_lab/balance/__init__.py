@@ -1,1 +1,1 @@
-"""Chapter 5: balancing the simplified ballbot under four modelling paradigms."""
+"""Chapter 5: balancing the simplified ballbot under five modelling paradigms."""

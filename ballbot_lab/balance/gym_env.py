@@ -29,17 +29,20 @@ class BallbotBalanceEnv(SingleRobotEnv):
     ## Description
     A 30 kg ballbot simplified to a cylinder trunk (1 m, r 0.17 m) on a 0.115 m ball (thesis
     chapter 5, Fig. 5.1) starts a few degrees from its unstable upright equilibrium; the agent
-    commands velocities to keep it upright on the spot. Four modelling paradigms of the drive
-    (`paradigm`, `balance/model.py`): `planar` (three virtual actuators spinning the ball relative to
-    the trunk), `sphere_rollers` (omniwheel hubs with ten fixed spherical rollers, ball arresters),
-    `aniso_capsules` (omniwheels as capsules with anisotropic friction) and `ideal_omni` (exact
-    omniwheel kinematics). Simulated with MuJoCo at 200 Hz, controlled at 50 Hz.
+    commands velocities to keep it upright on the spot. Five modelling paradigms of the drive
+    (`paradigm`, `balance/model.py`): `planar` (the thesis' three virtual actuators, a chain of
+    roll, pitch and yaw hinges between the trunk and the ball, whose frames turn with the ball),
+    `sphere_rollers` (omniwheel hubs with ten fixed spherical rollers, ball arresters),
+    `aniso_capsules` (omniwheels as capsules with anisotropic friction), `ideal_omni` (exact
+    omniwheel kinematics) and `planar_fixed` (the virtual actuators about trunk-fixed axes).
+    Simulated with MuJoCo at 200 Hz, controlled at 50 Hz.
 
     ## Action Space
     `Box(-1, 1, (3,), float32)`: velocity commands in units of the actuators' limit
     (`BalanceModel.action_limit`: 13 rad/s for planar, 25 rad/s for the wheels), held for one
-    control step. Planar: desired ball roll, pitch and yaw rates relative to the trunk (trunk
-    frame); wheel paradigms: the three wheel speeds. Values outside [-1, 1] are clipped.
+    control step. `planar`: desired rates of the roll, pitch and yaw hinges; `planar_fixed`:
+    desired ball rates relative to the trunk about trunk x, y, z; wheel paradigms: the three wheel
+    speeds. Values outside [-1, 1] are clipped.
 
     ## Observation Space
     `Box(-inf, inf, (18,), float64)`:
@@ -77,7 +80,7 @@ class BallbotBalanceEnv(SingleRobotEnv):
     ## Arguments
     | Parameter        | Type      | Default            | Description |
     |------------------|-----------|--------------------|-------------|
-    | `paradigm`       | **str**   | `"aniso_capsules"` | `planar`, `sphere_rollers`, `aniso_capsules` or `ideal_omni` |
+    | `paradigm`       | **str**   | `"aniso_capsules"` | one of `balance.model.PARADIGMS` (above) |
     | `episode_s`      | **float** | `40.0`             | time limit of an episode, seconds |
     | `tilt_max_deg`   | **float** | `3.0`              | largest initial tilt, degrees |
     | `rate_max_deg_s` | **float** | `5.0`              | largest initial tilt rate, deg/s |
@@ -86,7 +89,9 @@ class BallbotBalanceEnv(SingleRobotEnv):
     `BalanceSpec` (ballbot_lab/balance/spec.py).
 
     ## Version History
-    * v0: Initial version (ballbot-lab): the chapter 5 balancing task.
+    * v0: Initial version (ballbot-lab): the chapter 5 balancing task. Since `BalanceSpec`
+      model_version 2, `paradigm="planar"` is the thesis' hinge chain; the trunk-fixed model it
+      named before is `paradigm="planar_fixed"`.
     """
 
     env_id = ENV_ID

@@ -1,6 +1,7 @@
 """The classical baseline: an LQR designed on the linearised planar model, run on any paradigm.
 
-Design (`lqr_design`): `mujoco.mjd_transitionFD` linearises `load_balance_model("planar")` at its
+Design (`lqr_design`): `mujoco.mjd_transitionFD` linearises `load_balance_model("planar_fixed")`
+(the trunk-fixed planes; at the rest pose the thesis' hinge chain `planar` has the same axes) at its
 upright rest pose with zero ctrl, one simulator step at a time; holding ctrl for the `decimation`
 steps of a control step gives the control-rate system A_c = A^k, B_c = (I + A + ... + A^(k-1)) B.
 That system is projected onto 13 physical coordinates (`STATE`), read the same way on every
@@ -15,19 +16,28 @@ not depend on where the robot faces:
     ball_vx, ball_vy (m/s): ball centre velocity;
     w_x, w_y, w_z (rad/s): ball angular velocity relative to the trunk, trunk frame, as the drive
     reports it: M^-1 times the measured actuator velocities, M = `ball_rate_to_actions(bm)` (the
-    encoders through the omniwheel kinematics; for planar, M = I and the actuators measure exactly
-    that rate). Why not the ball's true relative rate: in the wheel paradigms it overshoots the
-    wheels' (the wheel-ball contact is compliant, about 1.6x for a step), and the planar gain on w
-    (about +0.9 of it fed back, the planar model's w being nearly the last command) then turns into
-    a growing oscillation; through the encoders the planar law balances all three.
+    encoders through the omniwheel kinematics; for planar_fixed, M = I and the actuators measure
+    exactly that rate; for planar, M = I reads the three hinge rates as that rate, right only while
+    the hinge angles are zero). Why not the ball's true relative rate: in the wheel paradigms it
+    overshoots the wheels' (the wheel-ball contact is compliant, about 1.6x for a step), and the
+    planar gain on w (about +0.9 of it fed back, the planar model's w being nearly the last
+    command) then turns into a growing oscillation; through the encoders the planar law balances
+    planar_fixed and both good wheel models.
 The left-out directions of the planar state (the ball's orientation, which a sphere's dynamics do
 not see, and the ball's height, the floor contact's stiff, decoupled bounce) are dropped by the
 projection; `lqr_design` reports how much of the dynamics the projection misses (`residual`).
 
+On `planar` the law is the thesis' independent planes applied to its hinge chain: it commands
+and reads each hinge as if it were the trunk-fixed plane of the same name, and knows nothing of
+the hinge angles. That is right at the rest pose and while the ball turns about one hinge only;
+once it has turned about two, the later hinges no longer point along their planes and a push in
+two planes at once (3 deg towards 45 deg) fells it within seconds (docs/balance_model.md,
+"planar"): the difficulty the thesis puts down to the rotating frames (section 5.4).
+
 Input: u = the desired ball angular velocity relative to the trunk about trunk x, y, z (rad/s),
-the planar model's ctrl. `lqr_controller` maps it to each paradigm's ctrl through
-`ball_rate_to_actions(bm)` (the omniwheel kinematics; identity for planar), divides by
-`action_limit` and clips to `saturation - ACTION_MARGIN`: an action at the saturation threshold
+the planar_fixed model's ctrl. `lqr_controller` maps it to each paradigm's ctrl through
+`ball_rate_to_actions(bm)` (the omniwheel kinematics; the identity for both planar models),
+divides by `action_limit` and clips to `saturation - ACTION_MARGIN`: an action at the saturation threshold
 ends the episode, and a designed controller must not end its own test by saturating, so it runs
 just inside the limit (a saturating LQR shows up as actions pinned at the margin instead).
 """
@@ -86,7 +96,7 @@ class LQRDesign:
     closed_loop_radius: float
     """Largest |eigenvalue| of A - B K (below 1: stable at the control rate)."""
     residual: float
-    """max |C A_c - A C| / max |C A_c|: how much the 13 coordinates miss of the planar dynamics."""
+    """max |C A_c - A C| / max |C A_c|: how much the 13 coordinates miss of the planar_fixed dynamics."""
 
 
 def state_vector(
@@ -122,8 +132,8 @@ def state_vector(
 
 def drive_rate(bm: BalanceModel, actuator_velocity: np.ndarray) -> np.ndarray:
     """(n, 3) relative ball rate (trunk frame) the drive reports: M^-1 times the measured actuator
-    velocities (n, 3), M = `ball_rate_to_actions(bm)` (identity for planar, whose actuators
-    measure exactly that rate)."""
+    velocities (n, 3), M = `ball_rate_to_actions(bm)` (the identity for the planar models: exactly
+    that rate for planar_fixed, the hinge rates for planar)."""
     return np.linalg.solve(ball_rate_to_actions(bm), np.asarray(actuator_velocity).T).T
 
 
@@ -159,7 +169,7 @@ def lqr_design(
     state_scale: tuple[float, ...] = STATE_SCALE,
     input_scale: tuple[float, ...] = INPUT_SCALE,
 ) -> LQRDesign:
-    """Linearise the planar model at `sim`'s rates (the thesis' 200 / 50 Hz by default) and solve
+    """Linearise the planar_fixed model at `sim`'s rates (the thesis' 200 / 50 Hz by default) and solve
     the discrete Riccati equation for Q = diag(1 / state_scale^2), R = diag(1 / input_scale^2)
     (cached: the episode length does not enter)."""
     sim = BalanceSimSpec() if sim is None else sim
@@ -170,7 +180,7 @@ def lqr_design(
 def _design(
     timestep: float, k: int, state_scale: tuple[float, ...], input_scale: tuple[float, ...], eps: float = 1e-6
 ) -> LQRDesign:
-    bm = load_balance_model("planar")
+    bm = load_balance_model("planar_fixed")
     m = copy.copy(bm.model)
     m.opt.timestep = timestep
     d = mujoco.MjData(m)

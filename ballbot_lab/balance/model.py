@@ -1,16 +1,20 @@
-"""The chapter 5 balancing ballbot (thesis Fig. 5.1, a cylinder trunk on a sphere) in four paradigms.
+"""The chapter 5 balancing ballbot (thesis Fig. 5.1, a cylinder trunk on a sphere) in five paradigms.
 
 Each paradigm is one MJCF file, ``ballbot_lab/assets/balance_<paradigm>.xml``, built on the shared
 ``balance_common.xml`` (options, floor, the trunk and ball geom classes). Everything about the
 models, their numbers and the measured kinematic errors is in ``docs/balance_model.md``.
 
-- ``planar``: the thesis' linear model, three decoupled planes with one virtual actuator each
-  (desired ball roll, pitch and yaw rates relative to the trunk).
+- ``planar``: the thesis' linear model as it builds it, one virtual actuator per plane (desired
+  ball roll, pitch and yaw rates), three hinges in series between the trunk and the ball, so the
+  pitch and yaw actuation frames rotate with the ball.
 - ``sphere_rollers``: omniwheel hubs carrying ten fixed spherical rollers, plus ball arresters.
 - ``aniso_capsules``: omniwheels as capsules with anisotropic friction; needs the contact-frame
   shim ``ballbot_lab.balance.aniso``, which `load_balance_model` installs.
 - ``ideal_omni`` (ours): spheres on ball joints driven only about their axle, exact omniwheel
   kinematics with stock MuJoCo.
+- ``planar_fixed`` (ours): the linear model with trunk-fixed actuation frames (the ball's rate
+  relative to the trunk about trunk x, y, z), decoupled at any ball rotation; the ``planar`` of
+  runs stored before the thesis' hinge chain (`balance.spec.upgrade_stored_balance`).
 
 Frames: the trunk body frame has its origin at the ball centre of the upright pose and z along the
 cylinder axis; the robot faces +x. Every actuator is a ``<velocity>`` actuator whose ctrl is in
@@ -28,8 +32,10 @@ from types import MappingProxyType
 import mujoco
 import numpy as np
 
-PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")
+PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni", "planar_fixed")
 WHEEL_PARADIGMS = ("sphere_rollers", "aniso_capsules", "ideal_omni")
+PLANAR_PARADIGMS = ("planar", "planar_fixed")
+"""The linear models: three virtual actuators between the trunk and the ball, no wheels."""
 
 TRUNK_BODY = "trunk"
 TRUNK_JOINT = "trunk_root"
@@ -38,13 +44,17 @@ BALL_BODY = "ball"
 BALL_GEOM = "ball_geom"
 FLOOR_GEOM = "floor"
 WHEEL_BODIES = ("wheel_0", "wheel_1", "wheel_2")
+PLANAR_ACTUATORS = ("ball_roll", "ball_pitch", "ball_yaw")
+PLANAR_HINGES = ("ball_roll_joint", "ball_pitch_joint", "ball_yaw_joint")
+"""The hinge chain of ``planar``, trunk side first (MuJoCo composes a body's joints in order)."""
 # Actuator names in action order (read-only mapping: paradigm -> names).
 ACTION_NAMES = MappingProxyType(
     {
-        "planar": ("ball_roll", "ball_pitch", "ball_yaw"),
+        "planar": PLANAR_ACTUATORS,
         "sphere_rollers": WHEEL_BODIES,
         "aniso_capsules": WHEEL_BODIES,
         "ideal_omni": WHEEL_BODIES,
+        "planar_fixed": PLANAR_ACTUATORS,
     }
 )
 # The upright rig's slide joints, replacing the trunk's free joint (trunk translates, never turns).
@@ -116,14 +126,18 @@ def make_data(bm: BalanceModel) -> mujoco.MjData:
 
 
 def ball_rate_to_actions(bm: BalanceModel) -> np.ndarray:
-    """The (3, 3) matrix M with ctrl = M @ w, w = ball angular velocity relative to the trunk (trunk frame).
+    """The (3, 3) matrix M with ctrl = M @ w, w = ball angular velocity relative to the trunk (trunk
+    frame), in the rest pose.
 
-    Planar: the identity (ctrl = roll, pitch, yaw rates about trunk x, y, z). Wheel paradigms:
-    row k is -(R / r) u_k, from no slip along wheel k's driven direction, where R is the ball
-    radius, r the wheel radius (wheel centre distance minus R) and u_k the axle in the trunk
-    frame: the rim speed r * ctrl_k equals the ball surface speed there.
+    Planar models: the identity (ctrl = roll, pitch, yaw rates about trunk x, y, z). For
+    ``planar_fixed`` that holds in every pose; for ``planar`` only while the hinge angles are zero:
+    its pitch and yaw axes turn with the ball (`planar_drive_axes` gives them in any pose), and a
+    controller that uses the identity anyway treats the planes as independent, as the thesis'
+    linear model does. Wheel paradigms: row k is -(R / r) u_k, from no slip along wheel k's driven
+    direction, where R is the ball radius, r the wheel radius (wheel centre distance minus R) and
+    u_k the axle in the trunk frame: the rim speed r * ctrl_k equals the ball surface speed there.
     """
-    if bm.paradigm == "planar":
+    if bm.paradigm in PLANAR_PARADIGMS:
         return np.eye(3)
     m = bm.model
     radius = _ball_radius(m)
@@ -143,12 +157,31 @@ def wheel_speeds_for_ball_velocity(bm: BalanceModel, v_xy: np.ndarray, yaw_rate:
 
     Rolling without slip on the floor gives the ball rate (-v_y / R, v_x / R); `yaw_rate` is the
     trunk's desired yaw rate (rad/s, +z), which with a floor that grips the ball in torsion means
-    a relative ball rate of -yaw_rate about z. For ``planar`` the result is those ball rates.
+    a relative ball rate of -yaw_rate about z. For the planar models the result is those ball rates
+    (for ``planar``, right only while its hinge angles are zero; `ball_rate_to_actions`).
     """
     v = np.asarray(v_xy, dtype=float)
     radius = _ball_radius(bm.model)
     w = np.array([-v[1] / radius, v[0] / radius, -float(yaw_rate)])
     return ball_rate_to_actions(bm) @ w
+
+
+def planar_drive_axes(bm: BalanceModel, data: mujoco.MjData) -> np.ndarray:
+    """(3, 3) the axes, one row per actuator (action order), about which a planar model's actuators
+    turn the ball relative to the trunk, in the trunk frame, at `data`'s pose (kinematics done).
+
+    ``planar_fixed``: the trunk's x, y, z in every pose (its actuators' gear, in the trunk-fixed
+    refsite's frame). ``planar``: the hinge chain's axes, roll = trunk x always, pitch = y turned by
+    the roll angle, yaw = the ball's own z axis, so rotating the ball turns them.
+    """
+    if bm.paradigm == "planar_fixed":
+        return np.eye(3)
+    if bm.paradigm != "planar":
+        raise ValueError(f"planar_drive_axes: {bm.paradigm} is not a planar model ({', '.join(PLANAR_PARADIGMS)})")
+    m = bm.model
+    trunk = data.xmat[bm.trunk_body].reshape(3, 3)
+    joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name) for name in PLANAR_HINGES]
+    return data.xaxis[joints] @ trunk  # world axes -> trunk frame, row by row
 
 
 def _check_paradigm(paradigm: str) -> None:

@@ -76,7 +76,7 @@ class BalancePhysics:
         where it was on the floor, and every wheel keeps its contact with it); the velocity is a
         rigid rotation about the ball's lowest point, so the ball rolls without slipping and no
         wheel slides on it. Only free joints change (trunk, and the ball in the wheel paradigms);
-        the internal joints (the planar model's ball joint, the wheels) keep their rest values and
+        the internal joints (the planar models' ball joint or hinges, the wheels) keep their rest values and
         zero velocity.
         """
         heading = math.radians(heading_deg)

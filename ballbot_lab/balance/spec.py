@@ -4,23 +4,31 @@ Defaults are the thesis' section 5.2.2 where it gives a number (200 Hz simulator
 policy, MLP [512, 256, 128], termination at 20 deg, on an action at its limit, or at 40 s); the
 reward weights, the initial perturbation and the PPO details it leaves open are ours
 (docs/balance.md says why).
+
+Stored specs are read through `upgrade_stored_balance` (`experiments.Experiment.upgrades`), which
+keeps the runs stored before `MODEL_VERSION` 2 meaning what they ran.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.rl.spec import PPOSpec
 
-PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")
+PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni", "planar_fixed")
 BALANCE_CONTROLLERS = ("ppo", "lqr")
-LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni")
-"""The LQR is designed on the linearised planar model; it drives the wheel models through the
-omniwheel kinematics (the roller model's bouncing contacts are left out: the thesis shows no
-controller for it)."""
+LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni", "planar_fixed")
+"""The LQR is designed on the linearised trunk-fixed planar model (`planar_fixed`); it drives the
+wheel models through the omniwheel kinematics and the thesis' hinge chain (`planar`) as if its
+hinges were the trunk-fixed planes (the roller model's bouncing contacts are left out: the thesis
+shows no controller for it)."""
+MODEL_VERSION = 2
+"""The version of the chapter 5 models and defaults a spec means (`BalanceSpec.model_version`):
+1, every spec stored before the field existed: `planar` was the trunk-fixed linear model (now
+`planar_fixed`) and a test episode lasted 40 s; 2: `planar` is the thesis' hinge chain."""
 SCHEDULES = ("adaptive", "fixed", "linear")
 
 
@@ -115,7 +123,7 @@ class BalanceEvalSpec:
     """The test episodes of a trained (or LQR) controller: seeded, `duration_s` long unless it falls."""
 
     episodes: int = 1
-    """Test episodes (thesis: one 40 s episode per model)."""
+    """Test episodes (thesis: one test episode per model)."""
     seed: int = 1_000_000
     duration_s: float = 40.0
     settle_s: float = 5.0
@@ -137,9 +145,9 @@ class BalanceSpec:
     kind: ClassVar[str] = "balance"
 
     paradigm: str = "aniso_capsules"
-    """planar, sphere_rollers, aniso_capsules (thesis) or ideal_omni (ours)."""
+    """planar, sphere_rollers, aniso_capsules (thesis), ideal_omni or planar_fixed (ours)."""
     controller: str = "ppo"
-    """ppo (trained) or lqr (designed on the linearised planar model, no training)."""
+    """ppo (trained) or lqr (designed on the linearised planar_fixed model, no training)."""
     seed: int = 0
     sim: BalanceSimSpec = field(default_factory=BalanceSimSpec)
     init: BalanceInit = field(default_factory=BalanceInit)
@@ -150,8 +158,17 @@ class BalanceSpec:
     max_tilt_deg: float = 20.0
     ppo: BalancePPOSpec = field(default_factory=BalancePPOSpec)
     eval: BalanceEvalSpec = field(default_factory=BalanceEvalSpec)
+    model_version: int = MODEL_VERSION
+    """Which models and defaults the spec means (`MODEL_VERSION`); set by the code, not by sweeps.
+    Its absence from a stored spec marks one stored before version 2 (`upgrade_stored_balance`), so
+    it must never get a `LEGACY` value (which `canonical_json` would leave out)."""
 
     def validate(self, where: str = "spec") -> None:
+        if self.model_version != MODEL_VERSION:
+            raise UserError(
+                f"{where}.model_version = {self.model_version}: this code runs version {MODEL_VERSION} of the "
+                "chapter 5 models; leave model_version out (stored runs of older versions are upgraded on reading)"
+            )
         if self.paradigm not in PARADIGMS:
             raise UserError(
                 f"{where}.paradigm = {self.paradigm!r}: choose one of {', '.join(PARADIGMS)}"
@@ -184,3 +201,21 @@ class BalanceSpec:
         import dataclasses
 
         return dataclasses.replace(self, ppo=BalancePPOSpec(), reward=BalanceRewardSpec())
+
+
+def upgrade_stored_balance(data: dict[str, Any]) -> dict[str, Any]:
+    """A stored balance spec as the current code reads it (an `experiments.Experiment` upgrade).
+
+    `model_version` has no `core.spec.LEGACY` value, so every spec stored since version 2
+    (`MODEL_VERSION`) holds it; one without it was stored before, when `paradigm = "planar"` was
+    the trunk-fixed model and a test episode lasted 40 s. It reads as what it ran: "planar" becomes
+    "planar_fixed", a missing `eval.duration_s` becomes 40 (a stored one is kept), and
+    `model_version` is set to today's, since the result names today's models. A spec with
+    `model_version` is returned unchanged.
+    """
+    if "model_version" in data:
+        return data
+    upgraded = {**data, "eval": {"duration_s": 40.0, **data.get("eval", {})}, "model_version": MODEL_VERSION}
+    if data.get("paradigm") == "planar":
+        upgraded["paradigm"] = "planar_fixed"
+    return upgraded

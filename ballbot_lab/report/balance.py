@@ -1,10 +1,11 @@
 """Chapter 5 results out of the database: the `balance` table and what Figures 5.5-5.19 plot.
 
-`balance_results` reads one row per finished `balance` run (its spec, its `eval/` scalars and its
-training time); `balance_table` lays them out, one row per (paradigm, controller). `latest_run`,
-`load_trace` and `reward_curve` give the figures (`ch5_figures.py`) the stored test trace and
-training curve of one run. Nothing here uses a sweep's memory: every number is read back from the
-store and the files its artifacts name.
+`balance_results` reads one row per finished `balance` run (its spec as the current code reads it,
+`experiments.stored_spec`, so a run stored as "planar" before the thesis' hinge chain counts as the
+`planar_fixed` it ran; its `eval/` scalars and its training time); `balance_table` lays them out,
+one row per (paradigm, controller). `latest_run`, `load_trace` and `reward_curve` give the figures
+(`ch5_figures.py`) the stored test trace and training curve of one run. Nothing here uses a sweep's
+memory: every number is read back from the store and the files its artifacts name.
 
 The thesis prints no balancing table. With `paper`, the outcomes it states per model in section 5.3
 follow our rows (`THESIS_OUTCOMES`, transcribed by hand and checked against the thesis text by the
@@ -28,6 +29,7 @@ from ballbot_lab.balance.spec import (
 )
 from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.experiments import stored_spec
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.files import RunFiles, default_files
@@ -142,6 +144,7 @@ THESIS_OUTCOMES: dict[str, ThesisOutcome | None] = {
         {"first_10": "never", "max_tilt": "under 10", "smoothness": "smooth", "training": "94"},
     ),
     "ideal_omni": None,
+    "planar_fixed": None,
 }
 """Per paradigm, the outcome the thesis reports (None: ours, not in the thesis)."""
 
@@ -152,14 +155,19 @@ THESIS_OUTCOMES: dict[str, ThesisOutcome | None] = {
 def balance_runs(
     s: Session, sweep: str | None = None, *, paradigm: str | None = None, controller: str | None = None
 ) -> list[store_runs.RunRecord]:
-    """Finished `balance` runs (of `sweep`, if given), optionally of one paradigm and controller."""
+    """Finished `balance` runs (of `sweep`, if given), optionally of one paradigm and controller (as
+    `stored_spec` reads the run's spec)."""
     runs = store_runs.list_runs(s, sweep=sweep, status="done", kind=BalanceSpec.kind)
     return [
         r
-        for r in runs
-        if (paradigm is None or r.spec["spec"]["paradigm"] == paradigm)
-        and (controller is None or r.spec["spec"]["controller"] == controller)
+        for r, spec in ((r, _spec(r)) for r in runs)
+        if (paradigm is None or spec.paradigm == paradigm) and (controller is None or spec.controller == controller)
     ]
+
+
+def _spec(record: store_runs.RunRecord) -> BalanceSpec:
+    """A stored run's spec as the current code reads it (`balance.spec.upgrade_stored_balance`)."""
+    return stored_spec(BalanceSpec.kind, record.spec["spec"])
 
 
 def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
@@ -170,27 +178,26 @@ def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
     walls = store_results.metrics_of_runs(s, ids, prefix="train/wall_s")
     rows = []
     for r in runs:
-        spec = r.spec["spec"]
+        spec = _spec(r)
         scalars = {
             key.removeprefix("eval/"): value
             for key, step, value in evals[r.id]
             if step == 0 and not key.startswith("eval/episode_")
         }
         wall = next((value for key, _, value in walls[r.id] if key == "train/wall_s"), None)
-        ev = spec.get("eval", {})
-        row = {
+        row: dict[str, object] = {
             "run_id": r.id,
-            "paradigm": spec["paradigm"],
-            "controller": spec["controller"],
-            "seed": spec["seed"],
-            "duration_s": ev.get("duration_s", BalanceEvalSpec.duration_s),
-            "settle_s": ev.get("settle_s", BalanceEvalSpec.settle_s),
+            "paradigm": spec.paradigm,
+            "controller": spec.controller,
+            "seed": spec.seed,
+            "duration_s": spec.eval.duration_s,
+            "settle_s": spec.eval.settle_s,
             **{k: scalars.get(k, np.nan) for k in SCALARS},
             "train_wall_s": np.nan if wall is None else wall,
             "finished": r.ended_at or r.created_at,
         }
-        if np.isnan(row["episodes"]):
-            row["episodes"] = ev.get("episodes", BalanceEvalSpec.episodes)
+        if np.isnan(scalars.get("episodes", np.nan)):
+            row["episodes"] = spec.eval.episodes
         rows.append(row)
     return pd.DataFrame(rows, columns=list(RESULT_COLUMNS))
 
@@ -232,7 +239,7 @@ REWARD_KEYS = {"train/episode/return": "mean episode return", "train/reward/mean
 def reward_curve(s: Session, record: store_runs.RunRecord) -> tuple[np.ndarray, np.ndarray, str]:
     """(iterations, values, what) of a run's training curve: the mean return of the episodes that ended
     in each iteration, else the mean reward per step; a UserError when the run stored neither."""
-    if record.spec["spec"]["controller"] != "ppo":
+    if _spec(record).controller != "ppo":
         raise UserError(f"run {record.id} is an LQR baseline: it has no training curve")
     for key, what in REWARD_KEYS.items():
         rows = store_results.get_metrics(s, record.id, key=key)
