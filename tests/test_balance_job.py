@@ -143,13 +143,16 @@ def test_shipped_sweeps_expand(name):
         ("sphere_rollers", "ppo"),
         ("aniso_capsules", "ppo"),
         ("ideal_omni", "ppo"),
+        ("planar_fixed", "ppo"),
         ("planar", "lqr"),
         ("aniso_capsules", "lqr"),
         ("ideal_omni", "lqr"),
+        ("planar_fixed", "lqr"),
     }
     assert all(isinstance(s, BalanceSpec) for s in specs)
+    budget = {s.paradigm: (s.ppo.num_envs, s.ppo.iterations) for s in specs if s.controller == "ppo"}
+    assert budget["planar_fixed"] == budget["planar"]
     if name == "ch5.toml":
-        budget = {s.paradigm: (s.ppo.num_envs, s.ppo.iterations) for s in specs if s.controller == "ppo"}
         assert budget["planar"] == (2048, 1000) and budget["sphere_rollers"] == (1024, 2000)
         assert next(s for s in specs if s.paradigm == "aniso_capsules").ppo.total_steps == 4_000_000
     assert tomllib.loads((REPO / "sweeps" / name).read_text())["kind"] == "balance"
