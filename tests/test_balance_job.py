@@ -150,6 +150,8 @@ def test_shipped_sweeps_expand(name):
         ("planar_fixed", "lqr"),
     }
     assert all(isinstance(s, BalanceSpec) for s in specs)
+    # 40 s training episodes (thesis 5.2.2), 120 s test episodes (its planar policy lasts "about a minute")
+    assert {(s.sim.episode_s, s.eval.duration_s) for s in specs} == {(40.0, 120.0)}
     budget = {s.paradigm: (s.ppo.num_envs, s.ppo.iterations) for s in specs if s.controller == "ppo"}
     assert budget["planar_fixed"] == budget["planar"]
     if name == "ch5.toml":

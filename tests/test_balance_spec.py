@@ -31,8 +31,9 @@ def _stored_before_version_2(spec: BalanceSpec) -> dict:
     return data
 
 
-def test_specs_are_written_at_model_version_2():
+def test_test_episodes_default_to_120_s_training_episodes_stay_40():
     spec = BalanceSpec()
+    assert spec.eval.duration_s == 120.0 and spec.sim.episode_s == 40.0
     assert spec.model_version == MODEL_VERSION == 2
     assert "planar" in PARADIGMS and "planar_fixed" in PARADIGMS
 
@@ -72,7 +73,8 @@ def test_an_old_stored_wheel_spec_keeps_its_paradigm(paradigm):
 
 @pytest.mark.parametrize("paradigm", ["planar", "planar_fixed"])
 def test_a_new_stored_spec_reads_as_written(paradigm):
-    spec = spec_from_dict("balance", {"paradigm": paradigm, "eval": {"duration_s": 60.0}})
+    spec = spec_from_dict("balance", {"paradigm": paradigm})
+    assert spec.eval.duration_s == 120.0
     data = spec_to_dict(spec)
     assert upgrade_stored_balance(data) is data
     assert stored_spec("balance", data) == spec

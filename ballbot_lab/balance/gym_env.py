@@ -75,13 +75,14 @@ class BallbotBalanceEnv(SingleRobotEnv):
     episode on an action at its maximum magnitude; that action is still applied for its step);
     the simulation turns non-finite or MuJoCo warns (`flagged`; the step's reward terms are zero).
     ### Truncation
-    At `episode_s` (default 40 s, thesis section 5.2.2), 2000 steps at 50 Hz.
+    At `episode_s` (default 40 s, thesis section 5.2.2, the training episodes' length), 2000 steps
+    at 50 Hz. A run's test episodes last `BalanceEvalSpec.duration_s` (120 s).
 
     ## Arguments
     | Parameter        | Type      | Default            | Description |
     |------------------|-----------|--------------------|-------------|
     | `paradigm`       | **str**   | `"aniso_capsules"` | one of `balance.model.PARADIGMS` (above) |
-    | `episode_s`      | **float** | `40.0`             | time limit of an episode, seconds |
+    | `episode_s`      | **float** | `40.0`             | time limit of an episode, seconds (training's) |
     | `tilt_max_deg`   | **float** | `3.0`              | largest initial tilt, degrees |
     | `rate_max_deg_s` | **float** | `5.0`              | largest initial tilt rate, deg/s |
 

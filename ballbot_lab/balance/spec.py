@@ -1,8 +1,9 @@
 """The chapter 5 run spec: balance the simplified ballbot under one modelling paradigm.
 
 Defaults are the thesis' section 5.2.2 where it gives a number (200 Hz simulator, 50 Hz velocity
-policy, MLP [512, 256, 128], termination at 20 deg, on an action at its limit, or at 40 s); the
-reward weights, the initial perturbation and the PPO details it leaves open are ours
+policy, MLP [512, 256, 128], termination at 20 deg, on an action at its limit, or at 40 s in
+training); the 120 s test episodes (section 5.3.1 reports a policy that balances "for about a
+minute"), the reward weights, the initial perturbation and the PPO details it leaves open are ours
 (docs/balance.md says why).
 
 Stored specs are read through `upgrade_stored_balance` (`experiments.Experiment.upgrades`), which
@@ -28,13 +29,15 @@ shows no controller for it)."""
 MODEL_VERSION = 2
 """The version of the chapter 5 models and defaults a spec means (`BalanceSpec.model_version`):
 1, every spec stored before the field existed: `planar` was the trunk-fixed linear model (now
-`planar_fixed`) and a test episode lasted 40 s; 2: `planar` is the thesis' hinge chain."""
+`planar_fixed`) and a test episode lasted 40 s; 2: `planar` is the thesis' hinge chain, test
+episodes default to 120 s."""
 SCHEDULES = ("adaptive", "fixed", "linear")
 
 
 @dataclass(frozen=True)
 class BalanceSimSpec(SimSpec):
-    """200 Hz simulator, 50 Hz controller, 40 s episodes (thesis section 5.2.2)."""
+    """200 Hz simulator, 50 Hz controller, 40 s training episodes (thesis section 5.2.2; the test
+    episodes last `BalanceEvalSpec.duration_s`)."""
 
     sim_hz: float = 200.0
     control_hz: float = 50.0
@@ -125,7 +128,10 @@ class BalanceEvalSpec:
     episodes: int = 1
     """Test episodes (thesis: one test episode per model)."""
     seed: int = 1_000_000
-    duration_s: float = 40.0
+    duration_s: float = 120.0
+    """Seconds. Longer than the training episodes (`sim.episode_s`, the thesis' 40 s): the thesis'
+    planar policy "can maintain balance for about a minute" and then falls (section 5.3.1), which a
+    40 s test cannot show. Specs stored before `MODEL_VERSION` 2 ran 40 s."""
     settle_s: float = 5.0
     """Max and RMS tilt are taken after this transient."""
 
