@@ -25,9 +25,11 @@ from ballbot_lab.experiments import experiment, spec_from_dict, spec_from_json, 
 
 
 def _stored_before_version_2(spec: BalanceSpec) -> dict:
-    """`spec` as a run stored before version 2 holds it: every field of its day, no model_version."""
+    """`spec` as a run stored before version 2 holds it: every field of its day (no model_version,
+    and no ppo.bf16, which came later still and `core.spec.with_legacy` fills in)."""
     data = spec_to_dict(spec)
     del data["model_version"]
+    del data["ppo"]["bf16"]
     return data
 
 
