@@ -8,11 +8,12 @@ reward weights, the initial perturbation and the PPO details it leaves open are 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.core.spec import MAX_EPISODE_S, MAX_EPISODES, SimSpec, check_count, check_steps, robots_bytes
 from ballbot_lab.rl.spec import PPOSpec
 
 PARADIGMS = ("planar", "sphere_rollers", "aniso_capsules", "ideal_omni")
@@ -22,6 +23,12 @@ LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni")
 omniwheel kinematics (the roller model's bouncing contacts are left out: the thesis shows no
 controller for it)."""
 SCHEDULES = ("adaptive", "fixed", "linear")
+OBS_DIM, ACT_DIM = 18, 3
+"""The balance task's observation and action sizes (`balance/task.py`)."""
+TRACE_WIDTH = 64
+"""Values a test episode records per control step (`balance.task.run_balance_episodes`: qpos of
+up to 26, tilt, velocities, gravity, ball position, actions, commands, reward and its terms),
+rounded up."""
 
 
 @dataclass(frozen=True)
@@ -124,7 +131,10 @@ class BalanceEvalSpec:
     def validate(self, where: str) -> None:
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
-        if not self.duration_s > 0 or not 0 <= self.settle_s < self.duration_s:
+        check_count(f"{where}.episodes", self.episodes, MAX_EPISODES, "test episodes", "the thesis tests 1")
+        if not 0 < self.duration_s <= MAX_EPISODE_S:
+            raise UserError(f"{where}.duration_s must be in (0, {MAX_EPISODE_S:g}] s, got {self.duration_s:g}")
+        if not 0 <= self.settle_s < self.duration_s:
             raise UserError(
                 f"{where}: need duration_s > 0 and 0 <= settle_s < duration_s, got {self.duration_s}, {self.settle_s}"
             )
@@ -175,6 +185,19 @@ class BalanceSpec:
         self.reward.validate(f"{where}.reward")
         self.ppo.validate(f"{where}.ppo")
         self.eval.validate(f"{where}.eval")
+        training = self.ppo.total_steps * self.sim.decimation if self.controller == "ppo" else 0
+        testing = self.eval.episodes * self.eval.duration_s * self.sim.sim_hz
+        check_steps(where, training + testing, "ppo.total_steps x simulator steps per control step + test episodes")
+
+    def memory_bytes(self) -> tuple[int, str]:
+        """Memory of training or of the test episodes (all at once, each recording every control
+        step), whichever is larger."""
+        steps = math.ceil(self.eval.duration_s * self.sim.control_hz) + 1
+        testing = robots_bytes(self.eval.episodes, steps, TRACE_WIDTH)
+        training = self.ppo.memory_bytes(OBS_DIM, ACT_DIM) if self.controller == "ppo" else 0
+        if training > testing:
+            return training, f"{self.ppo.num_envs} training robots x {self.ppo.horizon} steps"
+        return testing, f"{self.eval.episodes} test episodes of {steps} recorded steps"
 
     def normalized(self) -> BalanceSpec:
         """An LQR run has no training: its ppo and reward sections are reset to the defaults so that

@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import types
 import typing
 from dataclasses import dataclass
@@ -19,10 +20,34 @@ from typing import Any
 
 from ballbot_lab.core.errors import UserError, closest
 
+MIN_RATE_HZ = 1.0
+"""Slowest simulator, physics or controller rate accepted (a 1 s step). The thesis' slowest controller
+runs at 12.5 Hz; below 1 Hz a 5 s fall sees fewer than 5 control steps. It also keeps every ratio of
+two rates finite."""
 MAX_RATE_HZ = 20_000.0
 """Largest simulator, physics or controller rate accepted (a 50 us step; beyond it nothing runs)."""
 MAX_EPISODE_S = 3600.0
 """Longest episode accepted, seconds."""
+
+# Sizes a run may ask for (docs/fall.md, docs/training.md, docs/balance.md). Every kind's `validate`
+# checks its counts against them, and the edges that start runs (sweep and spec files, `freefall`,
+# `cluster`, `evaluate`) compare the spec's memory estimate with this machine's memory.
+MAX_EPISODES = 100_000
+"""Most episodes one run (or one pose) may ask for: free falls, test falls, test episodes. Each is a
+stored row or a robot simulated at once; the thesis tests 10 to 100."""
+MAX_ENVS = 1 << 20
+"""Most robots one training steps together (ppo.num_envs): 1,048,576, 128 times the thesis' 8192."""
+MAX_SIM_STEPS = 10**12
+"""Most physics steps one run may take, training and evaluation together: about 12 days at 10^6
+steps/s. The thesis' largest run (chapter 4: 5200 x 4096 x 24 control steps of 32 physics steps)
+takes 1.6e10."""
+MAX_RUNS = 100_000
+"""Most runs a sweep expands to without `--allow-large` (expanding 10^5 takes about 25 s)."""
+ROBOT_BYTES = 256 * 1024
+"""Memory of one simulated robot (its MjData in a batch, chunk buffers, task state): 160 KiB measured
+for the humanoid after a fall, rounded up; the balance models need less."""
+MEMORY_SHARE = 0.9
+"""A run whose memory estimate exceeds this share of the machine's physical memory is refused."""
 
 
 @dataclass(frozen=True)
@@ -45,9 +70,7 @@ class SimSpec:
 
     def validate(self, where: str) -> None:
         for name in ("sim_hz", "control_hz"):
-            value = getattr(self, name)
-            if not 0 < value <= MAX_RATE_HZ:
-                raise UserError(f"{where}.{name} must be in (0, {MAX_RATE_HZ:g}] Hz, got {value}")
+            check_rate(f"{where}.{name}", getattr(self, name))
         ratio = self.sim_hz / self.control_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise UserError(
@@ -55,7 +78,12 @@ class SimSpec:
                 "the controller must run every whole number of simulator steps"
             )
         if not 0 < self.episode_s <= MAX_EPISODE_S:
-            raise UserError(f"{where}.episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {self.episode_s}")
+            raise UserError(f"{where}.episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {self.episode_s:g}")
+        if self.episode_s * self.control_hz < 1 - 1e-9:
+            raise UserError(
+                f"{where}.episode_s = {self.episode_s:g} s is shorter than one control step "
+                f"(1 / control_hz = {1 / self.control_hz:g} s)"
+            )
 
     @property
     def timestep(self) -> float:
@@ -69,6 +97,70 @@ class SimSpec:
     @property
     def max_steps(self) -> int:
         return math.ceil(self.episode_s * self.sim_hz - 1e-9)
+
+
+def check_rate(where: str, value: float) -> None:
+    """A simulator, physics or controller rate must lie in [MIN_RATE_HZ, MAX_RATE_HZ]."""
+    if not MIN_RATE_HZ <= value <= MAX_RATE_HZ:
+        raise UserError(f"{where} must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {value:g}")
+
+
+def check_count(where: str, value: int, limit: int, unit: str, hint: str) -> None:
+    """A count a run asks for (`where` = `value`) must be at most `limit` `unit`; `hint` says what to
+    do instead."""
+    if value > limit:
+        raise UserError(f"{where} = {_number(value)} is above the limit of {_number(limit)} {unit}; {hint}")
+
+
+def check_steps(where: str, steps: float, what: str) -> None:
+    """The physics steps a run takes (`what`: how they add up) must be at most MAX_SIM_STEPS."""
+    if steps > MAX_SIM_STEPS:
+        raise UserError(
+            f"{where}: {what} = {steps:.3g} physics steps, above the limit of {MAX_SIM_STEPS:.3g} "
+            "per run (about 12 days at 10^6 steps/s); shorten it or split it into runs"
+        )
+
+
+def robots_bytes(robots: int, trace_steps: int = 0, trace_width: int = 0) -> int:
+    """Memory of `robots` simulated together, each recording a float64 trace of `trace_steps` x
+    `trace_width` values."""
+    return robots * (ROBOT_BYTES + 8 * trace_steps * trace_width)
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_memory(spec: Any, where: str, available: int | None = None) -> None:
+    """Refuse a spec whose memory estimate (`spec.memory_bytes()`: bytes and what needs them) is above
+    MEMORY_SHARE of `available` (default: this machine's physical memory), before anything starts."""
+    estimate = getattr(spec, "memory_bytes", None)
+    have = available if available is not None else physical_memory()
+    if estimate is None or not have:
+        return
+    need, what = estimate()
+    if need > MEMORY_SHARE * have:
+        raise UserError(
+            f"{where}: {what} need about {_bytes(need)} of memory, more than {MEMORY_SHARE:.0%} of the "
+            f"{_bytes(have)} this machine has; make it smaller"
+        )
+
+
+def _number(value: float) -> str:
+    """An integer as written (up to 10^15), anything else in 3 significant digits."""
+    return str(value) if isinstance(value, int) and abs(value) < 10**15 else f"{value:.3g}"
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")
 
 
 def spec_to_dict(spec: Any) -> dict[str, Any]:

@@ -7,14 +7,20 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.core.spec import SimSpec
-from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, FallInit, GroundRule, PhysicsSpec
+from ballbot_lab.core.spec import MAX_EPISODES, SimSpec, check_count, check_steps, robots_bytes
+from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, TRACE_BODIES, FallInit, GroundRule, PhysicsSpec
 from ballbot_lab.rl.spec import PPOSpec
 
 TRAIN_CONFIGURATIONS = ARM_CONFIGURATIONS + ("mixed",)
 """`mixed`: one of the four drawn at every episode start (thesis section 3.2)."""
 REWARD_VARIANTS = ("baseline", "momentum", "mean", "dense")
 CONTROLLERS = ("ppo", "reflex")
+FALLS_AT_ONCE = 64
+"""Free falls the free-fall job steps together (`freefall_job.BATCH_SIMS`)."""
+EPISODE_ROW_BYTES = 8 * 1024
+"""Memory of one stored episode row while the run's results are collected (its per-body maxima)."""
+OBS_DIM, ACT_DIM = 52, 14
+"""The fall task's observation and action sizes (`falls/task.py`)."""
 
 
 @dataclass(frozen=True)
@@ -46,12 +52,20 @@ class FreeFallSpec:
             )
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
+        check_count(f"{where}.episodes", self.episodes, MAX_EPISODES, "falls per run", "split them into seeds")
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         self.sim.validate(f"{where}.sim")
         self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
         self.ground.validate(f"{where}.ground")
+        check_steps(where, self.episodes * self.physics.max_steps(self.sim), "episodes x steps per episode")
+
+    def memory_bytes(self) -> tuple[int, str]:
+        """Memory of the job: the falls stepped together, each with its per-step F_z trace."""
+        at_once, steps = min(self.episodes, FALLS_AT_ONCE), self.physics.max_steps(self.sim)
+        need = robots_bytes(at_once, steps, TRACE_BODIES) + self.episodes * EPISODE_ROW_BYTES
+        return need, f"{at_once} falls at once with {steps}-step force traces"
 
     def normalized(self) -> FreeFallSpec:
         """A free fall moves no target, so the nominal rates change nothing: they are reset to their
@@ -125,6 +139,7 @@ class EvalSpec:
     def validate(self, where: str) -> None:
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
+        check_count(f"{where}.episodes", self.episodes, MAX_EPISODES, "test falls", "the thesis tests 10")
         for arms in self.test_arms:
             if arms not in ARM_CONFIGURATIONS:
                 raise UserError(
@@ -180,6 +195,20 @@ class PolicySpec:
         self.action.validate(f"{where}.action")
         self.ppo.validate(f"{where}.ppo")
         self.eval.validate(f"{where}.eval")
+        per_control = self.physics.steps_per_control(self.sim)
+        training = self.ppo.total_steps * per_control if self.controller == "ppo" else 0
+        testing = 2 * len(self.test_arms) * self.eval.episodes * self.physics.max_steps(self.sim)
+        check_steps(where, training + testing, "ppo.total_steps x physics steps per control step + test falls")
+
+    def memory_bytes(self) -> tuple[int, str]:
+        """Memory of the larger of the two stages: training, and the test falls of one configuration
+        (the policy's and the free falls', each robot with its per-step F_z trace)."""
+        steps = self.physics.max_steps(self.sim)
+        testing = robots_bytes(2 * self.eval.episodes, steps, TRACE_BODIES)
+        training = self.ppo.memory_bytes(OBS_DIM, ACT_DIM) if self.controller == "ppo" else 0
+        if training > testing:
+            return training, f"{self.ppo.num_envs} training robots x {self.ppo.horizon} steps"
+        return testing, f"{self.eval.episodes} test falls (and their free falls) with {steps}-step force traces"
 
     def normalized(self) -> PolicySpec:
         """The scripted reflex neither trains nor uses a reward: its ppo and reward sections are

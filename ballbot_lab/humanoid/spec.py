@@ -7,10 +7,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import MAX_RATE_HZ, SimSpec
+from ballbot_lab.core.spec import SimSpec, check_rate
 from ballbot_lab.humanoid.calibration_file import default_init, default_physics
 
 ARM_CONFIGURATIONS = ("along", "left_bent", "right_bent", "both_bent")
+TRACE_BODIES = 31
+"""Bodies of the humanoid model (MjModel.nbody, the world included): the width of a per-step force
+trace, for the memory estimates (a test checks it against the model)."""
 
 
 PHYSICS_HZ = 400.0
@@ -40,8 +43,7 @@ class PhysicsSpec:
     """Contact damping ratio (solref[1]); 1 is critical damping."""
 
     def validate(self, where: str, sim: SimSpec | None = None) -> None:
-        if not 0 < self.hz <= MAX_RATE_HZ:
-            raise UserError(f"{where}.hz must be in (0, {MAX_RATE_HZ:g}] Hz, got {self.hz}")
+        check_rate(f"{where}.hz", self.hz)
         if sim is not None:
             ratio = self.hz / sim.sim_hz
             if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:

@@ -7,10 +7,17 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.core.spec import SimSpec
-from ballbot_lab.falls.spec import ActionSpec, RewardSpec
+from ballbot_lab.core.spec import MAX_EPISODES, SimSpec, check_count, check_steps, robots_bytes
+from ballbot_lab.falls.spec import ACT_DIM, OBS_DIM, ActionSpec, RewardSpec
 from ballbot_lab.humanoid.spec import FallInit, GroundRule, PhysicsSpec
 from ballbot_lab.rl.spec import PPOSpec
+
+N_POSES = 625
+"""Grid poses (5^4, `poses.grid.N_POSES`)."""
+POSES_AT_ONCE = 25
+"""Poses whose falls the dataset build steps together (`poses.dataset.CHUNK_POSES`)."""
+TEST_FALLS_AT_ONCE = 256
+"""Test falls a chapter 4 evaluation steps together (`poses.job.EVAL_BATCH`)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,9 @@ class PoseDatasetSpec:
     def validate(self, where: str = "spec") -> None:
         if self.episodes_per_pose < 1:
             raise UserError(f"{where}.episodes_per_pose must be at least 1, got {self.episodes_per_pose}")
+        check_count(
+            f"{where}.episodes_per_pose", self.episodes_per_pose, MAX_EPISODES, "falls per pose", "the thesis uses 20"
+        )
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         bad = [p for p in self.poses if not 0 <= p < 625]  # 5^4 grid poses, cluster.poses.N_POSES
@@ -48,6 +58,13 @@ class PoseDatasetSpec:
         self.physics.validate(f"{where}.physics", self.sim)
         self.init.validate(f"{where}.init")
         self.ground.validate(f"{where}.ground")
+        falls = (len(self.poses) or N_POSES) * self.episodes_per_pose
+        check_steps(where, falls * self.physics.max_steps(self.sim), "poses x episodes_per_pose x steps per fall")
+
+    def memory_bytes(self) -> tuple[int, str]:
+        """Memory of one chunk of poses, all their falls stepped together."""
+        robots = min(len(self.poses) or N_POSES, POSES_AT_ONCE) * self.episodes_per_pose
+        return robots_bytes(robots), f"{robots} falls at once"
 
     def normalized(self) -> PoseDatasetSpec:
         """Poses in id order, so that the same set gives the same run id."""
@@ -159,6 +176,9 @@ class Ch4PolicySpec:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         if self.eval_episodes < 1:
             raise UserError(f"{where}.eval_episodes must be at least 1, got {self.eval_episodes}")
+        check_count(
+            f"{where}.eval_episodes", self.eval_episodes, MAX_EPISODES, "test falls per pose", "the thesis uses 20"
+        )
         if self.curriculum_max_episodes < 1:
             raise UserError(f"{where}.curriculum_max_episodes must be at least 1, got {self.curriculum_max_episodes}")
         self.sim.validate(f"{where}.sim")
@@ -168,6 +188,19 @@ class Ch4PolicySpec:
         self.reward.validate(f"{where}.reward")
         self.action.validate(f"{where}.action")
         self.ppo.validate(f"{where}.ppo")
+        training = self.ppo.total_steps * self.physics.steps_per_control(self.sim)
+        testing = 2 * N_POSES * self.eval_episodes * self.physics.max_steps(self.sim)
+        check_steps(where, training + testing, "ppo.total_steps x physics steps per control step + test falls")
+
+    def memory_bytes(self) -> tuple[int, str]:
+        """Memory of training (the cluster one-hot can make the observation 52 + 624 wide) or of
+        the test falls stepped together, whichever is larger."""
+        obs = OBS_DIM + (N_POSES - 1 if self.method == "cluster_obs" else 0)
+        training = self.ppo.memory_bytes(obs, ACT_DIM)
+        testing = robots_bytes(TEST_FALLS_AT_ONCE) + 2 * 8 * N_POSES * self.eval_episodes
+        if training >= testing:
+            return training, f"{self.ppo.num_envs} training robots x {self.ppo.horizon} steps"
+        return testing, f"{self.eval_episodes} test falls per pose"
 
     def normalized(self) -> Ch4PolicySpec:
         """Clusters in label order, so that the same set gives the same run id."""

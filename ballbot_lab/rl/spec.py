@@ -6,6 +6,16 @@ import math
 from dataclasses import dataclass
 
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import MAX_ENVS, check_count, robots_bytes
+
+MAX_EPOCHS = 1000
+"""Most passes over one batch (the thesis: 4)."""
+MAX_LAYERS = 16
+MAX_UNITS = 16_384
+"""Largest hidden layer: a 16384 x 16384 layer alone holds 1 GiB of float32 weights (the thesis: 512)."""
+SAMPLE_BYTES = 4 * 8
+"""Bytes per float of a rollout sample in rsl-rl's storage, with its copies (observations for actor
+and critic, actions, their mean and std, log-prob, value, return, advantage): float32 x 8, rounded up."""
 
 
 @dataclass(frozen=True)
@@ -44,16 +54,40 @@ class PPOSpec:
     def num_mini_batches(self) -> int:
         return (self.num_envs * self.horizon) // self.minibatch_size
 
+    def memory_bytes(self, obs_dim: int, act_dim: int) -> int:
+        """Memory of a training: the robots, rsl-rl's rollout storage and the two MLPs with their
+        gradients and Adam moments."""
+        sizes = (obs_dim, *self.hidden)
+        params = sum((a + 1) * b for a, b in zip(sizes, sizes[1:])) + (self.hidden[-1] + 1) * act_dim
+        rollout = self.num_envs * self.horizon * (obs_dim + act_dim) * SAMPLE_BYTES
+        return robots_bytes(self.num_envs) + rollout + 2 * 4 * 4 * params
+
     def validate(self, where: str) -> None:
         for name in ("num_envs", "horizon", "minibatch_size", "epochs", "total_steps", "save_interval"):
             if getattr(self, name) < 1:
                 raise UserError(f"{where}.{name} must be at least 1, got {getattr(self, name)}")
+        check_count(f"{where}.num_envs", self.num_envs, MAX_ENVS, "robots", "the thesis trains 8192")
+        check_count(f"{where}.epochs", self.epochs, MAX_EPOCHS, "passes per batch", "the thesis makes 4")
         if (self.num_envs * self.horizon) % self.minibatch_size:
             raise UserError(
                 f"{where}: num_envs * horizon = {self.num_envs * self.horizon} is not a multiple of "
                 f"minibatch_size = {self.minibatch_size}"
             )
         if not self.hidden or any(h < 1 for h in self.hidden):
-            raise UserError(f"{where}.hidden must list positive layer sizes, got {self.hidden}")
+            raise UserError(f"{where}.hidden must list positive layer sizes, got {list(self.hidden)}")
+        if len(self.hidden) > MAX_LAYERS or max(self.hidden) > MAX_UNITS:
+            raise UserError(
+                f"{where}.hidden = {list(self.hidden)} is above the limit of {MAX_LAYERS} layers of at most "
+                f"{MAX_UNITS} units (the thesis: [512, 256, 128])"
+            )
+        if not 0 < self.learning_rate <= 1:
+            raise UserError(f"{where}.learning_rate must be in (0, 1], got {self.learning_rate:g}")
+        for name in ("kl_target", "clip", "init_noise_std"):
+            if not getattr(self, name) > 0:
+                raise UserError(f"{where}.{name} must be > 0, got {getattr(self, name):g}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.lam <= 1:
+            raise UserError(f"{where}: need 0 < gamma <= 1 and 0 <= lam <= 1, got {self.gamma:g}, {self.lam:g}")
+        if self.entropy_coef < 0:
+            raise UserError(f"{where}.entropy_coef must be >= 0, got {self.entropy_coef:g}")
         if self.activation not in ("elu", "relu", "tanh"):
             raise UserError(f"{where}.activation = {self.activation!r}: choose elu, relu or tanh")
