@@ -16,22 +16,34 @@ sim.sim_hz = [50.0, 200.0]
 sim = { sim_hz = 200.0, control_hz = 25.0 }
 ```
 Runs = grid x cases x seeds, each resolved onto the spec defaults and validated before anything runs.
+A sweep expanding to more than `core.spec.MAX_RUNS` runs is refused unless `allow_large`; two equal
+[[cases]] are refused, and runs that resolve to the same spec are kept once, with a note.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import re
 import tomllib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.core.spec import field_names, run_id
+from ballbot_lab.core.spec import MAX_RUNS, check_memory, field_names, physical_memory, run_id
 from ballbot_lab.experiments import SPEC_KINDS, SWEEP_KINDS, spec_from_dict
 
 TOP_LEVEL_KEYS = ("name", "kind", "seeds", "base", "grid", "cases", "description")
+RUN_KEYS = ("base", "grid", "cases", "seeds")
+"""The keys that define runs: a sweep file with none of them is refused (no runs defined)."""
+MAX_NAME = 100
+"""Longest sweep name, characters (it is stored, listed and typed in `--sweep NAME`)."""
+MAX_FILE_BYTES = 16 * 1024 * 1024
+"""Largest sweep or spec file read; the thesis' sweeps are a few KiB."""
+ProgressCallback = Callable[[int, int], None]
+"""`on_progress(expanded, total)`, called while a sweep expands."""
 
 
 @dataclass(frozen=True)
@@ -53,14 +65,25 @@ class Sweep:
     path: str
     text: str
     runs: tuple[PlannedRun, ...]
+    notes: tuple[str, ...] = ()
+    """What the expansion merged (runs resolving to one spec), to print as warnings."""
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Read, expand and validate a sweep file; every error names the file, the key and its line."""
+def load_sweep(
+    path: str | Path,
+    *,
+    allow_large: bool = False,
+    check_memory: bool = True,
+    on_progress: ProgressCallback | None = None,
+) -> Sweep:
+    """Read, expand and validate a sweep file; every error names the file, the key and its line.
+
+    More than MAX_RUNS runs are refused unless `allow_large`. `check_memory`: refuse a run whose
+    memory estimate does not fit this machine (off where the runs execute elsewhere)."""
     path = Path(path)
     text, data = _read_toml(path, "sweep file")
     try:
-        return _expand(data, path, text)
+        return _expand(data, path, text, allow_large=allow_large, memory=check_memory, on_progress=on_progress)
     except UserError as exc:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None
 
@@ -73,16 +96,42 @@ def sweep_from_text(text: str, label: str) -> Sweep:
 
 
 def _read_toml(path: Path, what: str) -> tuple[str, dict[str, Any]]:
-    if not path.is_file():
+    """The text and data of a TOML file; a missing, unreadable, binary or malformed one is a UserError."""
+    if path.is_dir():
+        raise UserError(f"{what} {path} is a directory, not a TOML file")
+    if not path.exists():
         raise UserError(f"{what} {path} does not exist")
-    text = path.read_text()
+    if not path.is_file():
+        raise UserError(f"{what} {path} is not a regular file")
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise UserError(f"{what} {path} is {size / 2**20:.0f} MiB, above the limit of 16 MiB for a TOML file")
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise UserError(f"{what} {path} cannot be read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserError(
+            f"{what} {path} is not a UTF-8 text file (byte {raw[exc.start]:#04x} at offset {exc.start}); "
+            "TOML files are UTF-8 text"
+        ) from None
     try:
         return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML: {exc}") from None
 
 
-def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
+def _expand(
+    data: dict[str, Any],
+    path: Path,
+    text: str,
+    *,
+    allow_large: bool = False,
+    memory: bool = True,
+    on_progress: ProgressCallback | None = None,
+) -> Sweep:
     for key in data:
         if key not in TOP_LEVEL_KEYS:
             raise UserError(
@@ -95,8 +144,13 @@ def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
             f"{closest(str(kind), SWEEP_KINDS)}"
         )
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not name.strip():
-        raise UserError(f"name must be a non-empty string, got {name!r}")
+    if not isinstance(name, str) or not name.strip() or not name.isprintable():
+        shown = repr(name) if len(repr(name)) <= 60 else repr(name)[:57] + "..."
+        raise UserError(f"name must be a non-empty string of printable characters, got {shown}")
+    if len(name) > MAX_NAME:
+        raise UserError(f"name is {len(name)} characters long, above the limit of {MAX_NAME}")
+    if not any(key in data for key in RUN_KEYS):
+        raise UserError("no runs defined: give [base], [grid], [[cases]] or seeds")
     valid = field_names(SPEC_KINDS[kind])
 
     base = _flatten(_table(data, "base"), "base", valid)
@@ -108,26 +162,52 @@ def _expand(data: dict[str, Any], path: Path, text: str) -> Sweep:
     if not isinstance(cases_raw, list) or not all(isinstance(c, dict) for c in cases_raw):
         raise UserError("cases must be an array of tables: write each case as [[cases]]")
     cases = [_flatten(c, f"cases[{i}]", valid) for i, c in enumerate(cases_raw)] or [{}]
+    for i, case in enumerate(cases):
+        if case in cases[:i]:
+            raise UserError(f"cases[{i}] repeats cases[{cases.index(case)}]: each [[cases]] entry must differ")
     seeds = _seeds(data.get("seeds"))
     if seeds is not None and ("seed" in base or "seed" in grid or any("seed" in c for c in cases)):
         raise UserError("seed is set both by 'seeds' and inside base/grid/cases: keep one")
 
     keys = list(grid)
-    combos = [dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys))]
+    total = math.prod(len(grid[k]) for k in keys) * len(cases) * len(seeds or [None])
+    if total > MAX_RUNS and not allow_large:
+        raise UserError(
+            f"the sweep expands to {total} runs, above the limit of {MAX_RUNS} runs; pass --allow-large "
+            "to expand it anyway (about 4000 runs a second)"
+        )
+    available = physical_memory() if memory else None
     runs: list[PlannedRun] = []
     seen: set[str] = set()
-    for combo, case in itertools.product(combos, cases):
-        for seed in seeds if seeds is not None else [None]:
-            overrides = {**base, **combo, **case}
-            if seed is not None:
-                overrides["seed"] = seed
-            where = _describe(combo, case)
-            spec = spec_from_dict(kind, _nest(overrides), where=where)
-            rid = run_id(spec)
-            if rid not in seen:
-                seen.add(rid)
-                runs.append(PlannedRun(rid, len(runs), spec, factors=tuple({**combo, **case})))
-    return Sweep(name=name, kind=kind, path=str(path), text=text, runs=tuple(runs))
+    merged = 0
+    combos = (dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys)))
+    for done, (combo, case, seed) in enumerate(
+        itertools.product(combos, cases, seeds if seeds is not None else [None]), start=1
+    ):
+        overrides = {**base, **combo, **case}
+        if seed is not None:
+            overrides["seed"] = seed
+        where = _describe(combo, case)
+        spec = spec_from_dict(kind, _nest(overrides), where=where)
+        if available:
+            check_memory(spec, where, available)
+        rid = run_id(spec)
+        if rid in seen:
+            merged += 1
+        else:
+            seen.add(rid)
+            runs.append(PlannedRun(rid, len(runs), spec, factors=tuple({**combo, **case})))
+        if on_progress is not None and (done % 1000 == 0 or done == total):
+            on_progress(done, total)
+    notes = (
+        (
+            f"{merged} of the {total} combinations resolve to a run listed already (a setting that "
+            f"changes nothing for {kind} runs, e.g. a free fall's sim rates): kept once",
+        )
+        if merged
+        else ()
+    )
+    return Sweep(name=name, kind=kind, path=str(path), text=text, runs=tuple(runs), notes=notes)
 
 
 def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
@@ -142,13 +222,25 @@ def _flatten(table: dict[str, Any], where: str, valid: list[str], prefix: str = 
     flat: dict[str, Any] = {}
     for key, value in table.items():
         dotted = prefix + key
-        if isinstance(value, dict) and any(v.startswith(dotted + ".") for v in valid):
+        section = [v for v in valid if v.startswith(dotted + ".")]
+        if isinstance(value, dict) and section:
             flat.update(_flatten(value, where, valid, dotted + "."))
+        elif section:
+            shown = ", ".join(v.removeprefix(dotted + ".") for v in section[:3])
+            raise UserError(
+                f"{where}.{dotted} must be a table of settings ({shown}, ...), got {_kind_of(value)} {value!r}"
+            )
         elif dotted in valid:
             flat[dotted] = value
         else:
             raise UserError(f"unknown key {where}.{dotted}{closest(dotted, valid)}")
     return flat
+
+
+def _kind_of(value: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list"}.get(
+        type(value), type(value).__name__
+    )
 
 
 def _nest(flat: dict[str, Any]) -> dict[str, Any]:
@@ -162,7 +254,7 @@ def _nest(flat: dict[str, Any]) -> dict[str, Any]:
     return nested
 
 
-def _seeds(value: Any) -> list[int] | None:
+def _seeds(value: Any) -> Sequence[int] | None:
     if value is None:
         return None
     if isinstance(value, bool):
@@ -170,7 +262,7 @@ def _seeds(value: Any) -> list[int] | None:
     if isinstance(value, int):
         if value < 1:
             raise UserError(f"seeds = {value}: need at least one seed")
-        return list(range(value))
+        return range(value)  # not a list: a huge count is refused by the run limit before it is expanded
     if isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool) for s in value):
         if len(set(value)) != len(value):
             raise UserError(f"seeds = {value} repeats a seed")
@@ -201,10 +293,14 @@ def load_spec_file(path: str | Path, kind: str | tuple[str, ...]) -> Any:
     path = Path(path)
     text, data = _read_toml(path, "spec file")
     kinds = (kind,) if isinstance(kind, str) else kind
+    if not data:
+        raise UserError(f"spec file {path} has no settings: give at least its kind (kind = {kinds[0]!r})")
     try:
         stated = data.pop("kind", kinds[0])
         if stated not in kinds:
             raise UserError(f"kind = {stated!r}, but this command runs {' or '.join(map(repr, kinds))} specs")
-        return spec_from_dict(stated, data, where="spec")
+        spec = spec_from_dict(stated, data, where="spec")
+        check_memory(spec, "spec")
+        return spec
     except UserError as exc:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None

@@ -130,3 +130,62 @@ def test_sim_spec_derived_values():
     sim = SimSpec(sim_hz=200.0, control_hz=12.5, episode_s=5.0)
     assert sim.decimation == 16 and sim.max_steps == 1000 and sim.timestep == 0.005
     assert FreeFallSpec().sim.decimation == 1
+
+
+def test_a_large_sweep_needs_allow_large_and_reports_its_progress(tmp_path, monkeypatch):
+    import ballbot_lab.sweep as sweep_module
+
+    monkeypatch.setattr(sweep_module, "MAX_RUNS", 5)
+    path = write(tmp_path, "seeds = 3\n[grid]\narms = ['along', 'left_bent']\n")
+    with pytest.raises(UserError, match="expands to 6 runs, above the limit of 5 runs; pass --allow-large"):
+        load_sweep(path)
+    seen: list[tuple[int, int]] = []
+    sweep = load_sweep(path, allow_large=True, on_progress=lambda done, total: seen.append((done, total)))
+    assert len(sweep.runs) == 6 and seen[-1] == (6, 6)
+
+
+def test_equal_cases_are_refused_and_runs_resolving_to_one_spec_are_noted(tmp_path):
+    with pytest.raises(UserError, match=r"cases\[1\] repeats cases\[0\]"):
+        load_sweep(write(tmp_path, "[[cases]]\narms = 'along'\n[[cases]]\narms = 'along'\n"))
+    # a free fall moves no target: its nominal rates change nothing, so both grid values are one run
+    merged = load_sweep(write(tmp_path, "[grid]\nsim.sim_hz = [50.0, 100.0]\n"))
+    assert len(merged.runs) == 1 and "1 of the 2 combinations" in merged.notes[0]
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("", "no runs defined"),
+        ('name = "x"\nkind = "freefall"\n', "no runs defined"),
+        (f'name = "{"n" * 101}"\nseeds = 1\n', "name is 101 characters long, above the limit of 100"),
+        ("[base]\nsim = 50\n", "base.sim must be a table of settings (sim_hz, control_hz, episode_s, ...)"),
+        ("[base]\nepisodes = 100001\n", "episodes = 100001 is above the limit of 100000 falls per run"),
+        ("[base]\nsim = { sim_hz = 50, control_hz = 5e-324 }\n", "control_hz must be in [1, 20000] Hz"),
+        ("[base]\nsim = { episode_s = 0.01 }\n", "shorter than one control step"),
+    ],
+)
+def test_sweeps_that_cannot_run_are_refused(tmp_path, text, needle):
+    with pytest.raises(UserError) as err:
+        load_sweep(write(tmp_path, text))
+    assert needle in str(err.value)
+
+
+def test_binary_and_directory_sweep_files_are_named(tmp_path):
+    (tmp_path / "b.toml").write_bytes(b"seeds = 1\n\xff\xfe")
+    with pytest.raises(UserError, match=r"is not a UTF-8 text file \(byte 0xff at offset 10\)"):
+        load_sweep(tmp_path / "b.toml")
+    with pytest.raises(UserError, match="is a directory"):
+        load_sweep(tmp_path)
+
+
+def test_limits_count_the_physics_steps_and_the_memory_of_a_run():
+    from ballbot_lab.core.spec import MAX_SIM_STEPS, check_memory
+
+    with pytest.raises(UserError, match=r"physics steps, above the limit of 1e\+12"):
+        spec_from_dict("policy", {"ppo": {"total_steps": MAX_SIM_STEPS}})
+    thesis = spec_from_dict("policy", {})  # Table 3.1: 8192 robots x 32 steps
+    need, what = thesis.memory_bytes()
+    assert 1 << 30 < need < 4 << 30 and "8192 training robots" in what
+    check_memory(thesis, "spec", available=64 << 30)
+    with pytest.raises(UserError, match=r"need about .* GiB of memory, more than 90% of the 1 GiB this machine"):
+        check_memory(thesis, "spec", available=1 << 30)
