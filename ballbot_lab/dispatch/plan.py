@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.spec import canonical_json
 from ballbot_lab.dispatch.core import HEARTBEAT_S, Task, recover_orphans
 from ballbot_lab.store import Store
@@ -16,10 +18,22 @@ from ballbot_lab.sweep import Sweep
 RUNNABLE = ("queued", "interrupted")
 STALE_AFTER_S = 2 * HEARTBEAT_S
 """A running run whose last heartbeat is older than this is stale."""
+MAX_STALE_AFTER_S = 365 * 86400.0
+"""Longest silence one may wait for (a year): a longer one would mean no run is ever stale."""
+
+
+def stale_after_problem(stale_after_s: float) -> str | None:
+    """Why `stale_after_s` is not a silence to wait for (None when it is)."""
+    if not (math.isfinite(stale_after_s) and 1 <= stale_after_s <= MAX_STALE_AFTER_S):
+        return f"{stale_after_s:g} is not a number of seconds in [1, {MAX_STALE_AFTER_S:.0f}] (up to a year)"
+    return None
 
 
 def silent_since(stale_after_s: float = STALE_AFTER_S) -> datetime:
     """The heartbeat time before which a running run counts as stale, now."""
+    problem = stale_after_problem(stale_after_s)
+    if problem:
+        raise UserError(f"stale after: {problem}")
     return datetime.now(UTC) - timedelta(seconds=stale_after_s)
 
 
@@ -65,13 +79,14 @@ def tasks_to_run(
     `retry_stale` (running, but silent for `stale_after_s`: requeued, and their silent worker can
     no longer write them), plus every done or failed one with `force` (results and run directory
     discarded: it starts from scratch)."""
+    since = silent_since(stale_after_s)  # a bad value is refused before anything is written
     register(store, sweep)
     recover_orphans(store)
     ids = [r.id for r in sweep.runs]
     if retry_stale:
         with store.session() as s:
-            stale = [r.id for r in store_runs.stale_runs(s, silent_since(stale_after_s), sweep=sweep.name)]
-            store_runs.requeue_stale(s, stale, silent_since(stale_after_s))
+            stale = [r.id for r in store_runs.stale_runs(s, since, sweep=sweep.name)]
+            store_runs.requeue_stale(s, stale, since)
     with store.session() as s:
         status = {r.id: r.status for r in store_runs.list_runs(s, sweep=sweep.name)}
         again = [
