@@ -205,7 +205,13 @@ def _train_runner(session: _Session, env: Any, log_dir: Path) -> Any:
     with _quiet(session.progress):
         runner = _new_runner(_train_runner_class(), session.spec, env, log_dir)
     if session.resume_from is not None:
-        runner.load(str(session.resume_from), map_location="cpu")
+        try:
+            runner.load(str(session.resume_from), map_location="cpu")
+        except Exception as exc:
+            raise UserError(
+                f"checkpoint {session.resume_from} cannot be loaded ({_first_sentence(exc)}): delete it and its "
+                ".json to resume from an earlier one"
+            ) from None
     runner.begin(session)
     return runner
 
@@ -267,9 +273,14 @@ def load_policy(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
     Gaussian's mean (not clipped; the task clips to [-1, 1])."""
     path = Path(run_dir) / CHECKPOINTS / TORCHSCRIPT
     if not path.is_file():
-        raise FileNotFoundError(f"no exported policy at {path}: train the run first")
-    with _jit_deprecation_ignored():
-        module = torch.jit.load(str(path), map_location="cpu")
+        raise UserError(f"no exported policy at {path}: train the run (again) first")
+    if path.stat().st_size == 0:
+        raise UserError(f"the exported policy {path} is empty: train the run again")
+    try:
+        with _jit_deprecation_ignored():
+            module = torch.jit.load(str(path), map_location="cpu")
+    except Exception as exc:  # torch says why in a long RuntimeError; its first sentence is enough
+        raise UserError(f"{path} is not a TorchScript policy ({_first_sentence(exc)}): train the run again") from None
     module.eval()
 
     def policy(obs: np.ndarray) -> np.ndarray:
@@ -408,7 +419,12 @@ def _latest_checkpoint(ckpt_dir: Path, key: dict, total: int) -> _Found | None:
         m = _CHECKPOINT.fullmatch(meta.name)
         if not m or not meta.with_suffix(".pt").is_file():
             continue
-        state = json.loads(meta.read_text())
+        try:
+            state = json.loads(meta.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise UserError(f"checkpoint record {meta} cannot be read ({exc}): delete it and its .pt") from None
+        if not isinstance(state, dict) or any(k not in state for k in ("curves", "wall_s", "sim_s", "learn_s")):
+            raise UserError(f"checkpoint record {meta} is not one of ballbot-lab's: delete it and its .pt")
         if state.get("spec") != key:
             raise UserError(
                 f"{ckpt_dir} holds checkpoints of another training ({meta.name}); "
@@ -418,6 +434,11 @@ def _latest_checkpoint(ckpt_dir: Path, key: dict, total: int) -> _Found | None:
         if n <= total and (best is None or n > best.iterations):
             best = _Found(meta, n, {k: state[k] for k in ("curves", "wall_s", "sim_s", "learn_s")})
     return best
+
+
+def _first_sentence(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return re.split(r"(?<=\.)\s", text, maxsplit=1)[0]
 
 
 def _resume_key(spec: TrainSpec) -> dict:
