@@ -6,8 +6,9 @@ from typing import Annotated
 
 import typer
 
-from ballbot_lab.cli.common import user_errors
-from ballbot_lab.core.errors import UserError
+from ballbot_lab.cli.common import check_robots, in_range, user_errors
+from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.core.spec import MAX_ENVS, MAX_EPISODE_S, MAX_RATE_HZ, MIN_RATE_HZ
 
 bench_app = typer.Typer(help="Measure throughput against a baseline in the same run.", no_args_is_help=True)
 
@@ -15,9 +16,13 @@ bench_app = typer.Typer(help="Measure throughput against a baseline in the same 
 @bench_app.command("freefall")
 @user_errors
 def freefall(
-    nsim: Annotated[int, typer.Option(min=1, help="Robots stepped together.")] = 64,
-    sim_hz: Annotated[float, typer.Option("--sim-hz", min=1.0, help="Simulator rate, Hz.")] = 200.0,
-    seconds: Annotated[float, typer.Option(min=0.1, help="Simulated seconds per robot.")] = 5.0,
+    nsim: Annotated[int, typer.Option(min=1, max=MAX_ENVS, help="Robots stepped together.")] = 64,
+    sim_hz: Annotated[
+        float, typer.Option("--sim-hz", callback=in_range(MIN_RATE_HZ, MAX_RATE_HZ, " Hz"), help="Simulator rate, Hz.")
+    ] = 200.0,
+    seconds: Annotated[
+        float, typer.Option(callback=in_range(0.1, MAX_EPISODE_S, " s"), help="Simulated seconds per robot.")
+    ] = 5.0,
     threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
     repeats: Annotated[int, typer.Option(min=1, help="Alternating repetitions; the best of each counts.")] = 5,
 ) -> None:
@@ -27,6 +32,7 @@ def freefall(
     """
     from ballbot_lab.bench.freefall import bench_freefall
 
+    check_robots("--nsim", nsim)
     r = bench_freefall(nsim=nsim, sim_hz=sim_hz, seconds=seconds, nthread=threads, repeats=repeats)
     typer.echo(f"model ballbot_humanoid, {r.nsim} robots x {r.steps} steps at {r.sim_hz:g} Hz, {r.nthread} threads")
     typer.echo(f"free-fall engine : {r.engine_steps_per_s:12,.0f} sim steps/s")
@@ -37,10 +43,15 @@ def freefall(
 @bench_app.command("train")
 @user_errors
 def train(
-    num_envs: Annotated[int, typer.Option("--num-envs", min=4, help="Robots per PPO batch.")] = 512,
+    num_envs: Annotated[int, typer.Option("--num-envs", min=4, max=MAX_ENVS, help="Robots per PPO batch.")] = 512,
     horizon: Annotated[int, typer.Option(min=1, help="Control steps per robot per PPO iteration.")] = 24,
     control_hz: Annotated[
-        float, typer.Option("--control-hz", help="Controller rate (nominal simulator 200 Hz, physics at physics.hz).")
+        float,
+        typer.Option(
+            "--control-hz",
+            callback=in_range(MIN_RATE_HZ, 200.0, " Hz"),
+            help="Controller rate (nominal simulator 200 Hz, physics at physics.hz).",
+        ),
     ] = 12.5,
     steps: Annotated[int, typer.Option(min=1, help="Env steps timed per repetition.")] = 48,
     iterations: Annotated[int, typer.Option(min=1, help="PPO iterations timed for the split.")] = 3,
@@ -55,6 +66,7 @@ def train(
 
     if abs(200.0 / control_hz - round(200.0 / control_hz)) > 1e-9:
         raise UserError(f"--control-hz {control_hz} does not divide the 200 Hz simulator rate")
+    check_robots("--num-envs", num_envs)
     r = bench_train(
         num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps, iterations=iterations, nthread=threads
     )
@@ -95,8 +107,15 @@ def executors(
     from pathlib import Path
 
     from ballbot_lab.bench.executors import bench_executors
+    from ballbot_lab.dispatch.executors import EXECUTORS
+    from ballbot_lab.sweep import load_sweep
 
-    rows = bench_executors(Path(sweep), ("local", *(executor or ("ray", "slurm-local"))), jobs=jobs, pg_server=pg)
+    names = ("local", *(executor or ("ray", "slurm-local")))
+    for name in names:  # before the local baseline runs the whole sweep
+        if name not in EXECUTORS:
+            raise UserError(f"--executor {name!r}: choose one of {', '.join(EXECUTORS)}{closest(name, EXECUTORS)}")
+    load_sweep(Path(sweep))
+    rows = bench_executors(Path(sweep), names, jobs=jobs, pg_server=pg)
     typer.echo(f"{sweep}: {rows[0].runs} runs, {jobs} at once, {'PostgreSQL' if pg else 'SQLite'}")
     for r in rows:
         typer.echo(

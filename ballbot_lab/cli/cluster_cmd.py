@@ -16,6 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from ballbot_lab.cli.common import Db, exit_interrupted, open_db, user_errors
 from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.core.spec import check_memory
 from ballbot_lab.experiments import spec_from_dict
 from ballbot_lab.poses import kmeans
 from ballbot_lab.poses.dataset import BuildResult, ProgressCallback, build_dataset
@@ -106,6 +107,7 @@ def cluster(
         {"episodes_per_pose": episodes, "seed": dataset_seed, "poses": _parse_poses(poses)},
         where="cluster",
     )
+    check_memory(spec, "cluster")
     store = open_db(db, create=True)
     built = _build(store, spec, rebuild, progress)
     if k is not None:

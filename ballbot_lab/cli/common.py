@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import functools
+import math
+import os
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -11,6 +14,8 @@ from typing import Annotated, Any
 import typer
 
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import MEMORY_SHARE, physical_memory, robots_bytes
+from ballbot_lab.dispatch.plan import stale_after_problem
 from ballbot_lab.store import Store, normalize_url, open_store
 
 Db = Annotated[
@@ -29,11 +34,32 @@ RunRoot = Annotated[
     ),
 ]
 Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
+
+
+def in_range(low: float, high: float, unit: str = "") -> Callable[[Any], Any]:
+    """A Typer callback: a number flag must be finite and within [low, high] (Typer's own min= lets
+    nan through, and accepts inf)."""
+
+    def check(value: Any) -> Any:
+        if value is not None and not (math.isfinite(value) and low <= value <= high):
+            raise typer.BadParameter(f"{value:g} is not a number in [{low:g}, {high:g}]{unit}")
+        return value
+
+    return check
+
+
+def _stale_after(value: float) -> float:
+    problem = stale_after_problem(value)
+    if problem:
+        raise typer.BadParameter(problem)
+    return value
+
+
 StaleAfter = Annotated[
     float,
     typer.Option(
         "--stale-after",
-        min=1,
+        callback=_stale_after,
         help="Seconds without a heartbeat after which a running run is stale (two heartbeat intervals).",
     ),
 ]
@@ -61,6 +87,58 @@ def open_db(url: str, *, create: bool) -> Store:
         raise
     except Exception as exc:  # a driver missing or a server unreachable: say which URL
         raise UserError(f"cannot open database {url}: {exc}") from None
+
+
+def check_output(flag: str, path: Path) -> None:
+    """An output file must not be a folder, and its folder must exist or be creatable where new
+    files can be written (a probe file is made and removed): checked before any work, so that a long
+    render or fit does not fail at its end."""
+    if path.is_dir():
+        raise UserError(f"{flag} {path} is a directory; give a file path")
+    writable_folder(flag, path, path.parent)
+
+
+def writable_folder(flag: str, shown: Path, folder: Path) -> None:
+    """`folder`, or the nearest of its parents that exists, must be a directory taking new files."""
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UserError(f"{flag} {shown}: {existing} is not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(dir=existing, prefix=".ballbot-lab-probe-")
+    except OSError as exc:
+        raise UserError(f"{flag} {shown}: cannot write in {existing} ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def check_run_root(url: str, run_root: Path | None) -> Path:
+    """The run root of a command that runs jobs (`run_root_for`), checked to be a folder where run
+    directories can be made, before any run starts."""
+    root = run_root_for(url, run_root)
+    if root.exists() and not root.is_dir():
+        raise UserError(f"--run-root {root} is not a directory")
+    writable_folder("--run-root", root, root)
+    return root
+
+
+def check_robots(flag: str, robots: int, trace_steps: int = 0, trace_width: int = 0) -> None:
+    """`robots` simulated together (with their traces) must fit this machine's memory."""
+    need, have = robots_bytes(robots, trace_steps, trace_width), physical_memory()
+    if have and need > MEMORY_SHARE * have:
+        raise UserError(
+            f"{flag} {robots}: that many robots need about {need / 2**30:.3g} GiB of memory, more than "
+            f"{MEMORY_SHARE:.0%} of the {have / 2**30:.3g} GiB this machine has"
+        )
+
+
+def check_run_id(run: str) -> None:
+    """A run id (or prefix) is 1 to 16 hex digits; checked before the database is opened."""
+    if not run.strip():
+        raise UserError("empty run id")
+    if len(run) > 16:
+        raise UserError(f"run id {run[:20]!r}... is {len(run)} characters long; run ids have 16")
 
 
 def run_root_for(url: str, run_root: Path | None) -> Path:

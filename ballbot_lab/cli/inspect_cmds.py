@@ -11,9 +11,10 @@ from typing import Annotated
 import pandas as pd
 import typer
 
-from ballbot_lab.cli.common import Db, StaleAfter, open_db, user_errors
-from ballbot_lab.core.errors import UserError
+from ballbot_lab.cli.common import Db, StaleAfter, check_output, check_run_id, open_db, user_errors
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, silent_since
+from ballbot_lab.experiments import EXPERIMENTS
 from ballbot_lab.report.figure_registry import FIGURES_HELP, build_figure, check_figure
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render, render_report
@@ -29,7 +30,7 @@ db_app = typer.Typer(help="Inspect or migrate the results database.", no_args_is
 
 def _check_choice(flag: str, value: str | None, choices: tuple[str, ...]) -> None:
     if value is not None and value not in choices:
-        raise UserError(f"{flag} {value!r}: choose one of {', '.join(choices)}")
+        raise UserError(f"{flag} {value!r}: choose one of {', '.join(choices)}{closest(value, choices)}")
 
 
 @user_errors
@@ -45,6 +46,7 @@ def runs(
     Example: ballbot-lab runs --sweep freefall --status failed --format json
     """
     _check_choice("--status", status, STATUSES)
+    _check_choice("--kind", kind, tuple(EXPERIMENTS))
     _check_choice("--format", fmt, ("table", "json", "csv"))
     store = open_db(db, create=False)
     with store.session() as s:
@@ -81,6 +83,7 @@ def show(
 
     Example: ballbot-lab show 3f2a
     """
+    check_run_id(run)
     store = open_db(db, create=False)
     with store.session() as s:
         record = store_runs.resolve_run(s, run)
@@ -192,8 +195,12 @@ def report(
         raise UserError("give one of --table or --figure")
     if table is not None:
         check_table(table)
+    stem = out or Path("figures") / f"figure_{figure}"
     if figure is not None:
         check_figure(figure)
+        # the figure's PNG and PDF: checked before the figure is built, which can take a while
+        for suffix in (".png", ".pdf"):
+            check_output("--out", stem.with_name(stem.name + suffix))
     store = open_db(db, create=False)
     if table is not None:
         with store.session() as s:
@@ -205,7 +212,7 @@ def report(
         fig, notes = build_figure(s, figure, sweep=sweep, physics=physics)
     for note in notes:
         typer.echo(note, err=True)
-    paths = save_figure(fig, out or Path("figures") / f"figure_{figure}")
+    paths = save_figure(fig, stem)
     typer.echo("wrote " + ", ".join(str(p) for p in paths))
 
 
@@ -229,7 +236,15 @@ def db_upgrade(db: Db = DEFAULT_URL) -> None:
 
     Example: ballbot-lab db upgrade --db results.sqlite
     """
-    before, after = upgrade(normalize_url(db))
+    from alembic.util import CommandError
+
+    try:
+        before, after = upgrade(normalize_url(db))
+    except CommandError as exc:  # its alembic_version names a migration this version does not have
+        raise UserError(
+            f"cannot upgrade {mask_url(normalize_url(db))}: {exc}; a newer ballbot-lab (or another tool) "
+            "migrated it: upgrade ballbot-lab"
+        ) from None
     typer.echo(f"schema version {before} -> {after}" if before != after else f"schema version {after}: up to date")
 
 

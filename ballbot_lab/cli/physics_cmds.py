@@ -11,9 +11,19 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ballbot_lab.cli.common import Db, RunRoot, exit_interrupted, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import (
+    Db,
+    RunRoot,
+    check_output,
+    check_run_root,
+    exit_interrupted,
+    in_range,
+    open_db,
+    user_errors,
+)
 from ballbot_lab.cli.common import Progress as ProgressOption
 from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.core.spec import MAX_RATE_HZ, MIN_RATE_HZ
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.dispatch.plan import tasks_to_run
 from ballbot_lab.dispatch.worker import versions
@@ -86,8 +96,11 @@ def physics_convergence(
         else sorted({*convergence.TIMECONSTS_S, shipped}, reverse=True)
     )
     plan, skipped = convergence.convergence_sweep(arms, falls, _floats(rates, "--rates"), tcs)
+    stem = out or Path("figures") / f"physics_convergence_{arms}"
+    for suffix in (".png", ".pdf"):  # before the falls are simulated
+        check_output("--out", stem.with_name(stem.name + suffix))
+    root = check_run_root(db, run_root)
     store = open_db(db, create=True)
-    root = run_root_for(db, run_root)
     tasks = tasks_to_run(store, plan, run_root=root)
     typer.echo(f"{plan.name}: {len(plan.runs)} cells, {len(plan.runs) - len(tasks)} already stored", err=True)
     try:
@@ -99,9 +112,7 @@ def physics_convergence(
         results = convergence.convergence_results(s, arms)
     title, frame, notes = convergence.convergence_table(results, arms, skipped)
     typer.echo(render(frame, fmt, title, notes))
-    paths = save_figure(
-        convergence.convergence_figure(results, arms), out or Path("figures") / f"physics_convergence_{arms}"
-    )
+    paths = save_figure(convergence.convergence_figure(results, arms), stem)
     typer.echo("wrote " + ", ".join(str(p) for p in paths), err=True)
     if outcome.failed:
         raise typer.Exit(1)
@@ -123,7 +134,10 @@ def calibrate(
             "--final-falls", min=1, max=100_000, help="Falls per configuration measuring the best parameters."
         ),
     ] = 100,
-    hz: Annotated[float, typer.Option("--hz", help="Physics rate of the falls, Hz.")] = PhysicsSpec().hz,
+    hz: Annotated[
+        float,
+        typer.Option("--hz", callback=in_range(MIN_RATE_HZ, MAX_RATE_HZ, " Hz"), help="Physics rate of the falls, Hz."),
+    ] = PhysicsSpec().hz,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the falls and of the sampler.")] = 0,
     name: Annotated[str, typer.Option(help="Name of the stored calibration.")] = "thesis",
     out: Annotated[
@@ -158,6 +172,8 @@ def calibrate(
     target = out or calibration_file.shipped_path()
     if write and not target.parent.is_dir():
         raise UserError(f"--out {target}: folder {target.parent} does not exist")
+    if write:  # before the trials, which take minutes
+        check_output("--out", target)
     store = open_db(db, create=True)
     bar = _bar(progress, trials)
     try:

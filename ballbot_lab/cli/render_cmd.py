@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from ballbot_lab.cli.common import Db, RunRoot, open_db, run_root_for, user_errors
+from ballbot_lab.cli.common import Db, RunRoot, check_output, check_run_id, open_db, run_root_for, user_errors
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import ReplayRequest
 from ballbot_lab.experiments import spec_from_json, with_capability
@@ -44,6 +44,10 @@ def render(
     """
     if out.suffix.lower() != ".mp4":
         raise UserError(f"--out {out}: give a .mp4 path (the film strip is written beside it as .png)")
+    # both files, before the episode is simulated and drawn (seconds to minutes)
+    check_output("--out", out)
+    check_output("--out", out.with_suffix(".png"))
+    check_run_id(run)
     store = open_db(db, create=False)
     with store.session() as s:
         record = store_runs.resolve_run(s, run)

@@ -3,24 +3,32 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.console import Console
 from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import Progress as ProgressBar
 
 from ballbot_lab.cli.common import (
     Db,
     Progress,
     RunRoot,
     StaleAfter,
+    check_run_id,
+    check_run_root,
     exit_interrupted,
+    in_range,
     open_db,
     run_root_for,
     user_errors,
 )
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import canonical_json
+from ballbot_lab.core.spec import MAX_RUNS, canonical_json, check_memory
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
@@ -34,7 +42,10 @@ from ballbot_lab.store import DEFAULT_URL
 from ballbot_lab.store import poses as store_poses
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
-from ballbot_lab.sweep import load_spec_file, load_sweep
+from ballbot_lab.sweep import ProgressCallback, load_spec_file, load_sweep
+
+SLURM_MAX_MIN = 365 * 24 * 60.0
+"""Longest Slurm time limit accepted, minutes (a year; clusters cap it far lower)."""
 
 
 @user_errors
@@ -93,7 +104,9 @@ def sweep(
     slurm_time: Annotated[
         float,
         typer.Option(
-            "--slurm-time", min=0.05, help="slurm: time limit per job, minutes; a longer run is requeued and resumes."
+            "--slurm-time",
+            callback=in_range(0.05, SLURM_MAX_MIN, " minutes"),
+            help="slurm: time limit per job, minutes; a longer run is requeued and resumes.",
         ),
     ] = 240.0,
     slurm_array_parallelism: Annotated[
@@ -106,6 +119,10 @@ def sweep(
         bool,
         typer.Option("--wait/--no-wait", help="slurm: follow the jobs until they end (--no-wait: submit and return)."),
     ] = True,
+    allow_large: Annotated[
+        bool,
+        typer.Option("--allow-large", help=f"Expand a sweep of more than {MAX_RUNS} runs (refused without it)."),
+    ] = False,
     run_root: RunRoot = None,
     progress: Progress = True,
     db: Db = DEFAULT_URL,
@@ -115,7 +132,12 @@ def sweep(
     Example: ballbot-lab sweep sweeps/freefall.toml --jobs 2 ;
     ballbot-lab sweep sweeps/ch3.toml --executor ray --ray-address auto --db postgresql+psycopg://me@dbhost/ballbot
     """
-    plan = load_sweep(path)
+    # where the runs execute on this machine, each must fit its memory (Ray and Slurm nodes may have more)
+    here = executor in ("local", "slurm-local") or (executor == "ray" and ray_address is None)
+    with _expansion_bar(progress) as on_progress:
+        plan = load_sweep(path, allow_large=allow_large, check_memory=here, on_progress=on_progress)
+    for note in plan.notes:
+        typer.echo(f"warning: {note}", err=True)
     choice = _executor_choice(
         executor,
         jobs,
@@ -144,6 +166,7 @@ def sweep(
             label = f"{method}  " if method else ""
             typer.echo(f"  {r.id}  {status:<11}  {label}{_summary(r.spec, r.factors)}{budget}")
         return
+    root = check_run_root(db, run_root)
     prepare(choice)
     store = open_db(db, create=True)
     if executor == "slurm" and store.engine.dialect.name == "sqlite":
@@ -153,7 +176,6 @@ def sweep(
             err=True,
         )
     _check_inputs(store, plan)
-    root = run_root_for(db, run_root)
     tasks = tasks_to_run(
         store,
         plan,
@@ -209,9 +231,11 @@ def freefall(
     if physics_hz is not None:
         fields["physics"] = {"hz": physics_hz}
     spec = spec_from_dict("freefall", fields, where="freefall")
+    check_memory(spec, "freefall")
+    root = check_run_root(db, run_root)
     store = open_db(db, create=True)
     try:
-        record = run_one(store, spec, run_root_for(db, run_root))
+        record = run_one(store, spec, root)
     except KeyboardInterrupt:
         exit_interrupted("interrupted: the run is marked interrupted; run the same command to redo it")
         return
@@ -252,6 +276,7 @@ def train(
     Example: ballbot-lab train my_policy.toml   (then: ballbot-lab evaluate RUN_ID)
     """
     spec = load_spec_file(path, ("policy", "balance"))
+    root = check_run_root(db, run_root)
     store = open_db(db, create=True)
 
     def announce(rid: str, status: str) -> None:
@@ -261,7 +286,7 @@ def train(
             typer.echo(f"run {rid}: {experiment(spec.kind).describe(spec)}", err=True)
 
     try:
-        record = run_one(store, spec, run_root_for(db, run_root), on_start=announce)
+        record = run_one(store, spec, root, on_start=announce)
     except KeyboardInterrupt:
         exit_interrupted("interrupted: the run is marked interrupted; the same command resumes its training")
         return
@@ -289,6 +314,7 @@ def evaluate(
 
     Example: ballbot-lab evaluate 3f2a --episodes 20
     """
+    check_run_id(run)
     store = open_db(db, create=False)
     rid, metrics = reevaluate(store, run, run_root_for(db, run_root), episodes=episodes, test_arms=test_arms or ())
     typer.echo(_evaluation_summary(rid, metrics))
@@ -319,6 +345,41 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
         elif len(parts) == 3 and parts[0] == "reduction" and parts[2] in ("mean_max_fz", "p95_max_fz"):
             lines.append(f"  P    {parts[1]:<10} {parts[2]:<11} {value:8.2f} %")
     return "\n".join(lines)
+
+
+@contextmanager
+def _expansion_bar(enabled: bool) -> Iterator[ProgressCallback | None]:
+    """A progress bar (stderr) for a sweep's expansion, shown once it passes 1000 runs."""
+    if not enabled:
+        yield None
+        return
+    bars: list[tuple[ProgressBar, Any]] = []
+
+    def on_progress(done: int, total: int) -> None:
+        if not bars and total < 1000:
+            return
+        if not bars:
+            bar = ProgressBar(
+                TextColumn("[bold]expanding"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("runs"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                console=Console(stderr=True),
+                transient=True,
+            )
+            bar.start()
+            bars.append((bar, bar.add_task("runs", total=total)))
+        bar, task = bars[0]
+        bar.update(task, completed=done)
+
+    try:
+        yield on_progress
+    finally:
+        for bar, _ in bars:
+            bar.stop()
 
 
 def _executor_choice(

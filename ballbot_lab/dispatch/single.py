@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import canonical_json, run_id
+from ballbot_lab.core.spec import canonical_json, check_memory, run_id
 from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.experiments import spec_from_json, with_capability
@@ -69,6 +69,7 @@ def reevaluate(
     if overrides:
         spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
         spec.validate("evaluate")
+        check_memory(spec, "evaluate")
     run_dir = Path(record.run_dir or run_root / record.id)
     assert exp.evaluate is not None
     rows, files = exp.evaluate(spec, run_dir)
