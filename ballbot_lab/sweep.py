@@ -201,8 +201,8 @@ def _expand(
             on_progress(done, total)
     notes = (
         (
-            f"{merged} of the {total} combinations resolve to a run listed already (a setting that "
-            f"changes nothing for {kind} runs, e.g. a free fall's sim rates): kept once",
+            f"{merged} of the {total} combinations resolve to a run listed already (they differ only in "
+            f"settings that change nothing for {kind} runs, such as a free fall's nominal sim rates): kept once",
         )
         if merged
         else ()

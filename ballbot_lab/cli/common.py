@@ -117,9 +117,11 @@ def check_run_root(url: str, run_root: Path | None) -> Path:
     """The run root of a command that runs jobs (`run_root_for`), checked to be a folder where run
     directories can be made, before any run starts."""
     root = run_root_for(url, run_root)
+    # without --run-root the folder comes from --db: say so, the user never typed it
+    flag = "--run-root" if run_root is not None else "the run folder (set by --run-root, default beside --db)"
     if root.exists() and not root.is_dir():
-        raise UserError(f"--run-root {root} is not a directory")
-    writable_folder("--run-root", root, root)
+        raise UserError(f"{flag} {root} is not a directory")
+    writable_folder(flag, root, root)
     return root
 
 

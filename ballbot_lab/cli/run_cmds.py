@@ -349,8 +349,9 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
 
 @contextmanager
 def _expansion_bar(enabled: bool) -> Iterator[ProgressCallback | None]:
-    """A progress bar (stderr) for a sweep's expansion, shown once it passes 1000 runs."""
-    if not enabled:
+    """A progress bar (stderr, on a terminal) for a sweep's expansion of more than 1000 runs."""
+    console = Console(stderr=True)
+    if not enabled or not console.is_terminal:
         yield None
         return
     bars: list[tuple[ProgressBar, Any]] = []
@@ -367,7 +368,7 @@ def _expansion_bar(enabled: bool) -> Iterator[ProgressCallback | None]:
                 TimeElapsedColumn(),
                 TextColumn("ETA"),
                 TimeRemainingColumn(),
-                console=Console(stderr=True),
+                console=console,
                 transient=True,
             )
             bar.start()
