@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import canonical_json, run_id
+from ballbot_lab.core.spec import canonical_json, check_memory, run_id
 from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.experiments import spec_from_json, with_capability
@@ -76,6 +76,7 @@ def reevaluate(
     if overrides:
         spec = dataclasses.replace(spec, eval=dataclasses.replace(spec.eval, **overrides))
         spec.validate("evaluate")
+        check_memory(spec, "evaluate")
     run_dir = files.writable_run_dir(record)
     files.verify(record, artifacts, exp.evaluate_reads)
     assert exp.evaluate is not None
