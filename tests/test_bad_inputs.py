@@ -25,9 +25,11 @@ from typer.testing import CliRunner
 
 from ballbot_lab.cli.main import app
 
-INTEGRITY = "integrity branch"
+STRAY_WAL = (
+    "a garbage -wal file beside the database: SQLite treats a WAL with a bad header as empty and resets it on "
+    "open, so the command works (nothing stored is lost) but the folder changes; not detected yet"
+)
 """Cases another branch (store/ and cli/common.open_db: database integrity) fixes."""
-NEWER = "integrity branch: the read-only probe of a refused database leaves -wal and -shm files"
 DIR = object()
 """A `files` value: make a directory of that name."""
 READ_ONLY_DIR = object()
@@ -157,11 +159,11 @@ CASES: list[Case] = [
     # ------------------------------------------------------------------ sweep: databases
     sweep_case("sweep-db-garbage", TWO_RUNS, "not a SQLite file", db="garbage"),
     sweep_case("sweep-db-dir", TWO_RUNS, "is a directory", db="dir"),
-    sweep_case("sweep-db-newer", TWO_RUNS, "99", db="newer", xfail=NEWER),
+    sweep_case("sweep-db-newer", TWO_RUNS, "99", db="newer"),
     sweep_case("sweep-db-nodriver", TWO_RUNS, "mysql+nodriver", "--db", "mysql+nodriver://x/y"),
     sweep_case("sweep-db-proc", TWO_RUNS, "/proc", "--db", "sqlite:////proc/nope/results.sqlite"),
-    sweep_case("sweep-db-truncated", TWO_RUNS, "results.sqlite", db="truncated", xfail=INTEGRITY),
-    sweep_case("sweep-db-stray-wal", TWO_RUNS, "results.sqlite", db="wal", xfail=INTEGRITY),
+    sweep_case("sweep-db-truncated", TWO_RUNS, "results.sqlite", db="truncated"),
+    sweep_case("sweep-db-stray-wal", TWO_RUNS, "results.sqlite", db="wal", xfail=STRAY_WAL),
     # ------------------------------------------------------------------ train: spec files
     case("train-missing-file", "train missing.toml", "does not exist"),
     case("train-directory", "train folder", "is a directory", files={"folder": DIR}),
@@ -177,7 +179,7 @@ CASES: list[Case] = [
     spec_case("train-mixed-test-arms", POLICY + 'arms = "mixed"\neval = { test_arms = ["x"] }\n', "test_arms"),
     spec_case("train-run-root-proc", CHEAP_POLICY, "--run-root", "--run-root", "/proc/runs"),
     spec_case("train-db-garbage", CHEAP_POLICY, "not a SQLite file", db="garbage"),
-    spec_case("train-db-newer", CHEAP_POLICY, "99", db="newer", xfail=NEWER),
+    spec_case("train-db-newer", CHEAP_POLICY, "99", db="newer"),
     case("train-no-argument", "train", "missing argument"),
     # ------------------------------------------------------------------ freefall
     case("freefall-episodes-zero", "freefall --episodes 0", "episodes must be at least 1"),
@@ -191,7 +193,7 @@ CASES: list[Case] = [
     case("freefall-format", "freefall --format pdf", "--format 'pdf'"),
     case("freefall-db-dir", "freefall --episodes 1", "is a directory", db="dir"),
     case("freefall-db-garbage", "freefall --episodes 1", "not a SQLite file", db="garbage"),
-    case("freefall-db-newer", "freefall --episodes 1", "99", db="newer", xfail=NEWER),
+    case("freefall-db-newer", "freefall --episodes 1", "99", db="newer"),
     case("freefall-run-root-proc", "freefall --episodes 1 --run-root /proc/runs", "--run-root"),
     # ------------------------------------------------------------------ evaluate
     case("evaluate-unknown-run", "evaluate ffffffff", "no run with id starting 'ffffffff'", db="done"),
@@ -232,7 +234,7 @@ CASES: list[Case] = [
     case("render-episode-missing", "render {run} --episode 7", "episode 7", db="done"),
     case("render-unknown-run", "render ffffffff", "no run with id", db="done"),
     case("render-ambiguous", "render {prefix}", "is ambiguous", db="done"),
-    case("render-db-newer", "render abc", "99", db="newer", xfail=NEWER),
+    case("render-db-newer", "render abc", "99", db="newer"),
     # ------------------------------------------------------------------ report
     case("report-unknown-table", "report --table 3.55", "unknown table", db="done"),
     case("report-unknown-figure", "report --figure Z.9", "Z.9", db="done"),
@@ -249,7 +251,7 @@ CASES: list[Case] = [
     ),
     case("report-db-garbage", "report --table 3.5", "not a SQLite file", db="garbage"),
     case("report-db-empty-file", "report --table 3.5", "results.sqlite", db="empty"),
-    case("report-db-newer", "report --table 3.5", "99", db="newer", xfail=NEWER),
+    case("report-db-newer", "report --table 3.5", "99", db="newer"),
     # ------------------------------------------------------------------ cluster
     case("cluster-k-text", "cluster --k abc", "--k"),
     case("cluster-k-too-many", "cluster --k 625", "--k 625"),
@@ -293,9 +295,9 @@ CASES: list[Case] = [
     case("runs-db-garbage", "runs", "not a SQLite file", db="garbage"),
     case("runs-db-dir", "runs", "is a directory", db="dir"),
     case("runs-db-empty-file", "runs", "results.sqlite", db="empty"),
-    case("runs-db-newer", "runs", "99", db="newer", xfail=NEWER),
-    case("runs-db-truncated", "runs", "results.sqlite", db="truncated", xfail=INTEGRITY),
-    case("runs-db-stray-wal", "runs", "results.sqlite", db="wal", xfail=INTEGRITY),
+    case("runs-db-newer", "runs", "99", db="newer"),
+    case("runs-db-truncated", "runs", "results.sqlite", db="truncated"),
+    case("runs-db-stray-wal", "runs", "results.sqlite", db="wal", xfail=STRAY_WAL),
     # ------------------------------------------------------------------ show
     case("show-unknown", "show abcdef", "no run with id starting 'abcdef'", db="done"),
     case("show-ambiguous", "show {prefix}", "is ambiguous", db="done"),
@@ -315,13 +317,13 @@ CASES: list[Case] = [
     case("db-info-no-db", "db info", "does not exist"),
     case("db-info-dir", "db info", "is a directory", db="dir"),
     case("db-info-garbage", "db info", "not a SQLite file", db="garbage"),
-    case("db-info-newer", "db info", "99", db="newer", xfail=NEWER),
+    case("db-info-newer", "db info", "99", db="newer"),
     case("db-upgrade-dir", "db upgrade", "is a directory", db="dir"),
     case("db-upgrade-garbage", "db upgrade", "not a SQLite file", db="garbage"),
-    case("db-upgrade-newer", "db upgrade", "99", db="newer", xfail=NEWER),
+    case("db-upgrade-newer", "db upgrade", "99", db="newer"),
     case("db-upgrade-unknown-revision", "db upgrade", "9999", db="alembic"),
     case("db-upgrade-proc", "db upgrade --db sqlite:////proc/nope/x.sqlite", "/proc"),
-    case("db-upgrade-truncated", "db upgrade", "results.sqlite", db="truncated", xfail=INTEGRITY),
+    case("db-upgrade-truncated", "db upgrade", "results.sqlite", db="truncated"),
     # ------------------------------------------------------------------ bench
     case("bench-freefall-nsim-zero", "bench freefall --nsim 0", "--nsim"),
     case("bench-freefall-nsim-huge", "bench freefall --nsim 1000000000", "--nsim"),
