@@ -51,6 +51,8 @@ class Experiment:
     """One line of what a run of this spec does (printed by `freefall` / `train` as it starts)."""
     humanoid: bool = False
     """Steps the chapter 3-4 humanoid, so it has a physics section and a physics id."""
+    trains: Callable[[Any], bool] = lambda spec: False
+    """Whether a run of this spec trains a PPO policy (the dry run shows its budget)."""
     evaluate: Callable[[Any, Path], tuple[Rows, list[Artifact]]] | None = None
     """`evaluate(spec, run_dir)`: test a done run again (`ballbot-lab evaluate`)."""
     eval_prefixes: tuple[str, ...] = ()
@@ -104,6 +106,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             run_policy,
             _describe_policy,
             humanoid=True,
+            trains=lambda s: s.controller == "ppo",
             evaluate=evaluate_controller,
             eval_prefixes=("eval/", "free/", "reduction/", "eval_traces/"),
             evaluate_reads=(POLICY_ARTIFACT, BEST_POLICY_ARTIFACT),
@@ -123,6 +126,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             run_ch4,
             lambda s: f"training the {s.method} method on clustering {s.clustering}, then evaluating",
             humanoid=True,
+            trains=lambda s: True,
             inputs=check_ch4_inputs,
         ),
         Experiment(
@@ -130,6 +134,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             BalanceSpec,
             run_balance,
             _describe_balance,
+            trains=lambda s: s.controller == "ppo",
             evaluate=evaluate_balance,
             eval_prefixes=("eval/", TRACE_ARTIFACT),
             evaluate_reads=(POLICY_ARTIFACT,),

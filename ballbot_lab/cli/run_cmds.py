@@ -23,13 +23,28 @@ from ballbot_lab.cli.common import (
     check_run_id,
     check_run_root,
     exit_interrupted,
-    in_range,
     open_db,
     run_root_for,
     user_errors,
 )
+from ballbot_lab.cli.sweep_options import (
+    AllowLargeOption,
+    CpusPerRunOption,
+    ExecutorOption,
+    ForceOption,
+    GpusPerRunOption,
+    JobsOption,
+    MaxRetriesOption,
+    RayAddressOption,
+    RetryFailedOption,
+    RetryStaleOption,
+    SlurmArrayParallelismOption,
+    SlurmPartitionOption,
+    SlurmTimeOption,
+    WaitOption,
+)
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import MAX_RUNS, check_memory, spec_to_dict
+from ballbot_lab.core.spec import check_memory, spec_to_dict
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
@@ -44,7 +59,6 @@ from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.sweep import ProgressCallback, load_spec_file, load_sweep
 
-SLURM_MAX_MIN = 365 * 24 * 60.0
 """Longest Slurm time limit accepted, minutes (a year; clusters cap it far lower)."""
 
 
@@ -55,74 +69,21 @@ def sweep(
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the expanded runs and their stored status; run nothing.")
     ] = False,
-    jobs: Annotated[
-        int | None,
-        typer.Option(
-            "--jobs",
-            "-j",
-            min=1,
-            help=(
-                "Runs at once: worker processes (local, default 1) or Ray tasks (default: what the cluster's CPUs "
-                "hold)."
-            ),
-        ),
-    ] = None,
-    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again.")] = False,
-    retry_stale: Annotated[
-        bool,
-        typer.Option(
-            "--retry-stale", help="Run stale runs again (running, but no heartbeat for --stale-after seconds)."
-        ),
-    ] = False,
+    jobs: JobsOption = None,
+    retry_failed: RetryFailedOption = False,
+    retry_stale: RetryStaleOption = False,
     stale_after: StaleAfter = STALE_AFTER_S,
-    force: Annotated[bool, typer.Option("--force", help="Run every run again, discarding stored results.")] = False,
-    executor: Annotated[
-        str, typer.Option("--executor", help=f"Where runs execute: {', '.join(EXECUTORS)} (docs/cluster.md).")
-    ] = "local",
-    ray_address: Annotated[
-        str | None,
-        typer.Option(
-            "--ray-address",
-            help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001. Default: a new local cluster.",
-        ),
-    ] = None,
-    cpus_per_run: Annotated[
-        int, typer.Option("--cpus-per-run", min=1, help="ray, slurm: CPUs reserved per run (its simulator threads).")
-    ] = 1,
-    gpus_per_run: Annotated[int, typer.Option("--gpus-per-run", min=0, help="ray, slurm: GPUs reserved per run.")] = 0,
-    max_retries: Annotated[
-        int,
-        typer.Option(
-            "--max-retries",
-            min=0,
-            help="ray: tries again of a run whose worker crashed; slurm: requeues after a time-out.",
-        ),
-    ] = 2,
-    slurm_partition: Annotated[
-        str | None, typer.Option("--slurm-partition", help="slurm: partition (default: the cluster's).")
-    ] = None,
-    slurm_time: Annotated[
-        float,
-        typer.Option(
-            "--slurm-time",
-            callback=in_range(0.05, SLURM_MAX_MIN, " minutes"),
-            help="slurm: time limit per job, minutes; a longer run is requeued and resumes.",
-        ),
-    ] = 240.0,
-    slurm_array_parallelism: Annotated[
-        int,
-        typer.Option(
-            "--slurm-array-parallelism", min=1, help="slurm, slurm-local: array tasks (runs) running at once."
-        ),
-    ] = 16,
-    wait: Annotated[
-        bool,
-        typer.Option("--wait/--no-wait", help="slurm: follow the jobs until they end (--no-wait: submit and return)."),
-    ] = True,
-    allow_large: Annotated[
-        bool,
-        typer.Option("--allow-large", help=f"Expand a sweep of more than {MAX_RUNS} runs (refused without it)."),
-    ] = False,
+    force: ForceOption = False,
+    executor: ExecutorOption = "local",
+    ray_address: RayAddressOption = None,
+    cpus_per_run: CpusPerRunOption = 1,
+    gpus_per_run: GpusPerRunOption = 0,
+    max_retries: MaxRetriesOption = 2,
+    slurm_partition: SlurmPartitionOption = None,
+    slurm_time: SlurmTimeOption = 240.0,
+    slurm_array_parallelism: SlurmArrayParallelismOption = 16,
+    wait: WaitOption = True,
+    allow_large: AllowLargeOption = False,
     run_root: RunRoot = None,
     progress: Progress = True,
     db: Db = DEFAULT_URL,
@@ -151,20 +112,7 @@ def sweep(
         wait,
     )
     if dry_run:
-        store = open_db(db, create=False, read_only=True) if _exists(db) else None
-        rows = preview(store, plan) if store else None
-        typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs ({plan.kind})")
-        for i, r in enumerate(plan.runs):
-            status = rows[i].status if rows else "new"
-            method = getattr(r.spec, "method", None)
-            budget = (
-                f"  [{r.spec.ppo.num_envs} envs x {r.spec.ppo.horizon} steps x {r.spec.ppo.iterations} it "
-                f"= {r.spec.ppo.num_envs * r.spec.ppo.horizon * r.spec.ppo.iterations:.3g} steps]"
-                if method and r.spec.controller == "ppo"
-                else ""
-            )
-            label = f"{method}  " if method else ""
-            typer.echo(f"  {r.id}  {status:<11}  {label}{_summary(r.spec, r.factors)}{budget}")
+        _print_dry_run(plan, db)
         return
     root = check_run_root(db, run_root)
     prepare(choice)
@@ -203,6 +151,23 @@ def sweep(
     if out.failed:
         typer.echo(f"see `ballbot-lab runs --sweep {plan.name} --status failed`; rerun with --retry-failed", err=True)
         raise typer.Exit(1)
+
+
+def _print_dry_run(plan: Any, db: str) -> None:
+    """The expanded runs, their stored status (none stored: "new") and, for trained ones, their budget."""
+    store = open_db(db, create=False, read_only=True) if _exists(db) else None
+    rows = preview(store, plan) if store else None
+    typer.echo(f"sweep {plan.name}: {len(plan.runs)} runs ({plan.kind})")
+    for i, r in enumerate(plan.runs):
+        status = rows[i].status if rows else "new"
+        method = getattr(r.spec, "method", None)
+        label = f"{method}  " if method else ""
+        budget = ""
+        if experiment(r.spec.kind).trains(r.spec):
+            p = r.spec.ppo
+            steps = p.num_envs * p.horizon * p.iterations
+            budget = f"  [{p.num_envs} envs x {p.horizon} steps x {p.iterations} it = {steps:.3g} steps]"
+        typer.echo(f"  {r.id}  {status:<11}  {label}{_summary(r.spec, r.factors)}{budget}")
 
 
 @user_errors

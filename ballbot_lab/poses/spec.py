@@ -305,11 +305,6 @@ class Ch4PolicySpec:
         """`FallTask` asks for a configuration name; chapter 4 poses are drawn by `Ch4FallTask`."""
         return "along"
 
-    @property
-    def controller(self) -> str:
-        """Every chapter 4 method is a PPO policy (the run listings ask)."""
-        return "ppo"
-
 
 def training_spec(spec: Ch4PolicySpec) -> Ch4PolicySpec:
     """The spec a training is keyed by: evaluation settings reset, so changing them resumes it."""
