@@ -132,6 +132,37 @@ def _expand(
     memory: bool = True,
     on_progress: ProgressCallback | None = None,
 ) -> Sweep:
+    kind, name = _kind_and_name(data, path)
+    valid = field_names(SPEC_KINDS[kind])
+    base = _flatten(_table(data, "base"), "base", valid)
+    grid = _flatten(_table(data, "grid"), "grid", valid)
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise UserError(f"grid.{key} must be a non-empty list of values, got {values!r}")
+    cases = _cases(data, valid)
+    seeds = _seeds(data.get("seeds"))
+    if seeds is not None and ("seed" in base or "seed" in grid or any("seed" in c for c in cases)):
+        raise UserError("seed is set both by 'seeds' and inside base/grid/cases: keep one")
+    total = math.prod(len(v) for v in grid.values()) * len(cases) * len(seeds or [None])
+    if total > MAX_RUNS and not allow_large:
+        raise UserError(
+            f"the sweep expands to {total} runs, above the limit of {MAX_RUNS} runs; pass --allow-large "
+            "to expand it anyway (about 4000 runs a second)"
+        )
+    runs, merged = _planned_runs(kind, base, grid, cases, seeds, total, memory, on_progress)
+    notes = (
+        (
+            f"{merged} of the {total} combinations resolve to a run listed already (they differ only in "
+            f"settings that change nothing for {kind} runs, such as a free fall's nominal sim rates): kept once",
+        )
+        if merged
+        else ()
+    )
+    return Sweep(name=name, kind=kind, path=str(path), text=text, runs=tuple(runs), notes=notes)
+
+
+def _kind_and_name(data: dict[str, Any], path: Path) -> tuple[str, str]:
+    """The sweep's kind and name, its top-level keys checked; at least one key must define runs."""
     for key in data:
         if key not in TOP_LEVEL_KEYS:
             raise UserError(
@@ -151,13 +182,11 @@ def _expand(
         raise UserError(f"name is {len(name)} characters long, above the limit of {MAX_NAME}")
     if not any(key in data for key in RUN_KEYS):
         raise UserError("no runs defined: give [base], [grid], [[cases]] or seeds")
-    valid = field_names(SPEC_KINDS[kind])
+    return kind, name
 
-    base = _flatten(_table(data, "base"), "base", valid)
-    grid = _flatten(_table(data, "grid"), "grid", valid)
-    for key, values in grid.items():
-        if not isinstance(values, list) or not values:
-            raise UserError(f"grid.{key} must be a non-empty list of values, got {values!r}")
+
+def _cases(data: dict[str, Any], valid: list[str]) -> list[dict[str, Any]]:
+    """The [[cases]] tables, flattened ([{}] without any); two equal ones are refused."""
     cases_raw = data.get("cases", [])
     if not isinstance(cases_raw, list) or not all(isinstance(c, dict) for c in cases_raw):
         raise UserError("cases must be an array of tables: write each case as [[cases]]")
@@ -165,22 +194,27 @@ def _expand(
     for i, case in enumerate(cases):
         if case in cases[:i]:
             raise UserError(f"cases[{i}] repeats cases[{cases.index(case)}]: each [[cases]] entry must differ")
-    seeds = _seeds(data.get("seeds"))
-    if seeds is not None and ("seed" in base or "seed" in grid or any("seed" in c for c in cases)):
-        raise UserError("seed is set both by 'seeds' and inside base/grid/cases: keep one")
+    return cases
 
-    keys = list(grid)
-    total = math.prod(len(grid[k]) for k in keys) * len(cases) * len(seeds or [None])
-    if total > MAX_RUNS and not allow_large:
-        raise UserError(
-            f"the sweep expands to {total} runs, above the limit of {MAX_RUNS} runs; pass --allow-large "
-            "to expand it anyway (about 4000 runs a second)"
-        )
+
+def _planned_runs(
+    kind: str,
+    base: dict[str, Any],
+    grid: dict[str, list[Any]],
+    cases: list[dict[str, Any]],
+    seeds: Sequence[int] | None,
+    total: int,
+    memory: bool,
+    on_progress: ProgressCallback | None,
+) -> tuple[list[PlannedRun], int]:
+    """Every (grid combination, case, seed) as a validated spec, in order; runs that resolve to a spec
+    listed already are counted (returned second), not listed twice."""
     available = physical_memory() if memory else None
     runs: list[PlannedRun] = []
     seen: set[str] = set()
     merged = 0
-    combos = (dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys)))
+    keys = list(grid)
+    combos = (dict(zip(keys, values, strict=True)) for values in itertools.product(*(grid[k] for k in keys)))
     for done, (combo, case, seed) in enumerate(
         itertools.product(combos, cases, seeds if seeds is not None else [None]), start=1
     ):
@@ -199,15 +233,7 @@ def _expand(
             runs.append(PlannedRun(rid, len(runs), spec, factors=tuple({**combo, **case})))
         if on_progress is not None and (done % 1000 == 0 or done == total):
             on_progress(done, total)
-    notes = (
-        (
-            f"{merged} of the {total} combinations resolve to a run listed already (they differ only in "
-            f"settings that change nothing for {kind} runs, such as a free fall's nominal sim rates): kept once",
-        )
-        if merged
-        else ()
-    )
-    return Sweep(name=name, kind=kind, path=str(path), text=text, runs=tuple(runs), notes=notes)
+    return runs, merged
 
 
 def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
