@@ -22,7 +22,7 @@ from ballbot_lab.balance import trace
 from ballbot_lab.balance.metrics import episode_metrics, summary_rows
 from ballbot_lab.balance.spec import BalanceSpec
 from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
-from ballbot_lab.core.results import Artifact, JobResult
+from ballbot_lab.core.results import Artifact, JobResult, Stage, job_result
 from ballbot_lab.core.seeding import episode_seed
 
 if TYPE_CHECKING:
@@ -33,21 +33,18 @@ def run_balance(
     spec: BalanceSpec, run_dir: Path, nthread: int = 0, *, train: bool = True, evaluate: bool = True
 ) -> JobResult:
     """Train (controller "ppo") and test; returns the rows and files to store."""
-    metrics: list[tuple[str, int, float]] = []
-    artifacts: list[Artifact] = []
     run_dir.mkdir(parents=True, exist_ok=True)
-    if spec.controller == "ppo" and train:
+
+    def training() -> Stage:
         from ballbot_lab.rl.train import train as train_ppo
         from ballbot_lab.rl.train import training_rows
 
-        rows, files = training_rows(train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=balance_env))
-        metrics += rows
-        artifacts += files
-    if evaluate:
-        rows, files = evaluate_balance(spec, run_dir, nthread=nthread)
-        metrics += rows
-        artifacts += files
-    return JobResult(metrics=metrics, artifacts=artifacts)
+        return training_rows(train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=balance_env))
+
+    return job_result(
+        training if spec.controller == "ppo" and train else None,
+        (lambda: evaluate_balance(spec, run_dir, nthread=nthread)) if evaluate else None,
+    )
 
 
 def balance_env(spec: BalanceSpec, num_envs: int, *, nthread: int = 0, seed: int = 0):

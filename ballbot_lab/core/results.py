@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,3 +77,20 @@ class Replay:
     qpos: Any
     frame_dt: float
     trunk_body: int | None = None
+
+
+Stage = tuple[list[tuple[str, int, float]], list[Artifact]]
+"""What one stage of a job (its training, its test) hands back: metric rows and files."""
+
+
+def job_result(*stages: Callable[[], Stage] | None) -> JobResult:
+    """The rows and files of a job's stages, run in order; a None stage is skipped (not trained, not
+    evaluated)."""
+    metrics: list[tuple[str, int, float]] = []
+    artifacts: list[Artifact] = []
+    for stage in stages:
+        if stage is not None:
+            rows, files = stage()
+            metrics += rows
+            artifacts += files
+    return JobResult(metrics=metrics, artifacts=artifacts)

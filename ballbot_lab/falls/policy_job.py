@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ballbot_lab.core.results import Artifact, JobResult
+from ballbot_lab.core.results import Artifact, JobResult, Stage, job_result
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.falls.task import ACT_DIM, FallTask, run_episodes, scripted_reflex
@@ -69,31 +69,23 @@ def run_policy(
     spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool = True, evaluate: bool = True
 ) -> JobResult:
     """Train (for `controller = "ppo"`) and evaluate; returns the rows and files to store."""
-    metrics: list[tuple[str, int, float]] = []
-    artifacts: list[Artifact] = []
     run_dir.mkdir(parents=True, exist_ok=True)
-    if spec.controller == "ppo" and train:
+
+    def training() -> Stage:
         from ballbot_lab.falls.validation import fall_validation
         from ballbot_lab.falls.vecenv import fall_env
         from ballbot_lab.rl.train import train as train_ppo
         from ballbot_lab.rl.train import training_rows
 
-        rows, files = training_rows(
-            train_ppo(
-                spec,
-                run_dir / "train",
-                nthread=nthread,
-                env_factory=fall_env,
-                validation=fall_validation(spec, nthread),
-            )
+        validation = fall_validation(spec, nthread)
+        return training_rows(
+            train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=fall_env, validation=validation)
         )
-        metrics += rows
-        artifacts += files
-    if evaluate:
-        rows, files = evaluate_controller(spec, run_dir, nthread=nthread)
-        metrics += rows
-        artifacts += files
-    return JobResult(metrics=metrics, artifacts=artifacts)
+
+    return job_result(
+        training if spec.controller == "ppo" and train else None,
+        (lambda: evaluate_controller(spec, run_dir, nthread=nthread)) if evaluate else None,
+    )
 
 
 def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Policy]:

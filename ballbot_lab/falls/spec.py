@@ -8,7 +8,14 @@ from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import MAX_EPISODES, SimSpec, check_count, check_steps, robots_bytes
-from ballbot_lab.humanoid.spec import ARM_CONFIGURATIONS, TRACE_BODIES, FallInit, GroundRule, PhysicsSpec
+from ballbot_lab.humanoid.spec import (
+    ARM_CONFIGURATIONS,
+    TRACE_BODIES,
+    FallInit,
+    GroundRule,
+    PhysicsSpec,
+    validate_sections,
+)
 from ballbot_lab.rl.spec import PPOSpec
 
 TRAIN_CONFIGURATIONS = ARM_CONFIGURATIONS + ("mixed",)
@@ -55,10 +62,7 @@ class FreeFallSpec:
         check_count(f"{where}.episodes", self.episodes, MAX_EPISODES, "falls per run", "split them into seeds")
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
-        self.sim.validate(f"{where}.sim")
-        self.physics.validate(f"{where}.physics", self.sim)
-        self.init.validate(f"{where}.init")
-        self.ground.validate(f"{where}.ground")
+        validate_sections(self, where)
         check_steps(where, self.episodes * self.physics.max_steps(self.sim), "episodes x steps per episode")
 
     def memory_bytes(self) -> tuple[int, str]:
@@ -231,15 +235,7 @@ class PolicySpec:
             raise UserError(f"{where}.controller = {self.controller!r}: choose one of {', '.join(CONTROLLERS)}")
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
-        self.sim.validate(f"{where}.sim")
-        self.physics.validate(f"{where}.physics", self.sim)
-        self.init.validate(f"{where}.init")
-        self.ground.validate(f"{where}.ground")
-        self.reward.validate(f"{where}.reward")
-        self.action.validate(f"{where}.action")
-        self.ppo.validate(f"{where}.ppo")
-        self.validation.validate(f"{where}.validation")
-        self.eval.validate(f"{where}.eval")
+        validate_sections(self, where, "reward", "action", "ppo", "validation", "eval")
         if self.controller == "ppo" and self.eval.checkpoint == "best" and self.validation.every == 0:
             raise UserError(
                 f'{where}.eval.checkpoint = "best" needs a validation: set validation.every > 0, '

@@ -147,6 +147,17 @@ class GroundRule:
             raise UserError(f"{where}.settle_s must be >= 0, got {self.settle_s}")
 
 
+def validate_sections(spec: Any, where: str, *sections: str) -> None:
+    """Validate a humanoid spec's shared sections (sim, physics against its sim, init, ground), then
+    each of `sections` (e.g. "reward", "action", "ppo") by its own `validate`."""
+    spec.sim.validate(f"{where}.sim")
+    spec.physics.validate(f"{where}.physics", spec.sim)
+    spec.init.validate(f"{where}.init")
+    spec.ground.validate(f"{where}.ground")
+    for name in sections:
+        getattr(spec, name).validate(f"{where}.{name}")
+
+
 def with_stored_physics(data: dict[str, Any]) -> dict[str, Any]:
     """A stored humanoid spec as the current code reads it. Specs stored before the physics section
     existed were stepped at their simulator rate with MuJoCo's default contact (`LEGACY_CONTACT`),

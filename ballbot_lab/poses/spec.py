@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import MAX_EPISODES, SimSpec, check_count, check_steps, robots_bytes
 from ballbot_lab.falls.spec import ACT_DIM, OBS_DIM, ActionSpec, RewardSpec
-from ballbot_lab.humanoid.spec import FallInit, GroundRule, PhysicsSpec
+from ballbot_lab.humanoid.spec import FallInit, GroundRule, PhysicsSpec, validate_sections
 from ballbot_lab.poses.grid import check_grid
 from ballbot_lab.rl.spec import PPOSpec
 
@@ -73,10 +73,7 @@ class PoseDatasetSpec:
             raise UserError(f"{where}.poses: {bad[0]} is not a grid pose id; ids are 0..624")
         if len(set(self.poses)) != len(self.poses):
             raise UserError(f"{where}.poses lists a pose twice")
-        self.sim.validate(f"{where}.sim")
-        self.physics.validate(f"{where}.physics", self.sim)
-        self.init.validate(f"{where}.init")
-        self.ground.validate(f"{where}.ground")
+        validate_sections(self, where)
         falls = (len(self.poses) or N_POSES) * self.episodes_per_pose
         check_steps(where, falls * self.physics.max_steps(self.sim), "poses x episodes_per_pose x steps per fall")
 
@@ -260,13 +257,7 @@ class Ch4PolicySpec:
                 )
             if not self.reward.w_b < 0:
                 raise UserError(f"{where}.reward.w_b must be < 0 for the curriculum threshold, got {self.reward.w_b}")
-        self.sim.validate(f"{where}.sim")
-        self.physics.validate(f"{where}.physics", self.sim)
-        self.init.validate(f"{where}.init")
-        self.ground.validate(f"{where}.ground")
-        self.reward.validate(f"{where}.reward")
-        self.action.validate(f"{where}.action")
-        self.ppo.validate(f"{where}.ppo")
+        validate_sections(self, where, "reward", "action", "ppo")
         training = self.ppo.total_steps * self.physics.steps_per_control(self.sim)
         testing = 2 * N_POSES * self.eval_episodes * self.physics.max_steps(self.sim)
         check_steps(where, training + testing, "ppo.total_steps x physics steps per control step + test falls")
