@@ -62,7 +62,7 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_a_file_in_the_jobs_earlier_layout_loads(tmp_path):
-    """The keys and dtypes jobs/balance.py wrote with np.savez_compressed before this module."""
+    """The keys and dtypes the balance job (then jobs/balance.py) wrote with np.savez_compressed before this module."""
     tr = _trace()
     path = tmp_path / "old.npz"
     np.savez_compressed(

@@ -4,7 +4,7 @@ rsl-rl 5.5 never calls a reset: `step` must restart finished robots and return, 
 observation of their new episode. Observations are one float32 group shared by actor and critic
 (`{"policy": obs, "critic": obs}`, a symmetric actor-critic); `dones` are int64 (0/1), as rsl-rl's
 storage and logger expect. `TaskVecEnv` holds that loop and the statistics every task keeps;
-`rl/vecenv.py` (falls) and `balance/vecenv.py` (balancing) add what their tasks count and say
+`falls/vecenv.py` (falls) and `balance/vecenv.py` (balancing) add what their tasks count and say
 whether the episode limit is a truncation.
 
 The task contract (`envs.fall_task.FallTask`, `balance.task.BalanceTask`): `n`, `control_steps`,
