@@ -440,7 +440,9 @@ def sweep_text(tune: TuneFile, cases: Sequence[dict[str, Any]], name: str, heade
     lines = [header.rstrip()] if header else []
     lines += [f"name = {_toml(name)}", 'kind = "policy"', f"seeds = {_toml(list(tune.seeds))}", "", "[base]"]
     lines += [f"{k} = {_toml(v)}" for k, v in {**tune.base, "ppo.total_steps": tune.total_steps}.items()]
-    for case in cases:
+    # a trial asked again (after an interruption) has the values of one before it: one case, one run
+    unique = {json.dumps(case, sort_keys=True): case for case in cases}
+    for case in unique.values():
         lines += ["", "[[cases]]"] + [f"{k} = {_toml(v)}" for k, v in case.items()]
     return "\n".join(lines) + "\n"
 
