@@ -53,7 +53,7 @@ def recover_orphans(store: Store) -> int:
         stale = [
             r.id
             for r in store_runs.list_runs(s, status="running")
-            if r.host == host and r.pid is not None and not _alive(r.pid)
+            if r.host == host and r.pid is not None and not process_alive(r.pid)
         ]
         return store_runs.interrupt_runs(s, stale) if stale else 0
 
@@ -86,7 +86,10 @@ def store_result(store: Store, run_id: str, result: JobResult, run_root: Path, *
     return True
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: Any) -> bool:
+    """Whether a process of this id runs on this host (a pid that is not a positive int: no)."""
+    if not isinstance(pid, int) or pid <= 0:
+        return False
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -25,8 +25,10 @@ from ballbot_lab.core.results import Artifact, JobResult, Stage, job_result
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.falls.task import ACT_DIM, FallTask, run_episodes, scripted_reflex
+from ballbot_lab.humanoid.damage import DamageAccumulator
 from ballbot_lab.humanoid.engine import free_falls
 from ballbot_lab.humanoid.metrics import METRICS, five_metrics, reduction
+from ballbot_lab.humanoid.model import FallModel
 
 if TYPE_CHECKING:
     pass
@@ -168,19 +170,7 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
         saturated[ids] += np.abs(np.asarray(actions, float)) >= 1.0
 
     flagged = run_episodes(task, states, policy, on_actions=count)
-    a = task.acc
-    good = np.flatnonzero(~flagged)
-    worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
-    return Rollouts(
-        a.max_norm.copy(),
-        a.max_fz.copy(),
-        flagged,
-        a.trace_of(worst, task.sim_steps[worst]),
-        task.fm.body_ids[a.max_fz_body].copy(),
-        a.max_fz_step * task.fm.model.opt.timestep,
-        saturated,
-        task.control_steps.copy(),
-    )
+    return _rollouts(task.fm, task.acc, flagged, task.sim_steps, saturated, task.control_steps.copy())
 
 
 def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
@@ -202,15 +192,31 @@ def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
         nthread=nthread,
         trace_steps=task.max_steps,
     )
-    a = falls.acc
     flagged = np.array([o.flagged for o in falls.outcomes], bool)
+    steps = np.array([o.steps for o in falls.outcomes])
+    return _rollouts(fm, falls.acc, flagged, steps)
+
+
+def _rollouts(
+    fm: FallModel,
+    acc: DamageAccumulator,
+    flagged: np.ndarray,
+    steps: np.ndarray,
+    saturated: np.ndarray | None = None,
+    control_steps: np.ndarray | None = None,
+) -> Rollouts:
+    """The outcomes of a batch of falls from their damage statistics: per fall its maxima, the body
+    and time of its peak F_z, and the force trace of the worst unflagged fall (`steps`: physics
+    steps each fall ran)."""
     good = np.flatnonzero(~flagged)
-    worst = good[np.argmax(a.max_fz[good])] if len(good) else 0
+    worst = good[np.argmax(acc.max_fz[good])] if len(good) else 0
     return Rollouts(
-        a.max_norm.copy(),
-        a.max_fz.copy(),
+        acc.max_norm.copy(),
+        acc.max_fz.copy(),
         flagged,
-        a.trace_of(worst, falls.outcomes[worst].steps),
-        fm.body_ids[a.max_fz_body].copy(),
-        a.max_fz_step * fm.model.opt.timestep,
+        acc.trace_of(worst, int(steps[worst])),
+        fm.body_ids[acc.max_fz_body].copy(),
+        acc.max_fz_step * fm.model.opt.timestep,
+        saturated,
+        control_steps,
     )

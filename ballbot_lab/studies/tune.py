@@ -61,6 +61,7 @@ from sqlalchemy.engine import make_url
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import field_names
 from ballbot_lab.dispatch import executors
+from ballbot_lab.dispatch.core import process_alive
 from ballbot_lab.dispatch.executors import ExecutorChoice
 from ballbot_lab.dispatch.plan import tasks_to_run
 from ballbot_lab.falls.spec import PolicySpec
@@ -593,20 +594,8 @@ def _check_against(tune: TuneFile, where: StudyStorage, storage: Any, resume: bo
     coordinator = study.user_attrs.get("coordinator") or {}
     running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
     pid = coordinator.get("pid")
-    if running and coordinator.get("host") == socket.gethostname() and pid != os.getpid() and _alive(pid):
+    if running and coordinator.get("host") == socket.gethostname() and pid != os.getpid() and process_alive(pid):
         raise UserError(f"study {tune.name!r} is being run by process {pid} on this host: wait for it or stop it")
-
-
-def _alive(pid: Any) -> bool:
-    if not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 # --------------------------------------------------------------------------- the study
