@@ -203,26 +203,35 @@ def stored_spec(kind: str, data: dict[str, Any]) -> Any:
 def physics_id(kind: str, data: dict[str, Any]) -> str:
     """A short id of what makes two free falls from the same seed the same: the physics (rate and
     contact), the fall start, the ground rule and whether the ball counts. Rows of a table must
-    share it; `data` is a stored (possibly pre-physics) spec."""
+    share it; `data` is a stored (possibly pre-physics) spec. The engine is part of it (float32
+    falls are not float64 falls), left out of the key for the reference engine so that the ids of
+    runs stored before engines were selectable stay as they were."""
     if kind not in HUMANOID_KINDS:
         raise ValueError(f"runs of kind {kind!r} have no humanoid physics")
     spec = stored_spec(kind, data)
-    key = {
+    key: dict[str, Any] = {
         "physics": spec_to_dict(spec.physics),
         "init": spec_to_dict(spec.init),
         "ground": spec_to_dict(spec.ground),
         "count_ball": spec.count_ball,
     }
+    if spec.sim.engine != "mujoco":
+        key["engine"] = spec.sim.engine
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     return f"ph-{digest[:8]}"
 
 
 def describe_physics(kind: str, data: dict[str, Any]) -> str:
-    """One line naming a stored spec's physics: "400 Hz, contact 0.012 s / 1.0, heading 240-300 deg"."""
+    """One line naming a stored spec's physics and engine: "400 Hz physics, contact 0.012 s / 1.0,
+    tilt 5-10 deg, heading 240-300 deg, engine mujoco.batch (C MuJoCo, float64)"."""
     spec = stored_spec(kind, data)
     p, i = spec.physics, spec.init
     return (
         f"{p.hz:g} Hz physics, contact {p.contact_timeconst:.4g} s / {p.contact_dampratio:.3g}, "
         f"tilt {i.tilt_min_deg:.3g}-{i.tilt_max_deg:.3g} deg, heading {i.heading_min_deg:.4g}-"
-        f"{i.heading_max_deg:.4g} deg"
+        f"{i.heading_max_deg:.4g} deg, engine {ENGINE_NAMES[spec.sim.engine]}"
     )
+
+
+ENGINE_NAMES = {"mujoco": "mujoco.batch (C MuJoCo, float64)", "warp": "MuJoCo Warp (float32)"}
+"""How reports name `sim.engine`."""

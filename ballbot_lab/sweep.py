@@ -75,14 +75,18 @@ def load_sweep(
     allow_large: bool = False,
     check_memory: bool = True,
     on_progress: ProgressCallback | None = None,
+    engine: str | None = None,
 ) -> Sweep:
     """Read, expand and validate a sweep file; every error names the file, the key and its line.
 
     More than MAX_RUNS runs are refused unless `allow_large`. `check_memory`: refuse a run whose
-    memory estimate does not fit this machine (off where the runs execute elsewhere)."""
+    memory estimate does not fit this machine (off where the runs execute elsewhere). `engine`
+    (`--engine`): every run's `sim.engine`, whatever the file says."""
     path = Path(path)
     text, data = _read_toml(path, "sweep file")
     try:
+        if engine is not None:
+            with_engine(data, engine)
         return _expand(data, path, text, allow_large=allow_large, memory=check_memory, on_progress=on_progress)
     except UserError as exc:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None
@@ -313,15 +317,18 @@ def _line_hint(text: str, message: str) -> str:
     return ""
 
 
-def load_spec_file(path: str | Path, kind: str | tuple[str, ...]) -> Any:
+def load_spec_file(path: str | Path, kind: str | tuple[str, ...], engine: str | None = None) -> Any:
     """One run's spec from a TOML file of its fields (nested tables for sim, ppo, ...). `kind`: the
-    kind a file without a `kind` key has, or the kinds this command runs (the first the default)."""
+    kind a file without a `kind` key has, or the kinds this command runs (the first the default).
+    `engine` (`--engine`): the run's `sim.engine`, whatever the file says."""
     path = Path(path)
     text, data = _read_toml(path, "spec file")
     kinds = (kind,) if isinstance(kind, str) else kind
     if not data:
         raise UserError(f"spec file {path} has no settings: give at least its kind (kind = {kinds[0]!r})")
     try:
+        if engine is not None:
+            _sim_table(data, "spec")["engine"] = engine
         stated = data.pop("kind", kinds[0])
         if stated not in kinds:
             raise UserError(f"kind = {stated!r}, but this command runs {' or '.join(map(repr, kinds))} specs")
@@ -330,3 +337,25 @@ def load_spec_file(path: str | Path, kind: str | tuple[str, ...]) -> Any:
         return spec
     except UserError as exc:
         raise UserError(f"{path}: {exc}{_line_hint(text, str(exc))}") from None
+
+
+def with_engine(data: dict[str, Any], engine: str) -> None:
+    """Sweep data whose every run has `sim.engine = engine` (`--engine`): set in [base], and where a
+    case or the grid names the engine, replaced."""
+    _sim_table(data.setdefault("base", {}), "base")["engine"] = engine
+    grid = data.get("grid")
+    if isinstance(grid, dict) and isinstance(grid.get("sim"), dict) and "engine" in grid["sim"]:
+        grid["sim"]["engine"] = [engine]
+    cases = data.get("cases")
+    for case in cases if isinstance(cases, list) else []:
+        if isinstance(case, dict) and isinstance(case.get("sim"), dict) and "engine" in case["sim"]:
+            case["sim"]["engine"] = engine
+
+
+def _sim_table(table: Any, where: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise UserError(f"{where} must be a table")
+    sim = table.setdefault("sim", {})
+    if not isinstance(sim, dict):
+        raise UserError(f"{where}.sim must be a table, got {type(sim).__name__}")
+    return sim

@@ -18,6 +18,14 @@ import pytest
 PG_ENV = "BALLBOT_LAB_TEST_PG"
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--warp-device",
+        default="cpu",
+        help="Device of the MuJoCo Warp engine tests (tests/test_warp_engine.py): cpu (default), cuda or cuda:N.",
+    )
+
+
 @pytest.fixture(scope="session")
 def pg_server() -> str:
     url = os.environ.get(PG_ENV)

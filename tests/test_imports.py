@@ -140,6 +140,7 @@ def test_the_ray_and_slurm_executors_do_not_import_the_local_one():
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("core",),
     ("store",),
+    ("engines",),
     ("humanoid", "rl"),
     ("falls", "balance", "render"),
     ("poses",),

@@ -262,7 +262,7 @@ def test_the_bench_profile_splits_a_step_into_its_parts_and_puts_everything_back
     parts = profile_parts(env, lambda obs: torch.zeros(4, 14), states, steps=3)
     assert list(parts) == list(PARTS) and all(v >= 0 for k, v in parts.items() if k != "other")
     assert parts["physics"] > 0 and parts["policy"] > 0
-    assert task_module.fold_chunk is fold and env.task.observe == observe and type(env.task.batch).__name__ != "_Timed"
+    assert task_module.fold_chunk is fold and env.task.observe == observe and type(env.task.sim).__name__ != "_Timed"
 
 
 def test_a_bf16_update_stays_finite_and_close_to_fp32_on_the_same_batch():

@@ -51,6 +51,14 @@ class BalanceSimSpec(SimSpec):
     episode_s: float = 40.0
 
 
+WARP_REFUSAL = "the chapter 5 models step on C MuJoCo's batch only (their task reads its bound arrays)"
+WARP_REFUSAL_ANISO = (
+    "the anisotropic-capsule wheels are a C collision function patched into MuJoCo's table "
+    "(balance/aniso.py), which MuJoCo Warp never calls"
+)
+"""Why a balancing run refuses `sim.engine = "warp"`, per paradigm (docs/engines.md)."""
+
+
 @dataclass(frozen=True)
 class BalanceInit:
     """The perturbation an episode starts from: the trunk tilted (with the ball under it), uniformly
@@ -204,6 +212,9 @@ class BalanceSpec:
         if not 0 < self.max_tilt_deg < 90:
             raise UserError(f"{where}.max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
         self.sim.validate(f"{where}.sim")
+        if self.sim.engine != "mujoco":
+            reason = WARP_REFUSAL_ANISO if self.paradigm == "aniso_capsules" else WARP_REFUSAL
+            raise UserError(f'{where}.sim.engine = {self.sim.engine!r}: {reason}; use sim.engine = "mujoco"')
         self.init.validate(f"{where}.init")
         self.reward.validate(f"{where}.reward")
         self.ppo.validate(f"{where}.ppo")

@@ -88,16 +88,16 @@ def _instrumented(env: Any, spent: dict[str, float]) -> Iterator[None]:
     from ballbot_lab.falls import task as task_module
 
     task = env.task
-    saved = (task_module.fold_chunk, task_module.reward_terms, task.batch, task.observe, task.reset)
+    saved = (task_module.fold_chunk, task_module.reward_terms, task.sim, task.observe, task.reset)
     task_module.fold_chunk = _timed(task_module.fold_chunk, "damage", spent)
     task_module.reward_terms = _timed(task_module.reward_terms, "rewards", spent)
-    task.batch = _Timed(task.batch, {"rollout": "physics"}, spent)
+    task.sim = _Timed(task.sim, {"rollout": "physics"}, spent)
     task.observe = _timed(task.observe, "observation", spent)
     task.reset = _timed(task.reset, "resets", spent)
     try:
         yield
     finally:
-        task_module.fold_chunk, task_module.reward_terms, task.batch, task.observe, task.reset = saved
+        task_module.fold_chunk, task_module.reward_terms, task.sim, task.observe, task.reset = saved
 
 
 def profile_parts(env: Any, policy: Callable[[Any], Any], states: list, steps: int) -> dict[str, float]:
@@ -140,9 +140,49 @@ def update_on_copy(runner: Any, *, bf16: bool, seed: int = 0) -> tuple[dict[str,
     return {k: float(v) for k, v in losses.items()}, time.perf_counter() - t0
 
 
-def bench_spec(num_envs: int, horizon: int, control_hz: float) -> PolicySpec:
+@dataclass(frozen=True)
+class EngineTraining:
+    """A short PPO training of the bench's task on one engine: its throughput and its time split."""
+
+    engine: str
+    device: str
+    iterations: int
+    env_steps_per_s: float
+    """Env steps over simulation + learning time."""
+    physics_steps_per_s: float
+    collection_s_per_iteration: float
+    learning_s_per_iteration: float
+
+
+def engine_training(
+    engine: str, num_envs: int, horizon: int, control_hz: float, iterations: int, nthread: int = 0
+) -> EngineTraining:
+    """`iterations` PPO iterations of the bench task with `sim.engine = engine` (PPO on the engine's
+    learner device), timed by the trainer itself."""
+    from ballbot_lab.engines.base import learner_device
+    from ballbot_lab.falls.vecenv import fall_env
+    from ballbot_lab.rl.train import train
+
+    spec = bench_spec(num_envs, horizon, control_hz, engine)
+    run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
+    seconds = result.sim_s + result.learn_s
+    env_steps = num_envs * horizon * result.iterations
+    return EngineTraining(
+        engine,
+        learner_device(engine),
+        result.iterations,
+        env_steps / seconds,
+        env_steps * spec.physics.steps_per_control(spec.sim) / seconds,
+        result.sim_s / result.iterations,
+        result.learn_s / result.iterations,
+    )
+
+
+def bench_spec(num_envs: int, horizon: int, control_hz: float, engine: str = "mujoco") -> PolicySpec:
     return PolicySpec(
-        sim=SimSpec(sim_hz=200.0, control_hz=control_hz),
+        sim=SimSpec(sim_hz=200.0, control_hz=control_hz, engine=engine),
         ppo=PPOSpec(num_envs=num_envs, horizon=horizon, minibatch_size=num_envs * horizon // 4, hidden=(256, 128, 64)),
     )
 

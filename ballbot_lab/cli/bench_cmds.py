@@ -6,9 +6,10 @@ from typing import Annotated
 
 import typer
 
-from ballbot_lab.cli.common import check_robots, in_range, user_errors
+from ballbot_lab.cli.common import Device, Engine, check_robots, in_range, user_errors
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import MAX_ENVS, MAX_EPISODE_S, MAX_RATE_HZ, MIN_RATE_HZ
+from ballbot_lab.engines.base import require
 
 bench_app = typer.Typer(help="Measure throughput against a baseline in the same run.", no_args_is_help=True)
 
@@ -56,17 +57,33 @@ def train(
     steps: Annotated[int, typer.Option(min=1, help="Env steps timed per repetition.")] = 48,
     iterations: Annotated[int, typer.Option(min=1, help="PPO iterations timed for the split.")] = 3,
     threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
+    engine: Engine = None,
+    device: Device = None,
 ) -> None:
     """Env steps/s with the policy in the loop against the bare batch engine (the 12.5 Hz method by
-    default), and the time of a PPO iteration split into simulation and learning.
+    default), and the time of a PPO iteration split into simulation and learning. With --engine
+    warp: the same short training on the CPU engine and on MuJoCo Warp, side by side.
 
-    Example: ballbot-lab bench train --num-envs 512 --control-hz 12.5
+    Example: ballbot-lab bench train --num-envs 512 --control-hz 12.5 ;
+    ballbot-lab bench train --engine warp --num-envs 4096
     """
-    from ballbot_lab.bench.train import bench_train
+    from ballbot_lab.bench.train import bench_train, engine_training
 
     if abs(200.0 / control_hz - round(200.0 / control_hz)) > 1e-9:
         raise UserError(f"--control-hz {control_hz} does not divide the 200 Hz simulator rate")
     check_robots("--num-envs", num_envs)
+    if engine == "warp":
+        require(engine)
+        typer.echo(f"{num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz, {iterations} PPO iterations")
+        head = ("engine", "sim / PPO on", "env steps/s", "physics steps/s", "sim s/it", "PPO s/it")
+        typer.echo("{:<8} {:<16} {:>12} {:>16} {:>9} {:>9}".format(*head))
+        for name in ("mujoco", "warp"):
+            t = engine_training(name, num_envs, horizon, control_hz, iterations, nthread=threads)
+            typer.echo(
+                f"{t.engine:<8} {t.device:<16} {t.env_steps_per_s:12,.0f} {t.physics_steps_per_s:16,.0f} "
+                f"{t.collection_s_per_iteration:9.2f} {t.learning_s_per_iteration:9.2f}"
+            )
+        return
     r = bench_train(
         num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps, iterations=iterations, nthread=threads
     )
@@ -87,6 +104,52 @@ def train(
         f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
         f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s"
     )
+
+
+@bench_app.command("engines")
+@user_errors
+def engines(
+    robots: Annotated[int, typer.Option(min=1, max=MAX_ENVS, help="Robots stepped together (every engine).")] = 16,
+    steps: Annotated[int, typer.Option(min=1, help="Physics steps per robot (400 Hz: 0.5 s at 200).")] = 200,
+    cuda_robots: Annotated[
+        list[int] | None,
+        typer.Option("--cuda-robots", help="Robots for the CUDA rows (repeatable; default 1024, 4096, 8192)."),
+    ] = None,
+    falls: Annotated[int, typer.Option(min=1, max=1024, help="Impact states compared between the engines.")] = 16,
+) -> None:
+    """Physics steps/s of the same free falls on C MuJoCo (all CPUs), MuJoCo Warp on its CPU device
+    and on CUDA where present; and the warp engine's float32 sensor readings against C MuJoCo's from
+    the same impact states (max abs and relative differences).
+
+    Example: ballbot-lab bench engines --robots 16 --steps 200
+    """
+    require("warp")
+    from ballbot_lab.bench.engines import agreement, speed, warp_devices
+
+    check_robots("--robots", robots)
+    devices = warp_devices()
+    rows = [speed("mujoco", "cpu", robots, steps)]
+    rows.append(speed("warp", "cpu", robots, steps))
+    for n in cuda_robots or [1024, 4096, 8192]:
+        if "cuda:0" in devices:
+            rows.append(speed("warp", "cuda:0", n, steps))
+    typer.echo(f"{'engine':<8} {'device':<16} {'robots':>7} {'steps':>6} {'physics steps/s':>16} {'vs C MuJoCo':>12}")
+    for r in rows:
+        typer.echo(
+            f"{r.engine:<8} {r.device:<16} {r.robots:7d} {r.steps:6d} {r.steps_per_s:16,.0f} "
+            f"{r.steps_per_s / rows[0].steps_per_s:11.3f}x"
+        )
+    if "cuda:0" not in devices:
+        typer.echo("no CUDA device here: the CUDA rows are not measured")
+    for device in devices:
+        found, same_contacts = agreement(device, falls)
+        typer.echo(f"warp ({device}) vs C MuJoCo from {falls} impact states (float32 vs float64):")
+        for a in found:
+            typer.echo(
+                f"  {a.quantity:<28} max |diff| {a.max_abs:10.3g} {a.unit:<6} of max {a.max_ref:10.4g}"
+                f"  ({a.relative:.1e})"
+            )
+        typer.echo(f"  contacts per world           {'equal in every world' if same_contacts else 'DIFFER'}")
 
 
 @bench_app.command("executors")

@@ -14,8 +14,9 @@ from typing import Annotated, Any
 import typer
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import MEMORY_SHARE, physical_memory, robots_bytes
+from ballbot_lab.core.spec import ENGINES, MEMORY_SHARE, physical_memory, robots_bytes
 from ballbot_lab.dispatch.plan import stale_after_problem
+from ballbot_lab.engines.base import DEVICE_ENV, check_device
 from ballbot_lab.store import Store, normalize_url, open_store
 from ballbot_lab.store.files import default_run_root
 
@@ -45,6 +46,44 @@ TrustChanged = Annotated[
     ),
 ]
 Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
+
+
+def _engine_choice(value: str | None) -> str | None:
+    if value is not None and value not in ENGINES:
+        raise typer.BadParameter(f"{value!r}: choose {' or '.join(ENGINES)}")
+    return value
+
+
+def _device_choice(value: str | None) -> str | None:
+    if value is not None:
+        try:
+            check_device(value)
+        except UserError as exc:
+            raise typer.BadParameter(str(exc)) from None
+        os.environ[DEVICE_ENV] = value  # read by the warp engine, here and in the workers started after
+    return value
+
+
+Engine = Annotated[
+    str | None,
+    typer.Option(
+        "--engine",
+        callback=_engine_choice,
+        help=(
+            "What steps the physics of every run: mujoco (C MuJoCo, float64, the reference) or warp "
+            "(MuJoCo Warp, float32; pip install -e '.[gpu]'). Sets sim.engine; a run on another "
+            "engine is another run. Default: what the file says (mujoco)."
+        ),
+    ),
+]
+Device = Annotated[
+    str | None,
+    typer.Option(
+        "--device",
+        callback=_device_choice,
+        help="Where the warp engine (and PPO beside it) runs: cpu, cuda or cuda:N. Default: cuda when present.",
+    ),
+]
 
 
 def in_range(low: float, high: float, unit: str = "") -> Callable[[Any], Any]:

@@ -16,6 +16,8 @@ from rich.progress import Progress as ProgressBar
 
 from ballbot_lab.cli.common import (
     Db,
+    Device,
+    Engine,
     Progress,
     RunRoot,
     StaleAfter,
@@ -51,6 +53,7 @@ from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
 from ballbot_lab.dispatch.ray_exec import RayOptions
 from ballbot_lab.dispatch.single import reevaluate, run_one
 from ballbot_lab.dispatch.slurm_exec import SlurmOptions
+from ballbot_lab.engines.base import require
 from ballbot_lab.experiments import experiment, spec_from_dict
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.report.tables import freefall_table
@@ -84,6 +87,8 @@ def sweep(
     slurm_array_parallelism: SlurmArrayParallelismOption = 16,
     wait: WaitOption = True,
     allow_large: AllowLargeOption = False,
+    engine: Engine = None,
+    device: Device = None,
     run_root: RunRoot = None,
     progress: Progress = True,
     db: Db = DEFAULT_URL,
@@ -96,9 +101,10 @@ def sweep(
     # where the runs execute on this machine, each must fit its memory (Ray and Slurm nodes may have more)
     here = executor in ("local", "slurm-local") or (executor == "ray" and ray_address is None)
     with _expansion_bar(progress) as on_progress:
-        plan = load_sweep(path, allow_large=allow_large, check_memory=here, on_progress=on_progress)
+        plan = load_sweep(path, allow_large=allow_large, check_memory=here, on_progress=on_progress, engine=engine)
     for note in plan.notes:
         typer.echo(f"warning: {note}", err=True)
+    _check_engines(run.spec for run in plan.runs)
     choice = _executor_choice(
         executor,
         jobs,
@@ -232,6 +238,8 @@ def train(
             )
         ),
     ],
+    engine: Engine = None,
+    device: Device = None,
     run_root: RunRoot = None,
     db: Db = DEFAULT_URL,
 ) -> None:
@@ -240,7 +248,8 @@ def train(
 
     Example: ballbot-lab train my_policy.toml   (then: ballbot-lab evaluate RUN_ID)
     """
-    spec = load_spec_file(path, ("policy", "balance"))
+    spec = load_spec_file(path, ("policy", "balance"), engine=engine)
+    _check_engines([spec])
     root = check_run_root(db, run_root)
     store = open_db(db, create=True)
 
@@ -414,6 +423,12 @@ def _check_inputs(db: str, plan) -> None:
             problems = inputs(s, specs)
     if problems:
         raise UserError(f"sweep {plan.name} cannot start on {mask_url(normalize_url(db))}: " + "; ".join(problems))
+
+
+def _check_engines(specs: Any) -> None:
+    """Refuse (exit 2) runs whose `sim.engine` is not installed here, before anything is stored."""
+    for engine in sorted({spec.sim.engine for spec in specs if hasattr(spec, "sim")}):
+        require(engine)
 
 
 def _fail(record: store_runs.RunRecord) -> int:

@@ -16,7 +16,7 @@ import os
 import types
 import typing
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 
@@ -46,6 +46,8 @@ MAX_RUNS = 100_000
 ROBOT_BYTES = 256 * 1024
 """Memory of one simulated robot (its MjData in a batch, chunk buffers, task state): 160 KiB measured
 for the humanoid after a fall, rounded up; the balance models need less."""
+ENGINES = ("mujoco", "warp")
+"""`sim.engine`: C MuJoCo's `mujoco.batch` (the reference) or MuJoCo Warp (`engines/`)."""
 MEMORY_SHARE = 0.9
 """A run whose memory estimate exceeds this share of the machine's physical memory is refused."""
 
@@ -67,8 +69,19 @@ class SimSpec:
     """Controller rate in Hz; must divide sim_hz (50/50, 25/200, 12.5/200 in the thesis)."""
     episode_s: float = 5.0
     """Longest episode in seconds (thesis Table 3.1: 5 s)."""
+    engine: str = "mujoco"
+    """Ours: what steps the physics. "mujoco": C MuJoCo's `mujoco.batch`, float64 on the CPU, the
+    reference; "warp": MuJoCo Warp, float32, on a CUDA GPU or Warp's CPU device (`engines/`; the
+    `gpu` extra). A different engine is a different run (float32 trajectories part from float64 ones
+    after the first impacts)."""
+
+    LEGACY: ClassVar[dict[str, Any]] = {"engine": "mujoco"}
+    """Runs stored before engines were selectable ran on `mujoco.batch` (`LEGACY` below)."""
 
     def validate(self, where: str) -> None:
+        if self.engine not in ENGINES:
+            choices = " or ".join(map(repr, ENGINES))
+            raise UserError(f"{where}.engine = {self.engine!r}: choose {choices}{closest(self.engine, ENGINES)}")
         for name in ("sim_hz", "control_hz"):
             check_rate(f"{where}.{name}", getattr(self, name))
         ratio = self.sim_hz / self.control_hz

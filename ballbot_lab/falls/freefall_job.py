@@ -54,6 +54,7 @@ def simulate(spec: FreeFallSpec, nthread: int = 0) -> tuple[list[EpisodeRow], np
             count_ball=spec.count_ball,
             nthread=nthread,
             trace_steps=max_steps,
+            engine=spec.sim.engine,
         )
         steps += falls.sim_steps
         a = falls.acc

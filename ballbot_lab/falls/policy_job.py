@@ -175,7 +175,7 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
 
 def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
     """The free fall from `states` (arms held in their initial pose): `sim.engine.free_falls`, the
-    function behind the free-fall job, on the task's physics."""
+    function behind the free-fall job, on the task's physics and engine."""
     fm = task.fm
     qpos = np.array([q for q, _, _ in states])
     qvel = np.array([v for _, v, _ in states])
@@ -191,6 +191,7 @@ def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:
         count_ball=task.spec.count_ball,
         nthread=nthread,
         trace_steps=task.max_steps,
+        engine=task.spec.sim.engine,
     )
     flagged = np.array([o.flagged for o in falls.outcomes], bool)
     steps = np.array([o.steps for o in falls.outcomes])

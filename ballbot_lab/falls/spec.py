@@ -74,7 +74,7 @@ class FreeFallSpec:
     def normalized(self) -> FreeFallSpec:
         """A free fall moves no target, so the nominal rates change nothing: they are reset to their
         defaults and the run id depends only on the physics, the start and the episode length."""
-        return dataclasses.replace(self, sim=SimSpec(episode_s=self.sim.episode_s))
+        return dataclasses.replace(self, sim=SimSpec(episode_s=self.sim.episode_s, engine=self.sim.engine))
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""The chapter 3 fall task on `mujoco.batch.Batch`: N robots, arms under velocity control, damage rewards.
+"""The chapter 3 fall task on a `Simulator` (`engines/`, `sim.engine`): N robots, arms under velocity
+control, damage rewards.
 
 Physics accessors (contact forces, accelerations, the ground rule) come from `humanoid/`; this module
 holds the task logic: observations, actions, rewards, terminations and resets. Both the rsl-rl
@@ -24,9 +25,9 @@ from typing import Protocol
 
 import mujoco
 import numpy as np
-from mujoco import batch as mjbatch
 
 from ballbot_lab.core.spec import SimSpec
+from ballbot_lab.engines import make_simulator
 from ballbot_lab.falls.rewards import reward_terms, total
 from ballbot_lab.falls.spec import ActionSpec, RewardSpec
 from ballbot_lab.humanoid import constants as C
@@ -91,7 +92,7 @@ class FallTask:
         self.spec, self.n = spec, num_envs
         self.fm: FallModel = load_fall_model(spec.physics)
         fm = self.fm
-        self.batch = mjbatch.Batch(fm.model, num_envs, nthread=nthread)
+        self.sim = make_simulator(fm.model, num_envs, spec.sim.engine, nthread=nthread)
         mask = np.ones(fm.nbody, bool)
         mask[fm.ball_index] = spec.count_ball
         self.acc = DamageAccumulator(num_envs, mask, fm.body_mass, fm.model.opt.timestep, trace_steps)
@@ -115,7 +116,6 @@ class FallTask:
         self.episode_arms = ["along"] * num_envs
         self.flag_reason: list[str | None] = [None] * num_envs
         self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
-        self._qpos, self._qvel, self._ctrl = (self.batch.bind(f) for f in ("qpos", "qvel", "ctrl"))
         self.qpos_log: list[np.ndarray] | None = None
         """Set to a list to collect (len(ids), decimation, nq) joint positions of every step (rendering)."""
 
@@ -135,19 +135,20 @@ class FallTask:
         ids = np.arange(self.n) if ids is None else np.asarray(ids)
         if states is None:
             states = [self.draw_state(self.rng, self.spec.arms) for _ in ids]
-        fm, b = self.fm, self.batch
-        b.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
-        self._warnings0[ids] = b.warning[ids, :, 1]
-        for i, (qpos, qvel, arms) in zip(ids, states):
-            self._qpos[i] = qpos
-            self._qvel[i] = qvel
+        fm, sim = self.fm, self.sim
+        sim.reset(ids)
+        self._warnings0[ids] = sim.warnings(ids)
+        for i, (_, _, arms) in zip(ids, states):
             self.episode_arms[i] = arms
             self.flag_reason[i] = None
-        pose = self._qpos[ids][:, fm.arm_qpos_adr]
+        qpos = np.array([state[0] for state in states], float).reshape(len(ids), fm.model.nq)
+        sim.set("qpos", ids, qpos)
+        sim.set("qvel", ids, np.array([state[1] for state in states], float).reshape(len(ids), fm.model.nv))
+        pose = qpos[:, fm.arm_qpos_adr]
         ctrl = np.zeros((len(ids), fm.model.nu))
         ctrl[:, fm.arm_actuator_ids] = pose
-        self._ctrl[ids] = ctrl
-        b.forward(ids)
+        sim.set("ctrl", ids, ctrl)
+        sim.forward(ids)
         self.target[ids] = pose
         self.prev_action[ids] = 0.0
         self.sim_steps[ids] = 0
@@ -160,7 +161,7 @@ class FallTask:
     def observe(self, ids: np.ndarray | None = None) -> np.ndarray:
         fm = self.fm
         ids = np.arange(self.n) if ids is None else ids
-        qpos, qvel = self._qpos[ids], self._qvel[ids]
+        qpos, qvel = self.sim.get("qpos", ids), self.sim.get("qvel", ids)
         a, d = fm.root_qpos_adr, fm.root_dof_adr
         return np.concatenate(
             [
@@ -176,15 +177,15 @@ class FallTask:
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> StepResult:
         """Apply one control step of `actions` (len(ids), 14) to the robots `ids` (all by default)."""
-        fm, b, k = self.fm, self.batch, self.decimation
+        fm, sim, k = self.fm, self.sim, self.decimation
         ids = np.arange(self.n) if ids is None else np.asarray(ids)
         action = np.clip(np.nan_to_num(np.asarray(actions, float)), -1.0, 1.0)
         start = self.target[ids]
         goal = np.clip(start + action * self.spec.action.max_joint_velocity * self.control_dt, self.lo, self.hi)
-        ctrl = np.broadcast_to(self._ctrl[ids][:, None, :], (len(ids), k, fm.model.nu)).copy()
+        ctrl = np.broadcast_to(sim.get("ctrl", ids)[:, None, :], (len(ids), k, fm.model.nu)).copy()
         ctrl[:, :, fm.arm_actuator_ids] = target_schedule(start, goal, k, self.hold)
         record = RECORD if self.qpos_log is None else RECORD + ("qpos",)
-        rec = b.rollout(k, control=ctrl, record=record, ids=ids)
+        rec = sim.rollout(k, ids, control=ctrl, record=record)
         if self.qpos_log is not None:
             self.qpos_log.append(rec["qpos"])
         self.target[ids] = goal
@@ -206,19 +207,18 @@ class FallTask:
         self.control_steps[ids] += 1
         self.on_ground[ids] |= landed
 
-        warned = (b.warning[ids, :, 1] > self._warnings0[ids]).any(axis=1)
-        flagged = warned | ~finite
+        deltas = sim.warnings(ids) - self._warnings0[ids]
+        flagged = (deltas > 0).any(axis=1) | ~finite
         for i in np.flatnonzero(flagged):
-            sim = ids[i]
-            delta = b.warning[sim, :, 1] - self._warnings0[sim]
-            self.flag_reason[sim] = "; ".join(
+            delta = deltas[i]
+            self.flag_reason[ids[i]] = "; ".join(
                 (["non-finite values in the simulation"] if not finite[i] else [])
                 + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)]
             )
         time_out = (self.sim_steps[ids] >= self.max_steps) & ~landed & ~flagged
         done = landed | flagged | time_out
 
-        joint_speed = np.linalg.norm(np.nan_to_num(self._qvel[ids][:, fm.arm_dof_adr]), axis=1)
+        joint_speed = np.linalg.norm(np.nan_to_num(sim.get("qvel", ids)[:, fm.arm_dof_adr]), axis=1)
         a = self.acc
         terms = reward_terms(
             self.spec.reward,

@@ -13,6 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from ballbot_lab.engines.base import learner_device
 from ballbot_lab.falls.rewards import TERMS
 from ballbot_lab.falls.task import ACT_DIM, FallTask
 from ballbot_lab.rl.task_vecenv import TaskVecEnv
@@ -36,7 +37,7 @@ class FallVecEnv(TaskVecEnv):
 
     def __init__(self, task: FallTask):
         self._warned_random_len = False
-        super().__init__(task, ACT_DIM, TERMS)
+        super().__init__(task, ACT_DIM, TERMS, device=learner_device(task.spec.sim.engine))
 
     def _set_episode_lengths(self, steps: np.ndarray) -> None:
         if not self._warned_random_len:
@@ -55,7 +56,8 @@ class FallVecEnv(TaskVecEnv):
         s["fz_episodes"] += len(good)
 
     def _time_outs(self, result) -> torch.Tensor:
-        return torch.zeros(len(result.time_out), dtype=torch.bool)  # terminal: see the module docstring
+        # terminal: see the module docstring
+        return torch.zeros(len(result.time_out), dtype=torch.bool, device=self.device)
 
     def _extra_stats(self, s: dict[str, float]) -> dict[str, float]:
         out = {"episode/flagged": float(s["flagged"]), "episode/time_outs": float(s["time_outs"])}

@@ -1,8 +1,9 @@
-"""Batched free falls on `mujoco.batch.Batch`: many robots stepped on MuJoCo's native thread pool.
+"""Batched free falls on a `Simulator` (`engines/`): C MuJoCo's `mujoco.batch` or MuJoCo Warp.
 
-The engine advances the active simulations in chunks with `Batch.rollout`, which records the damage
-sensors after every simulator step in native code; numpy then folds each chunk into the episode
-statistics (`damage.DamageAccumulator`). Python runs once per chunk, not once per step.
+The engine advances the active simulations in chunks with `Simulator.rollout`, which records the
+damage sensors after every simulator step (in native code, or on the device); numpy then folds each
+chunk into the episode statistics (`damage.DamageAccumulator`), the same code for either engine.
+Python runs once per chunk, not once per step.
 """
 
 from __future__ import annotations
@@ -13,14 +14,15 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from mujoco import batch as mjbatch
 
+from ballbot_lab.engines import make_simulator
+from ballbot_lab.engines.base import RECORD
 from ballbot_lab.humanoid import constants as C
 from ballbot_lab.humanoid.damage import DamageAccumulator
 from ballbot_lab.humanoid.model import FallModel
 from ballbot_lab.humanoid.spec import FallInit, GroundRule
 
-RECORD = ("sensordata", "actuator_force")
+__all__ = ["RECORD", "FallEngine", "fold_chunk", "free_falls", "tilt_state", "arm_targets"]
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,8 @@ def tilt_state(fm: FallModel, rng: np.random.Generator, init: FallInit) -> tuple
 
 
 class FallEngine:
-    """`nsim` robots on one `Batch`; reset them to initial states, then `run` until each lies down."""
+    """`nsim` robots on one `Simulator` of `engine`; reset them to initial states, then `run` until
+    each lies down."""
 
     def __init__(
         self,
@@ -80,9 +83,10 @@ class FallEngine:
         chunk_steps: int = 25,
         count_ball: bool = False,
         trace_steps: int | None = None,
+        engine: str = "mujoco",
     ):
         self.fm, self.nsim, self.chunk_steps = fm, nsim, chunk_steps
-        self.batch = mjbatch.Batch(fm.model, nsim, nthread=nthread)
+        self.sim = make_simulator(fm.model, nsim, engine, nthread=nthread)
         mask = np.ones(fm.nbody, bool)
         mask[fm.ball_index] = count_ball
         self.acc = DamageAccumulator(nsim, mask, fm.body_mass, fm.model.opt.timestep, trace_steps)
@@ -101,15 +105,15 @@ class FallEngine:
 
     def reset(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray) -> None:
         """Start every simulation from the given (nsim, ...) states and arm targets."""
-        b = self.batch
-        b.reset()
+        sim, ids = self.sim, np.arange(self.nsim)
+        sim.reset(ids)
         # before forward(): a state MuJoCo rejects warns (and is auto-reset) already there
-        self._warnings0 = b.warning[:, :, 1].copy()
-        b.bind("qpos")[:] = qpos
-        b.bind("qvel")[:] = qvel
-        b.bind("ctrl")[:] = ctrl
-        b.forward()
-        self.acc.reset(np.arange(self.nsim))
+        self._warnings0 = sim.warnings(ids).copy()
+        sim.set("qpos", ids, qpos)
+        sim.set("qvel", ids, qvel)
+        sim.set("ctrl", ids, ctrl)
+        sim.forward(ids)
+        self.acc.reset(ids)
 
     def run(self, max_steps: int, ground: GroundRule) -> list[EpisodeOutcome]:
         """Step all simulations until each lies on the ground, is flagged, or reaches `max_steps`.
@@ -123,13 +127,13 @@ class FallEngine:
         st = _RunState(n, max(1, round(ground.settle_s / self.fm.model.opt.timestep)))
         warnings_before = self._warnings0
         launched = np.zeros(n, int)
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjbatch") as pool:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="engine") as pool:
             pending: tuple | None = self._launch(pool, np.arange(n), launched, max_steps, slot=0)
             while pending is not None:
                 future, ids, k, slot = pending
                 rec = future.result()
-                warned = (self.batch.warning[ids, :, 1] > warnings_before[ids]).any(axis=1)
-                deltas = self.batch.warning[ids, :, 1] - warnings_before[ids]
+                deltas = self.sim.warnings(ids) - warnings_before[ids]
+                warned = (deltas > 0).any(axis=1)
                 nxt = ids[st.active[ids] & (launched[ids] < max_steps)]
                 pending = self._launch(pool, nxt, launched, max_steps, 1 - slot) if len(nxt) else None
                 keep = st.active[ids]
@@ -156,7 +160,7 @@ class FallEngine:
     ) -> tuple:
         k = int(min(self.chunk_steps, max_steps - launched[ids].max()))
         launched[ids] += k
-        future = pool.submit(self.batch.rollout, k, record=RECORD, ids=ids, out=self._buffers(slot, len(ids), k))
+        future = pool.submit(self.sim.rollout, k, ids, record=RECORD, out=self._buffers(slot, len(ids), k))
         return future, ids, k, slot
 
     def _fold(
@@ -258,16 +262,17 @@ def free_falls(
     count_ball: bool = False,
     nthread: int = 0,
     trace_steps: int | None = None,
+    engine: str = "mujoco",
 ) -> FreeFalls:
     """The free fall: the robots start from (qpos, qvel), the arm servos hold `ctrl`, no policy.
 
     The one function behind the free-fall job, the free fall every policy is compared with, the
     chapter 4 pose dataset and the calibration, so that they cannot disagree.
     """
-    engine = FallEngine(fm, len(qpos), nthread=nthread, count_ball=count_ball, trace_steps=trace_steps)
-    engine.reset(qpos, qvel, ctrl)
-    outcomes = engine.run(max_steps, ground)
-    return FreeFalls(outcomes, engine.acc, engine.steps_run)
+    falls = FallEngine(fm, len(qpos), nthread=nthread, count_ball=count_ball, trace_steps=trace_steps, engine=engine)
+    falls.reset(qpos, qvel, ctrl)
+    outcomes = falls.run(max_steps, ground)
+    return FreeFalls(outcomes, falls.acc, falls.steps_run)
 
 
 class _RunState:

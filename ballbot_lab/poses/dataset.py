@@ -114,6 +114,7 @@ def simulate_poses(spec: PoseDatasetSpec, pose_ids: Sequence[int], nthread: int 
         spec.ground,
         count_ball=spec.count_ball,
         nthread=nthread,
+        engine=spec.sim.engine,
     )
     a = falls.acc
     impacts = EpisodeImpacts(

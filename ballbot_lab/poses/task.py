@@ -223,7 +223,7 @@ class Ch4FallTask(FallTask):
         super().reset(ids, states)
         ids = np.arange(self.n) if ids is None else np.asarray(ids)
         if len(ids):
-            grid = np.atleast_1d(pose_of(self._qpos[ids][:, self.fm.arm_qpos_adr], self.spec.grid))
+            grid = np.atleast_1d(pose_of(self.sim.get("qpos", ids)[:, self.fm.arm_qpos_adr], self.spec.grid))
             # a curriculum pose may fall on a grid pose a subset clustering lacks: cluster 0 (unused there)
             self.cluster_id[ids] = np.maximum(self._table[grid], 0)
 

@@ -10,8 +10,9 @@ key's unit (`metric_keys`, documented in docs/metrics.md):
   training configuration), `paradigm` (chapter 5 model), `clustering` (chapter 4), `seed`;
 - `sim_hz`, `control_hz` (the spec's rates), `physics_hz` (the MuJoCo step: the physics section's
   rate; chapter 5 steps MuJoCo at `sim_hz`), `physics` (`experiments.physics_id`, chapters 3-4);
-- `engine` (what stepped the physics: `mujoco.batch`, on the CPU in float64, for every kind so far)
-  and `mujoco` (the MuJoCo version the run recorded);
+- `engine` (what stepped the physics, from `sim.engine`: `mujoco.batch`, C MuJoCo on the CPU in
+  float64, or `mujoco_warp`, MuJoCo Warp in float32) and `mujoco` (the MuJoCo version the run
+  recorded);
 - `started_at`, `ended_at`: UTC, with their offset (a stored value without a zone is UTC);
 - `key`, `unit`, `step`, `value` (NaN where a simulation diverged).
 """
@@ -59,7 +60,9 @@ FACTORS = (
 COLUMNS = (*FACTORS, "key", "unit", "step", "value")
 _TEXT = ("run", "kind", "sweep", "method", "arms", "paradigm", "clustering", "physics", "engine", "mujoco")
 ENGINE = "mujoco.batch"
-"""The engine of every run so far (a spec with an `engine` field names its own)."""
+"""The engine of a run whose spec names none (chapter 4 clusterings step nothing themselves)."""
+ENGINES = {"mujoco": "mujoco.batch", "warp": "mujoco_warp"}
+"""The `engine` column per `sim.engine`: C MuJoCo's batch (CPU, float64) or MuJoCo Warp (float32)."""
 DEFAULT_PARQUET = Path("export.parquet")
 
 # The free-fall episode columns exported, as `episode/<column>` (metric_keys.EPISODE_KEYS).
@@ -137,7 +140,7 @@ def run_factors(record: store_runs.RunRecord) -> dict[str, Any]:
         "control_hz": None if sim is None else sim.control_hz,
         "physics_hz": physics.hz if physics is not None else (None if sim is None else sim.sim_hz),
         "physics": physics_id(record.kind, data) if EXPERIMENTS[record.kind].humanoid else None,
-        "engine": str(getattr(spec, "engine", ENGINE)),
+        "engine": ENGINES.get(getattr(sim, "engine", "mujoco"), ENGINE),
         "mujoco": (record.versions or {}).get("mujoco"),
         "started_at": utc(record.started_at),
         "ended_at": utc(record.ended_at),

@@ -23,8 +23,9 @@ from ballbot_lab.core.spec import spec_to_dict
 
 
 class TaskVecEnv(VecEnv):
-    """`task.n` robots as one rsl-rl environment (CPU tensors). Construction starts every robot's
-    first episode (`task.reset()`, drawn from the task's rng).
+    """`task.n` robots as one rsl-rl environment. Construction starts every robot's first episode
+    (`task.reset()`, drawn from the task's rng). Its tensors live on `device`, where PPO learns:
+    the CPU, or the CUDA device of the warp engine (`engines.base.learner_device`).
 
     `extras["log"]` of every step holds the mean of each reward term over the robots
     (`Reward/<term>`) and, when robots finished with this step, their returns and lengths
@@ -43,12 +44,12 @@ class TaskVecEnv(VecEnv):
     """Whether the trainer asks rsl-rl to start every robot at a random point of its first episode
     (`learn(init_at_random_ep_len=True)`, through `_set_episode_lengths`)."""
 
-    def __init__(self, task, num_actions: int, terms: tuple[str, ...]):
+    def __init__(self, task, num_actions: int, terms: tuple[str, ...], device: str = "cpu"):
         self.task = task
         self.terms = terms
         self.num_envs = task.n
         self.num_actions = num_actions
-        self.device = "cpu"
+        self.device = device
         self.cfg = {"num_envs": task.n, **spec_to_dict(task.spec)}
         self.max_episode_length = task.max_control_steps
         self._return = np.zeros(task.n)
@@ -60,7 +61,7 @@ class TaskVecEnv(VecEnv):
     @property
     def episode_length_buf(self) -> torch.Tensor:
         """Control steps taken in each robot's current episode (int64, a fresh copy at each read)."""
-        return torch.tensor(self.task.control_steps, dtype=torch.long)
+        return torch.tensor(self.task.control_steps, dtype=torch.long, device=self.device)
 
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
@@ -98,8 +99,8 @@ class TaskVecEnv(VecEnv):
             obs[done] = np.nan_to_num(task.observe(done))
 
         self._obs = self._wrap(obs)
-        rewards = torch.as_tensor(result.reward, dtype=torch.float32)
-        dones = torch.as_tensor(result.done, dtype=torch.long)
+        rewards = torch.as_tensor(result.reward, dtype=torch.float32).to(self.device)
+        dones = torch.as_tensor(result.done, dtype=torch.long).to(self.device)
         extras = {"time_outs": self._time_outs(result), "log": log}
         return self._obs, rewards, dones, extras
 
@@ -127,7 +128,7 @@ class TaskVecEnv(VecEnv):
 
     def _time_outs(self, result) -> torch.Tensor:
         """`extras["time_outs"]`: the robots rsl-rl bootstraps (truncated, not terminal)."""
-        return torch.as_tensor(result.time_out, dtype=torch.bool)
+        return torch.as_tensor(result.time_out, dtype=torch.bool).to(self.device)
 
     def _extra_stats(self, s: dict[str, float]) -> dict[str, float]:
         """What `pop_stats` adds from the counters."""
@@ -143,5 +144,5 @@ class TaskVecEnv(VecEnv):
         )
 
     def _wrap(self, obs: np.ndarray) -> TensorDict:
-        t = torch.as_tensor(obs, dtype=torch.float32)
+        t = torch.as_tensor(obs, dtype=torch.float32).to(self.device)
         return TensorDict({"policy": t, "critic": t}, batch_size=[self.num_envs])

@@ -289,12 +289,13 @@ def _export(runner: Any, ckpt_dir: Path, progress: bool) -> None:
         _export_onnx(runner.alg.get_policy(), ckpt_dir / ONNX)
 
 
-def bf16_update(update: Callable[[], dict[str, float]]) -> Callable[[], dict[str, float]]:
-    """rsl-rl's `PPO.update` with its forward passes under bfloat16 autocast (`ppo.bf16`)."""
+def bf16_update(update: Callable[[], dict[str, float]], device: str = "cpu") -> Callable[[], dict[str, float]]:
+    """rsl-rl's `PPO.update` with its forward passes under bfloat16 autocast (`ppo.bf16`) on
+    `device`'s type (cpu or cuda)."""
 
     @functools.wraps(update)
     def wrapped() -> dict[str, float]:
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.autocast(torch.device(device).type, dtype=torch.bfloat16):
             return update()
 
     return wrapped
@@ -327,10 +328,10 @@ def _validate(runner: Any, session: _Session, n: int, values: dict[str, float]) 
     try:
 
         def act(obs: np.ndarray) -> np.ndarray:
-            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).to(runner.device)
             with torch.inference_mode():
                 out = policy(TensorDict({"policy": x, "critic": x}, batch_size=[len(x)]))
-            return out.numpy().astype(np.float64)
+            return out.cpu().numpy().astype(np.float64)
 
         start = time.perf_counter()
         score = float(session.validation.measure(act))
@@ -441,7 +442,7 @@ def _train_runner_class() -> type:
             self._report = self.logger.log
             self.logger.log = self.after_iteration
             if session.spec.ppo.bf16:
-                self.alg.update = bf16_update(self.alg.update)
+                self.alg.update = bf16_update(self.alg.update, self.device)
 
         def after_iteration(self, **kw: Any) -> None:
             """rsl-rl's log call after iteration `kw["it"]` (0-based): its report (shown with
@@ -477,7 +478,10 @@ def _train_runner_class() -> type:
 
 def _new_runner(cls: type, spec: TrainSpec, env: Any, log_dir: Path | None) -> Any:
     runner = cls(
-        env, copy.deepcopy(rsl_rl_config(spec)), log_dir=None if log_dir is None else str(log_dir), device="cpu"
+        env,
+        copy.deepcopy(rsl_rl_config(spec)),
+        log_dir=None if log_dir is None else str(log_dir),
+        device=getattr(env, "device", "cpu"),
     )
     runner.logger.git_status_repos.clear()  # rsl-rl would write a diff of every repo it finds into log_dir/git
     return runner

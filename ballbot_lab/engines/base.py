@@ -1,0 +1,111 @@
+"""The engine interface the humanoid's tasks step through, and the choice of engine and device.
+
+A `Simulator` holds `n` copies ("worlds") of one MjModel. Robots are addressed by index arrays
+`ids`; every array in or out is a numpy float64 array of len(ids) rows, whatever the engine keeps
+inside, so that the damage accounting (`humanoid.engine.fold_chunk`) and the tasks' observation and
+reward code are one implementation for both engines.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+
+from ballbot_lab.core.errors import UserError
+
+DEVICE_ENV = "BALLBOT_LAB_DEVICE"
+"""Where the warp engine runs: `cpu`, `cuda` or `cuda:N` (the commands' `--device` sets it);
+by default the first CUDA device when Warp sees one, else Warp's CPU device."""
+
+RECORD = ("sensordata", "actuator_force")
+"""What a fall records after every physics step: the damage sensors and the joint torques."""
+
+
+class EngineOverflow(RuntimeError):
+    """The warp engine dropped contacts or constraints because its preallocated room ran out."""
+
+
+class Simulator(Protocol):
+    """`n` worlds of `model`, stepped together."""
+
+    engine: str
+    n: int
+    model: mujoco.MjModel
+
+    def reset(self, ids: np.ndarray) -> None:
+        """Worlds `ids` back to the model's defaults (qpos0, zero velocities, controls and time)."""
+
+    def get(self, field: str, ids: np.ndarray) -> np.ndarray:
+        """A copy of `field` ("qpos", "qvel", "ctrl", "sensordata", ...) of worlds `ids`, (len(ids), size)."""
+        ...
+
+    def set(self, field: str, ids: np.ndarray, values: np.ndarray) -> None:
+        """Write `field` ("qpos", "qvel", "ctrl") of worlds `ids`."""
+
+    def forward(self, ids: np.ndarray) -> None:
+        """Recompute the derived quantities (kinematics, contacts, sensors) of worlds `ids`."""
+
+    def rollout(
+        self,
+        steps: int,
+        ids: np.ndarray,
+        *,
+        control: np.ndarray | None = None,
+        record: tuple[str, ...] = RECORD,
+        out: dict[str, np.ndarray] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Step worlds `ids` `steps` times, with `control` (len(ids), steps, nu) applied at each step
+        (else the controls held), and return each `record` field after every step, (len(ids), steps,
+        size). Worlds outside `ids` keep their state."""
+        ...
+
+    def warnings(self, ids: np.ndarray) -> np.ndarray:
+        """MuJoCo's warning counters of worlds `ids`, (len(ids), mjNWARNING); a count that grows
+        during a step flags the robot's episode."""
+        ...
+
+
+def require(engine: str) -> None:
+    """Refuse (exit 2) an engine whose packages are not installed, before any work starts."""
+    if engine == "warp" and not all(importlib.util.find_spec(p) for p in ("warp", "mujoco_warp")):
+        raise UserError(
+            "sim.engine = 'warp' needs MuJoCo Warp, which is not installed: pip install -e '.[gpu]' "
+            "(mujoco-warp and warp-lang; a CUDA build of torch is yours to install)"
+        )
+
+
+def check_device(device: str) -> str:
+    """`--device` / BALLBOT_LAB_DEVICE must be cpu, cuda or cuda:N."""
+    name, _, index = device.partition(":")
+    if name not in ("cpu", "cuda") or (index and (name == "cpu" or not index.isdigit())):
+        raise UserError(f"device {device!r}: choose cpu, cuda or cuda:N")
+    return device
+
+
+def warp_device() -> str:
+    """The warp engine's device: BALLBOT_LAB_DEVICE, else the first CUDA device Warp sees, else cpu."""
+    chosen = os.environ.get(DEVICE_ENV)
+    if chosen:
+        return check_device(chosen)
+    return "cuda:0" if quiet_warp().get_cuda_device_count() > 0 else "cpu"
+
+
+def quiet_warp() -> Any:
+    """The `warp` module, told to print warnings only: no greeting, and no "Module ... load on
+    device" line for each kernel at its first use in every process."""
+    import warp as wp
+
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+    return wp
+
+
+def learner_device(engine: str) -> str:
+    """Where PPO learns: beside the simulation on a CUDA device, else on the CPU."""
+    if engine != "warp":
+        return "cpu"
+    device = warp_device()
+    return device if device.startswith("cuda") else "cpu"
