@@ -22,7 +22,7 @@ import pytest
 pytest.importorskip("mujoco_warp", reason="the warp engine needs the gpu extra: pip install -e '.[gpu]'")
 
 from ballbot_lab.engines import EngineOverflow, make_simulator  # noqa: E402
-from ballbot_lab.engines.base import DEVICE_ENV, RECORD  # noqa: E402
+from ballbot_lab.engines.base import DEVICE_ENV, RECORD, c_forward, start  # noqa: E402
 from ballbot_lab.experiments import spec_from_dict  # noqa: E402
 from ballbot_lab.falls.spec import PolicySpec  # noqa: E402
 from ballbot_lab.falls.task import FallTask  # noqa: E402
@@ -59,10 +59,7 @@ def falls() -> dict[str, np.ndarray]:
     ctrl = np.zeros((N, m.nu))
     ctrl[:, fm.arm_actuator_ids] = qpos[:, fm.arm_qpos_adr]
     cpu = make_simulator(m, N, "mujoco", nthread=1)
-    cpu.reset(ids)
-    for field, values in (("qpos", qpos), ("qvel", qvel), ("ctrl", ctrl)):
-        cpu.set(field, ids, values)
-    cpu.forward(ids)
+    start(cpu, qpos, qvel, ctrl)
     rec = cpu.rollout(800, ids, record=("qpos", "qvel", "sensordata"))
     force = rec["sensordata"][:, :, fm.force_slice].reshape(N, 800, fm.nbody, 3)
     peak = np.linalg.norm(force, axis=3).max(axis=2).argmax(axis=1)
@@ -77,31 +74,14 @@ def falls() -> dict[str, np.ndarray]:
     }
 
 
-def _c_forward(m: mujoco.MjModel, qpos, qvel, ctrl) -> tuple[np.ndarray, np.ndarray]:
-    d = mujoco.MjData(m)
-    sensors, ncon = [], []
-    for q, v, c in zip(qpos, qvel, ctrl):
-        mujoco.mj_resetData(m, d)
-        d.qpos[:], d.qvel[:], d.ctrl[:] = q, v, c
-        mujoco.mj_forward(m, d)
-        sensors.append(d.sensordata.copy())
-        ncon.append(d.ncon)
-    return np.array(sensors), np.array(ncon)
-
-
 def _warp_at(m: mujoco.MjModel, qpos, qvel, ctrl):
     sim = make_simulator(m, len(qpos), "warp")
-    ids = np.arange(len(qpos))
-    sim.reset(ids)
-    for field, values in (("qpos", qpos), ("qvel", qvel), ("ctrl", ctrl)):
-        sim.set(field, ids, values)
-    sim.forward(ids)
-    return sim, ids
+    return sim, start(sim, qpos, qvel, ctrl)
 
 
 def test_from_the_same_states_the_sensors_and_contacts_agree(warp_engine, falls):
     fm = load_fall_model(PhysicsSpec())
-    ref, ncon = _c_forward(fm.model, falls["qpos"], falls["qvel"], falls["ctrl"])
+    ref, ncon = c_forward(fm.model, falls["qpos"], falls["qvel"], falls["ctrl"])
     sim, ids = _warp_at(fm.model, falls["qpos"], falls["qvel"], falls["ctrl"])
     got = sim.get("sensordata", ids)
     force = np.abs(ref[:, fm.force_slice]).max()
@@ -119,11 +99,7 @@ def test_a_short_fall_through_the_impact_stays_within_tolerance(warp_engine, fal
     m = fm.model
     args = (falls["before_qpos"], falls["before_qvel"], falls["ctrl"])
     cpu = make_simulator(m, N, "mujoco", nthread=1)
-    ids = np.arange(N)
-    cpu.reset(ids)
-    for field, values in zip(("qpos", "qvel", "ctrl"), args):
-        cpu.set(field, ids, values)
-    cpu.forward(ids)
+    ids = start(cpu, *args)
     gpu, _ = _warp_at(m, *args)
     ref = cpu.rollout(48, ids, record=RECORD + ("qpos",))
     got = gpu.rollout(48, ids, record=RECORD + ("qpos",))

@@ -15,13 +15,12 @@ import os
 import time
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from ballbot_lab.bench.freefall import NEVER_SETTLE
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.engines import make_simulator
-from ballbot_lab.engines.base import DEVICE_ENV, quiet_warp
+from ballbot_lab.engines.base import DEVICE_ENV, c_forward, quiet_warp, start
 from ballbot_lab.falls.freefall_job import initial_states
 from ballbot_lab.falls.spec import FreeFallSpec
 from ballbot_lab.humanoid.engine import FallEngine
@@ -76,11 +75,8 @@ def impact_states(fm: FallModel, falls: int, seed: int = 0) -> tuple[np.ndarray,
     """(qpos, qvel, ctrl) of `falls` C MuJoCo falls just before each one's largest contact force."""
     spec = FreeFallSpec(episodes=falls, seed=seed)
     qpos, qvel, ctrl = initial_states(spec, range(falls))
-    sim, ids = make_simulator(fm.model, falls, "mujoco"), np.arange(falls)
-    sim.reset(ids)
-    for field, values in (("qpos", qpos), ("qvel", qvel), ("ctrl", ctrl)):
-        sim.set(field, ids, values)
-    sim.forward(ids)
+    sim = make_simulator(fm.model, falls, "mujoco")
+    ids = start(sim, qpos, qvel, ctrl)
     steps = spec.physics.max_steps(spec.sim)
     rec = sim.rollout(steps, ids, record=("qpos", "qvel", "sensordata"))
     force = rec["sensordata"][:, :, fm.force_slice].reshape(falls, steps, fm.nbody, 3)
@@ -96,20 +92,10 @@ def agreement(device: str, falls: int = 16) -> tuple[list[Agreement], bool]:
     fm = load_fall_model(FreeFallSpec().physics)
     m = fm.model
     qpos, qvel, ctrl = impact_states(fm, falls)
-    d = mujoco.MjData(m)
-    ref, ncon = [], []
-    for q, v, c in zip(qpos, qvel, ctrl):
-        mujoco.mj_resetData(m, d)
-        d.qpos[:], d.qvel[:], d.ctrl[:] = q, v, c
-        mujoco.mj_forward(m, d)
-        ref.append(d.sensordata.copy())
-        ncon.append(d.ncon)
-    sim, ids = WarpSimulator(m, falls, device=device), np.arange(falls)
-    sim.reset(ids)
-    for field, values in (("qpos", qpos), ("qvel", qvel), ("ctrl", ctrl)):
-        sim.set(field, ids, values)
-    sim.forward(ids)
-    got, want = sim.get("sensordata", ids), np.array(ref)
+    want, ncon = c_forward(m, qpos, qvel, ctrl)
+    sim = WarpSimulator(m, falls, device=device)
+    ids = start(sim, qpos, qvel, ctrl)
+    got = sim.get("sensordata", ids)
     rows = []
     for name, part, unit in (
         ("contact force per body", fm.force_slice, "N"),

@@ -69,6 +69,33 @@ class Simulator(Protocol):
         ...
 
 
+def start(sim: Simulator, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+    """Every world of `sim` reset and started from the given (n, ...) states and controls, its
+    derived quantities computed; returns the world ids."""
+    ids = np.arange(sim.n)
+    sim.reset(ids)
+    for field, values in (("qpos", qpos), ("qvel", qvel), ("ctrl", ctrl)):
+        sim.set(field, ids, values)
+    sim.forward(ids)
+    return ids
+
+
+def c_forward(
+    model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """C MuJoCo's forward pass from each given state, one fresh MjData each: (sensordata (n,
+    nsensordata), contacts (n,)), the reference the warp engine is compared with."""
+    d = mujoco.MjData(model)
+    sensors, ncon = [], []
+    for q, v, c in zip(qpos, qvel, ctrl):
+        mujoco.mj_resetData(model, d)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = q, v, c
+        mujoco.mj_forward(model, d)
+        sensors.append(d.sensordata.copy())
+        ncon.append(d.ncon)
+    return np.array(sensors), np.array(ncon)
+
+
 def require(engine: str) -> None:
     """Refuse (exit 2) an engine whose packages are not installed, before any work starts."""
     if engine == "warp" and not all(importlib.util.find_spec(p) for p in ("warp", "mujoco_warp")):
