@@ -132,7 +132,12 @@ def _store_curves(url: str, root, curves: dict[tuple[str, int], list[float]]) ->
     0.5 s to learn."""
     specs = {
         key: spec_from_dict(
-            "policy", {"reward": {"variant": key[0]}, "seed": key[1], "ppo": {"num_envs": 16, "minibatch_size": 128}}
+            "policy",
+            {
+                "reward": {"variant": key[0]},
+                "seed": key[1],
+                "ppo": {"num_envs": 16, "minibatch_size": 128, **dict(key[2] if len(key) > 2 else ())},
+            },
         )
         for key in curves
     }
@@ -168,6 +173,29 @@ def test_the_learning_figure_draws_each_method_with_its_seeds_as_a_band(tmp_path
     assert list(lines["Baseline, along (2 seeds)"].get_ydata()) == [15.0, 40.0]  # the seeds' mean
     assert len(steps_ax.collections) == 1 and len(wall_ax.collections) == 1  # one band: only Baseline has 2 seeds
     assert notes == ["3 runs with a validation curve"]
+
+
+def test_the_learning_figure_tells_apart_runs_of_one_method_trained_with_other_settings(tmp_path):
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    recipe = (("init_noise_std", 0.5), ("entropy_coef", 0.0))
+    _store_curves(
+        url,
+        tmp_path / "runs",
+        {
+            ("baseline", 0, recipe): [40.0, 70.0],
+            ("baseline", 1, recipe): [50.0, 72.0],
+            ("baseline", 0, (("total_steps", 99_840),)): [10.0, 30.0],  # the budget alone: same settings
+            ("dense", 0): [5.0, 6.0],
+        },
+    )
+    with open_store(url) as store, store.session() as s:
+        fig, _ = build_figure(s, "learning", sweep="learn")
+    labels = {line.get_label() for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
+    assert labels == {
+        "Baseline, along, ppo.entropy_coef=0.0, ppo.init_noise_std=0.5 (2 seeds)",
+        "Baseline, along, ppo.entropy_coef=0.005, ppo.init_noise_std=1.0 (1 seed)",
+        "Dense, along (1 seed)",
+    }
 
 
 def test_the_learning_figure_without_curves_names_what_fills_it(tmp_path):

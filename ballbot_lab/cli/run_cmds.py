@@ -46,7 +46,7 @@ from ballbot_lab.cli.sweep_options import (
     WaitOption,
 )
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import check_memory, spec_to_dict
+from ballbot_lab.core.spec import check_memory, flat_fields, spec_to_dict
 from ballbot_lab.dispatch.executors import EXECUTORS, ExecutorChoice, prepare
 from ballbot_lab.dispatch.executors import run as run_executor
 from ballbot_lab.dispatch.plan import STALE_AFTER_S, preview, tasks_to_run
@@ -442,8 +442,8 @@ def _summary(spec: object, factors: tuple[str, ...] = ()) -> str:
     and arms and seed."""
     ours, defaults = (
         # every field as JSON has it, those at a legacy value too (the canonical JSON leaves them out)
-        _flat(json.loads(json.dumps(spec_to_dict(spec)))),
-        _flat(json.loads(json.dumps(spec_to_dict(type(spec)())))),
+        flat_fields(json.loads(json.dumps(spec_to_dict(spec)))),
+        flat_fields(json.loads(json.dumps(spec_to_dict(type(spec)())))),
     )
 
     def shown(key: str, value: Any) -> bool:
@@ -451,13 +451,6 @@ def _summary(spec: object, factors: tuple[str, ...] = ()) -> str:
         return set_here or defaults.get(key) != value or key in ("arms", "seed")
 
     return " ".join(f"{k}={v}" for k, v in ours.items() if shown(k, v))
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
-    return out
 
 
 def _exists(db: str) -> bool:

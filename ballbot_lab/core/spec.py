@@ -181,6 +181,17 @@ def spec_to_dict(spec: Any) -> dict[str, Any]:
     return dataclasses.asdict(spec)
 
 
+def flat_fields(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables -> dotted keys: {"ppo": {"horizon": 24}} -> {"ppo.horizon": 24}."""
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out.update(flat_fields(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
 LEGACY = "LEGACY"
 """A spec class (or section class) may name, in a class attribute `LEGACY: ClassVar[dict]`, fields
 added after runs were stored, each with the value (plain data) those runs had. `canonical_json`

@@ -1,5 +1,9 @@
 """Figure "learning": the validation reduction of chapter 3 trainings against environment steps and
-against wall time, one line per (method, training configuration), its seeds as a band.
+against wall time, one line per (method, training configuration, settings), its seeds as a band.
+
+"Settings" tells apart runs of one method and configuration that were trained differently (a
+tuned recipe beside Table 3.1's values, say): the spec fields, other than the seed and the budget,
+whose values differ among them, as `field=value` (empty where they agree).
 
 Store rows -> DataFrame (`learning_curves`) -> Figure (`learning_figure`). A run's curve is its
 `train/validation/reduction` rows (percent, step = 0-based iteration); environment steps after
@@ -9,6 +13,9 @@ learning and validation times.
 
 from __future__ import annotations
 
+import json
+from typing import Any
+
 import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -16,6 +23,7 @@ from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -23,7 +31,9 @@ from ballbot_lab.store import runs as store_runs
 LEARNING_FIGURE = "learning"
 VALIDATION_KEY = "train/validation/reduction"
 _TIME_KEYS = ("train/time/collection_s", "train/time/learning_s", "train/time/validation_s")
-COLUMNS = ("run", "method", "arms", "seed", "iteration", "env_steps", "wall_s", "reduction")
+COLUMNS = ("run", "method", "arms", "settings", "seed", "iteration", "env_steps", "wall_s", "reduction")
+_NOT_SETTINGS = ("seed", "ppo.total_steps", "ppo.save_interval")
+"""Fields that do not make a different training: the seed (the band) and the budget (the x axis)."""
 
 
 def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
@@ -31,12 +41,13 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
     runs = store_runs.list_runs(s, sweep=sweep, status="done", kind="policy")
     stored = store_results.metrics_of_runs(s, [r.id for r in runs], prefix="train/")
     rows = []
-    for r in runs:
+    with_curves = [r for r in runs if any(key == VALIDATION_KEY for key, _, _ in stored[r.id])]
+    specs = {r.id: stored_spec("policy", r.spec["spec"]) for r in with_curves}
+    labels = _settings_labels(specs)
+    for r in with_curves:
         metrics = stored[r.id]
         curve = {step: value for key, step, value in metrics if key == VALIDATION_KEY}
-        if not curve:
-            continue
-        spec = stored_spec("policy", r.spec["spec"])
+        spec = specs[r.id]
         per_it: dict[int, float] = {}
         for key, step, value in metrics:
             if key in _TIME_KEYS:
@@ -45,10 +56,35 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
         wall = dict(zip(its, np.cumsum([per_it[i] for i in its]), strict=True))
         batch = spec.ppo.num_envs * spec.ppo.horizon
         rows += [
-            (r.id, spec.method, spec.arms, spec.seed, it, (it + 1) * batch, float(wall.get(it, np.nan)), value)
+            (
+                r.id,
+                spec.method,
+                spec.arms,
+                labels[r.id],
+                spec.seed,
+                it,
+                (it + 1) * batch,
+                float(wall.get(it, np.nan)),
+                value,
+            )
             for it, value in sorted(curve.items())
         ]
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def _settings_labels(specs: dict[str, Any]) -> dict[str, str]:
+    """Per run, the fields (but seed and budget) that differ among the runs of its method and arms."""
+    flat = {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
+    groups: dict[tuple[str, str], list[str]] = {}
+    for rid, spec in specs.items():
+        groups.setdefault((spec.method, spec.arms), []).append(rid)
+    labels = {}
+    for rids in groups.values():
+        keys = sorted({k for rid in rids for k in flat[rid]} - set(_NOT_SETTINGS))
+        differ = [k for k in keys if len({json.dumps(flat[rid].get(k)) for rid in rids}) > 1]
+        for rid in rids:
+            labels[rid] = ", ".join(f"{k}={flat[rid].get(k)}" for k in differ)
+    return labels
 
 
 def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
@@ -63,7 +99,7 @@ def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     fig = Figure(figsize=(12.0, 4.5), layout="constrained")
     FigureCanvasAgg(fig)
     by_steps, by_wall = fig.subplots(1, 2, sharey=True)
-    for (method, arms), group in curves.groupby(["method", "arms"], sort=True):
+    for (method, arms, settings), group in curves.groupby(["method", "arms", "settings"], sort=True):
         stats = group.groupby("iteration").agg(
             env_steps=("env_steps", "first"),
             wall_s=("wall_s", "mean"),
@@ -72,7 +108,7 @@ def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
             high=("reduction", "max"),
         )
         seeds = group["seed"].nunique()
-        label = f"{method}, {arms} ({seeds} seed{'s' if seeds != 1 else ''})"
+        label = f"{method}, {arms}{f', {settings}' if settings else ''} ({seeds} seed{'s' if seeds != 1 else ''})"
         for ax, x in ((by_steps, stats["env_steps"]), (by_wall, stats["wall_s"] / 60.0)):
             (line,) = ax.plot(x, stats["mean"], marker=".", label=label)
             if seeds > 1:

@@ -59,7 +59,7 @@ from sqlalchemy import inspect, text
 from sqlalchemy.engine import make_url
 
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.core.spec import field_names
+from ballbot_lab.core.spec import field_names, flat_fields
 from ballbot_lab.dispatch import executors
 from ballbot_lab.dispatch.core import process_alive
 from ballbot_lab.dispatch.executors import ExecutorChoice
@@ -224,7 +224,7 @@ def _parse(data: dict[str, Any], path: Path, source: str) -> TuneFile:
         )
     if "base" not in data:
         raise UserError("missing [base]: the spec every trial starts from (as a sweep's [base])")
-    base = _flat(_table(data, "base"))
+    base = flat_fields(_table(data, "base"))
     budget = _table(data, "budget")
     _known(budget, "budget", ("total_steps",))
     total_steps = budget.get("total_steps")
@@ -353,17 +353,6 @@ def _field_type(dotted: str) -> Any:
     for part in dotted.split("."):
         cls = typing.get_type_hints(cls)[part]
     return cls
-
-
-def _flat(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested tables -> dotted keys (the spec fields are checked when the trials' sweep expands)."""
-    out: dict[str, Any] = {}
-    for key, value in table.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
 
 
 def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
