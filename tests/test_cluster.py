@@ -176,7 +176,7 @@ def old_run_id(kind: str, data: dict) -> str:
 
 def test_a_dataset_stored_before_the_grid_field_is_the_ends_grid_and_keeps_its_id():
     old = spec_to_dict(PoseDatasetSpec(episodes_per_pose=3))
-    del old["grid"]
+    del old["grid"], old["sim"]["engine"]  # sim.engine came later too (core.spec.SimSpec.LEGACY)
     spec = stored_spec("pose_dataset", old)
     assert spec.grid == LEGACY_GRID == "ends"
     assert dataset_id(spec) == old_run_id("pose_dataset", old)
