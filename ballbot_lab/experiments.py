@@ -233,5 +233,7 @@ def describe_physics(kind: str, data: dict[str, Any]) -> str:
     )
 
 
+ENGINE_COLUMN = {"mujoco": "mujoco.batch", "warp": "mujoco_warp"}
+"""`sim.engine` as the export's `engine` column names it."""
 ENGINE_NAMES = {"mujoco": "mujoco.batch (C MuJoCo, float64)", "warp": "MuJoCo Warp (float32)"}
-"""How reports name `sim.engine`."""
+"""How reports' physics notes name `sim.engine`."""

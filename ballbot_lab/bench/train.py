@@ -160,13 +160,9 @@ def engine_training(
     """`iterations` PPO iterations of the bench task with `sim.engine = engine` (PPO on the engine's
     learner device), timed by the trainer itself."""
     from ballbot_lab.engines.base import learner_device
-    from ballbot_lab.falls.vecenv import fall_env
-    from ballbot_lab.rl.train import train
 
     spec = bench_spec(num_envs, horizon, control_hz, engine)
-    run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
-    with tempfile.TemporaryDirectory() as tmp:
-        result = train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
+    result = short_training(spec, iterations, nthread)
     seconds = result.sim_s + result.learn_s
     env_steps = num_envs * horizon * result.iterations
     return EngineTraining(
@@ -178,6 +174,17 @@ def engine_training(
         result.sim_s / result.iterations,
         result.learn_s / result.iterations,
     )
+
+
+def short_training(spec: PolicySpec, iterations: int, nthread: int = 0) -> Any:
+    """`iterations` PPO iterations of `spec` in a throwaway folder: the trainer's `TrainResult`, with
+    its own collection and learning times."""
+    from ballbot_lab.falls.vecenv import fall_env
+    from ballbot_lab.rl.train import train
+
+    run = replace(spec, ppo=replace(spec.ppo, total_steps=spec.ppo.num_envs * spec.ppo.horizon * iterations))
+    with tempfile.TemporaryDirectory() as tmp:
+        return train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
 
 
 def bench_spec(num_envs: int, horizon: int, control_hz: float, engine: str = "mujoco") -> PolicySpec:
@@ -196,8 +203,8 @@ def bench_train(
     nthread: int = 0,
     repeats: int = 2,
 ) -> TrainBench:
-    from ballbot_lab.falls.vecenv import FallVecEnv, fall_env
-    from ballbot_lab.rl.train import make_runner, train
+    from ballbot_lab.falls.vecenv import FallVecEnv
+    from ballbot_lab.rl.train import make_runner
 
     spec = bench_spec(num_envs, horizon, control_hz)
     env = FallVecEnv(FallTask(spec, num_envs, nthread=nthread, seed=0))
@@ -238,9 +245,7 @@ def bench_train(
         name: min(update_on_copy(runner, bf16=bf16)[1] for _ in range(2))
         for name, bf16 in (("fp32", False), ("bf16", True))
     }
-    run = replace(spec, ppo=replace(spec.ppo, total_steps=num_envs * horizon * iterations))
-    with tempfile.TemporaryDirectory() as tmp:
-        result = train(run, Path(tmp), nthread=nthread, env_factory=fall_env)
+    result = short_training(spec, iterations, nthread)
     return TrainBench(
         num_envs,
         dec,

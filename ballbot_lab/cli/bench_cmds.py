@@ -130,9 +130,8 @@ def engines(
     devices = warp_devices()
     rows = [speed("mujoco", "cpu", robots, steps)]
     rows.append(speed("warp", "cpu", robots, steps))
-    for n in cuda_robots or [1024, 4096, 8192]:
-        if "cuda:0" in devices:
-            rows.append(speed("warp", "cuda:0", n, steps))
+    if "cuda:0" in devices:
+        rows += [speed("warp", "cuda:0", n, steps) for n in cuda_robots or [1024, 4096, 8192]]
     typer.echo(f"{'engine':<8} {'device':<16} {'robots':>7} {'steps':>6} {'physics steps/s':>16} {'vs C MuJoCo':>12}")
     for r in rows:
         typer.echo(

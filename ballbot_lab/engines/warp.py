@@ -134,15 +134,16 @@ class WarpSimulator:
         idx = self._ids(ids)
         schedule, records = self._buffers_for(steps, record)
         sched = wp.to_torch(schedule)
-        sched[:] = self.view("ctrl")[None]
+        others = self._ids(np.setdiff1d(np.arange(self.n), ids))
+        if control is None or len(others):  # the worlds no control is given for hold theirs
+            sched[:] = self.view("ctrl")[None]
         if control is not None:
             given = torch.as_tensor(np.asarray(control), dtype=torch.float32).to(self.torch_device)
             sched[:, idx] = given.transpose(0, 1)
-        others = np.setdiff1d(np.arange(self.n), ids)
-        kept = {f: self.view(f)[self._ids(others)].clone() for f in STATE} if len(others) else {}
+        kept = {f: self.view(f)[others].clone() for f in STATE} if len(others) else {}
         self._launch(steps, record, schedule, records)
         for f, values in kept.items():
-            self.view(f)[self._ids(others)] = values
+            self.view(f)[others] = values
         self.check_overflow()
         result = {}
         for f in record:

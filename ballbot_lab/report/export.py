@@ -31,7 +31,7 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import EpisodeRow
-from ballbot_lab.experiments import EXPERIMENTS, experiment, physics_id, stored_spec
+from ballbot_lab.experiments import ENGINE_COLUMN, EXPERIMENTS, experiment, physics_id, stored_spec
 from ballbot_lab.report.balance import CONTROLLER_LABELS
 from ballbot_lab.report.ch3 import FREE_FALL
 from ballbot_lab.report.metric_keys import unit_of
@@ -61,8 +61,6 @@ COLUMNS = (*FACTORS, "key", "unit", "step", "value")
 _TEXT = ("run", "kind", "sweep", "method", "arms", "paradigm", "clustering", "physics", "engine", "mujoco")
 ENGINE = "mujoco.batch"
 """The engine of a run whose spec names none (chapter 4 clusterings step nothing themselves)."""
-ENGINES = {"mujoco": "mujoco.batch", "warp": "mujoco_warp"}
-"""The `engine` column per `sim.engine`: C MuJoCo's batch (CPU, float64) or MuJoCo Warp (float32)."""
 DEFAULT_PARQUET = Path("export.parquet")
 
 # The free-fall episode columns exported, as `episode/<column>` (metric_keys.EPISODE_KEYS).
@@ -140,7 +138,7 @@ def run_factors(record: store_runs.RunRecord) -> dict[str, Any]:
         "control_hz": None if sim is None else sim.control_hz,
         "physics_hz": physics.hz if physics is not None else (None if sim is None else sim.sim_hz),
         "physics": physics_id(record.kind, data) if EXPERIMENTS[record.kind].humanoid else None,
-        "engine": ENGINES.get(getattr(sim, "engine", "mujoco"), ENGINE),
+        "engine": ENGINE_COLUMN.get(getattr(sim, "engine", "mujoco"), ENGINE),
         "mujoco": (record.versions or {}).get("mujoco"),
         "started_at": utc(record.started_at),
         "ended_at": utc(record.ended_at),
