@@ -158,17 +158,30 @@ def _stored_json(spec, before_version_2: bool) -> str:
 
 
 def _store_runs(
-    url: str, root: Path, runs: dict, sweep: str = SWEEP, *, before_version_2: bool = False
+    url: str,
+    root: Path,
+    runs: dict,
+    sweep: str = SWEEP,
+    *,
+    before_version_2: bool = False,
+    fields: dict[tuple, dict] | None = None,
 ) -> dict[tuple, str]:
     """Register `runs` as one sweep and store each result as the coordinator does; their ids. The specs'
-    test episodes are 40 s, the length the synthetic metrics below were written for."""
+    test episodes are 40 s, the length the synthetic metrics below were written for; `fields` adds spec
+    fields to some runs (by key)."""
     ids = {}
     with open_store(url) as store:
         texts = {
             key: _stored_json(
                 spec_from_dict(
                     "balance",
-                    {"paradigm": key[0], "controller": key[1], "seed": key[2], "eval": {"duration_s": 40.0}},
+                    {
+                        "paradigm": key[0],
+                        "controller": key[1],
+                        "seed": key[2],
+                        "eval": {"duration_s": 40.0},
+                        **(fields or {}).get(key, {}),
+                    },
                 ),
                 before_version_2,
             )
@@ -307,6 +320,25 @@ def test_results_frame_is_one_row_per_run_and_the_sweep_restricts(stored, tmp_pa
             balance_results(s, "nope")
     empty = balance_table(results.iloc[:0], paper=False)
     assert set(empty[1]["Runs (seeds)"]) == {"no run stored"}
+
+
+def test_a_row_averages_the_seeds_of_one_training_only(tmp_path):
+    url = str(tmp_path / "results.sqlite")
+    runs = {key: RUNS[key] for key in (("planar", "ppo", 0), ("planar", "ppo", 1))}
+    runs[("planar", "ppo", 2)] = {**RUNS[("planar", "ppo", 0)], "balanced_s": 5.0}
+    runs[("planar", "lqr", 0)] = RUNS[("planar", "ppo", 0)]
+    runs[("planar", "lqr", 1)] = RUNS[("planar", "ppo", 1)]
+    budget = {"ppo": {"total_steps": 12345}}
+    _store_runs(url, tmp_path / "runs", runs, fields={("planar", "ppo", 2): budget, ("planar", "lqr", 1): budget})
+    report = _table(url)
+    rows = _rows(report.frame)
+    ppo, lqr = rows[("planar", "PPO")], rows[("planar", "LQR (planar design)")]
+    assert ppo["Runs (seeds)"] == "2 (0, 1)" and ppo["Balanced (s)"].startswith("35.0 +-")
+    assert lqr["Runs (seeds)"] == "2 (0, 1)"  # the LQR reads no ppo field: one design
+    assert [n for n in report.notes if "different trainings" in n] == [
+        "planar PPO: runs of 2 different trainings; counted those with ppo.total_steps=49152000 (2 seeds), "
+        "left out 1 trained with ppo.total_steps=12345; pick one with --sweep."
+    ]
 
 
 def test_paper_rows_carry_the_thesis_outcomes(stored):

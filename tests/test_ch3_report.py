@@ -417,11 +417,12 @@ def stored(tmp_path_factory) -> tuple[str, dict[str, str]]:
         url,
         root / "runs",
         [
-            ({"seed": 0, "ppo": {"learning_rate": 5e-4}}, 0.9 * FREE_FZ, set()),  # replaced by the next run
+            ({"seed": 0, "ppo": {"save_interval": 7}}, 0.9 * FREE_FZ, set()),  # replaced by the next run
             ({"seed": 0}, 0.5 * FREE_FZ, set()),
             ({"seed": 1}, 0.7 * FREE_FZ, {3}),  # fall 3 flagged: left out of both seeds
             ({"seed": 0, "controller": "reflex"}, 0.8 * FREE_FZ, set()),
             ({"seed": 0, **other}, 0.1 * FREE_FZ, set()),  # another physics, finished last
+            ({"seed": 2, "ppo": {"learning_rate": 5e-4}}, 0.2 * FREE_FZ, set()),  # another training, 1 seed
         ],
     )
     ids = {
@@ -449,9 +450,36 @@ def test_results_pair_falls_per_seed_and_average_the_seeds(stored):
     assert (reflex["seeds"], reflex["falls"]) == (1, FALLS)
     # the policy is the free fall x 0.8 on every fall: each resample reduces by 20 % exactly
     assert [reflex[f"red_p95_max_fz{s}"] for s in ("", "_lo", "_hi")] == pytest.approx([20.0] * 3)
-    assert any("older runs" in n and "1 " in n for n in notes)
+    assert any("1 older runs of an already measured (method, seed)" in n for n in notes)
+    assert any(
+        "Baseline (along -> along): runs of 2 different trainings; counted those with ppo.learning_rate=0.001 "
+        "(2 seeds), left out 1 trained with ppo.learning_rate=0.0005; pick one with --sweep." in n
+        for n in notes
+    )
     assert any("Baseline" in n and "1 falls not measured in all 2 seeds" in n for n in notes)
     assert any(f"Left out: 1 runs of other physics ({ids['other']} (1))" in n for n in notes)
+
+
+def test_two_trainings_of_one_method_are_never_averaged_as_seeds(tmp_path):
+    url = str(tmp_path / "results.sqlite")
+    _store(
+        url,
+        tmp_path / "runs",
+        [
+            ({"seed": 0, "ppo": {"init_noise_std": 0.5}}, 0.5 * FREE_FZ, set()),
+            ({"seed": 1, "ppo": {"init_noise_std": 1.0}}, 0.9 * FREE_FZ, set()),  # one seed each: the latest counts
+            ({"seed": 0, "controller": "reflex", "ppo": {"init_noise_std": 0.5}}, 0.8 * FREE_FZ, set()),
+            ({"seed": 1, "controller": "reflex"}, 0.8 * FREE_FZ, set()),  # the reflex reads no ppo field
+        ],
+    )
+    results, notes = _results_of(url)
+    rows = {r["method"]: r for r in results.to_dict("records")}
+    assert rows["Baseline"]["seeds"] == 1 and rows["Baseline"]["red_mean_max_fz"] == pytest.approx(10.0)
+    assert rows["Scripted reflex"]["seeds"] == 2
+    assert [n for n in notes if "different trainings" in n] == [
+        "Baseline (along -> along): runs of 2 different trainings; counted those with ppo.init_noise_std=1.0 "
+        "(1 seeds), left out 1 trained with ppo.init_noise_std=0.5; pick one with --sweep."
+    ]
 
 
 def test_results_default_to_the_default_specs_physics(stored):

@@ -29,7 +29,9 @@ from ballbot_lab.balance.spec import (
 )
 from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
+from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
+from ballbot_lab.report.settings import differing_fields, settings_label
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.files import RunFiles, default_files
@@ -64,8 +66,17 @@ RESULT_COLUMNS = (
     *SCALARS,
     "train_wall_s",
     "finished",
+    "training",
 )
-"""The columns of `balance_results`; `first_10deg_s` is NaN where the tilt never reached 10 deg."""
+"""The columns of `balance_results`; `first_10deg_s` is NaN where the tilt never reached 10 deg;
+`training` names the spec fields by which the run's training differs from other runs of its
+paradigm and controller (`report.settings`; empty where they agree)."""
+
+_NOT_TRAINING = ("seed", "ppo.save_interval", "eval.episodes")
+"""Spec fields that do not make a run a different training: the seed (a table row's runs are its
+seeds), how often it saved checkpoints and how many test episodes it ran."""
+_LEARNING = ("ppo.", "reward.")
+"""Spec sections the LQR (designed, not trained) never reads."""
 
 # Column keys of the table, and their headers (the max-tilt header names the runs' settle_s). Units in
 # parentheses: the terminal renderer (rich) would read "[s]" as markup and drop it.
@@ -173,6 +184,7 @@ def _spec(record: store_runs.RunRecord) -> BalanceSpec:
 def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
     """One row per finished `balance` run (columns `RESULT_COLUMNS`), from its spec and metrics."""
     runs = balance_runs(s, sweep)
+    trainings = _trainings(runs)
     ids = [r.id for r in runs]
     evals = store_results.metrics_of_runs(s, ids, prefix="eval/")
     walls = store_results.metrics_of_runs(s, ids, prefix="train/wall_s")
@@ -195,11 +207,28 @@ def balance_results(s: Session, sweep: str | None = None) -> pd.DataFrame:
             **{k: scalars.get(k, np.nan) for k in SCALARS},
             "train_wall_s": np.nan if wall is None else wall,
             "finished": r.ended_at or r.created_at,
+            "training": trainings[r.id],
         }
         if np.isnan(scalars.get("episodes", np.nan)):
             row["episodes"] = spec.eval.episodes
         rows.append(row)
     return pd.DataFrame(rows, columns=list(RESULT_COLUMNS))
+
+
+def _trainings(runs: list[store_runs.RunRecord]) -> dict[str, str]:
+    """Per run, `field=value, ...` of the fields that differ among the runs of its paradigm and
+    controller (`_NOT_TRAINING`, and for the LQR the sections it does not read, aside)."""
+    specs = {r.id: _spec(r) for r in runs}
+    groups: dict[tuple[str, str], list[str]] = {}
+    for rid, spec in specs.items():
+        groups.setdefault((spec.paradigm, spec.controller), []).append(rid)
+    labels = {}
+    for (_, controller), rids in groups.items():
+        flat = {rid: flat_fields(spec_to_dict(specs[rid])) for rid in rids}
+        unused = [k for f in flat.values() for k in f if controller == "lqr" and k.startswith(_LEARNING)]
+        differ = differing_fields(flat, {*_NOT_TRAINING, *unused})
+        labels.update({rid: settings_label(flat[rid], differ) for rid in rids})
+    return labels
 
 
 def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = None) -> store_runs.RunRecord:
@@ -265,9 +294,11 @@ def balance_table(
     headers = dict(
         HEADERS, max_tilt=HEADERS["max_tilt"].format(settle=f"{settles[0]:g}" if len(settles) == 1 else "settle_s")
     )
-    records, missing = [], []
+    records, missing, mixed = [], [], []
     for paradigm, controller in ROWS:
         group = results[(results["paradigm"] == paradigm) & (results["controller"] == controller)]
+        group, note = _one_training(group, f"{paradigm} {CONTROLLER_LABELS[controller]}")
+        mixed += note
         if group.empty:
             missing.append(f"{paradigm} {CONTROLLER_LABELS[controller]}")
             records.append(_empty_record(paradigm, controller))
@@ -294,6 +325,7 @@ def balance_table(
             f"{flagged} test episode{'' if flagged == 1 else 's'} ended flagged (NaN or MuJoCo warnings): "
             "in no Ended-by count."
         )
+    notes += mixed
     if len(settles) > 1:
         notes.append(f"The runs use different settle_s ({', '.join(f'{v:g}' for v in settles)} s).")
     if missing:
@@ -309,6 +341,23 @@ def balance_table(
         ]
     frame = pd.DataFrame.from_records(records, columns=list(COLUMNS)).rename(columns=headers)
     return title, frame, notes
+
+
+def _one_training(group: pd.DataFrame, where: str) -> tuple[pd.DataFrame, list[str]]:
+    """The runs of one table row trained alike, so that a row's mean is over seeds of one training:
+    those of the training with the most seeds (ties: the most recently finished run's); a note names
+    the runs left out."""
+    trainings = set(group["training"])
+    if len(trainings) < 2:
+        return group, []
+    by = group.groupby("training")
+    rank = by["seed"].nunique().to_frame("seeds").join(by["finished"].max())
+    chosen = max(trainings, key=lambda t: (rank.loc[t, "seeds"], rank.loc[t, "finished"]))
+    others = "; ".join(f"{len(g)} trained with {t}" for t, g in by if t != chosen)
+    return group[group["training"] == chosen], [
+        f"{where}: runs of {len(trainings)} different trainings; counted those with {chosen} "
+        f"({rank.loc[chosen, 'seeds']} seeds), left out {others}; pick one with --sweep."
+    ]
 
 
 def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, str]:

@@ -15,15 +15,23 @@ import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
-from ballbot_lab.core.spec import spec_to_dict
+from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import describe_physics, physics_id, stored_spec
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.humanoid.metrics import METRICS, metric_arrays
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
+from ballbot_lab.report.settings import differing_fields, settings_label
 from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.files import RunFiles, default_files
+
+_NOT_TRAINING = ("seed", "ppo.save_interval", "eval.episodes", "eval.test_arms")
+"""Spec fields that do not make a run a different training: the seed (averaged over), how often it
+saved checkpoints, how many test falls it ran (falls are paired by index) and on which configurations."""
+
+_LEARNING = ("ppo.", "validation.", "reward.")
+"""Spec sections that a controller which does not learn (the scripted reflex) never reads."""
 
 _FALL_KEYS = (
     "free/{}/episode_max_force_norm",
@@ -129,13 +137,19 @@ def _method_rows(
     physics: str | None,
 ) -> tuple[list[dict], list[str]]:
     """Result rows of (train, test) from runs of one physics, and notes on what was left out."""
+    by_method: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
+    for r in runs:
+        by_method[method_of(r)].append(r)
     latest: dict[str, dict[int, store_runs.RunRecord]] = defaultdict(dict)
     superseded = 0
-    for r in sorted(runs, key=_finished):
-        seeds = latest[method_of(r)]
-        superseded += r.spec["spec"]["seed"] in seeds
-        seeds[r.spec["spec"]["seed"]] = r  # later runs replace earlier ones
     rows, notes = [], []
+    for method, method_runs in by_method.items():
+        counted, note = _one_training(method_runs, f"{method} ({train} -> {test})")
+        notes += note
+        for r in sorted(counted, key=_finished):
+            seeds = latest[method]
+            superseded += r.spec["spec"]["seed"] in seeds
+            seeds[r.spec["spec"]["seed"]] = r  # later runs replace earlier ones
     if superseded:
         notes.append(
             f"{train} -> {test}: {superseded} older runs of an already measured (method, seed) "
@@ -155,6 +169,31 @@ def _method_rows(
         if common:
             rows.append(_row(method, train, test, physics, np.array([[f[i] for i in common] for f in falls.values()])))
     return rows, notes
+
+
+def _one_training(runs: list[store_runs.RunRecord], where: str) -> tuple[list[store_runs.RunRecord], list[str]]:
+    """Of one method's runs, those trained alike (`_NOT_TRAINING` aside), so that seeds of one
+    training are averaged and never two trainings: the settings with the most seeds (ties: the most
+    recently finished run's); a note names what was left out."""
+    specs = {r.id: stored_spec("policy", r.spec["spec"]) for r in runs}
+    flat = {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
+    unused = {k for rid, f in flat.items() if specs[rid].controller != "ppo" for k in f if k.startswith(_LEARNING)}
+    differ = differing_fields(flat, {*_NOT_TRAINING, *unused})
+    if not differ:
+        return runs, []
+    groups: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
+    for r in runs:
+        groups[settings_label(flat[r.id], differ)].append(r)
+
+    def rank(label: str) -> tuple:
+        return len({r.spec["spec"]["seed"] for r in groups[label]}), max(_finished(r) for r in groups[label])
+
+    chosen = max(groups, key=rank)
+    others = "; ".join(f"{len(rs)} trained with {label}" for label, rs in sorted(groups.items()) if label != chosen)
+    return groups[chosen], [
+        f"{where}: runs of {len(groups)} different trainings; counted those with {chosen} "
+        f"({rank(chosen)[0]} seeds), left out {others}; pick one with --sweep."
+    ]
 
 
 def _paired_falls(rows: list[tuple[str, int, float]], test: str) -> dict[int, tuple[float, ...]]:

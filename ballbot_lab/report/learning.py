@@ -13,7 +13,6 @@ learning and validation times.
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import numpy as np
@@ -25,6 +24,7 @@ from sqlalchemy.orm import Session
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
+from ballbot_lab.report.settings import differing_fields, settings_label
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
@@ -80,10 +80,9 @@ def _settings_labels(specs: dict[str, Any]) -> dict[str, str]:
         groups.setdefault((spec.method, spec.arms), []).append(rid)
     labels = {}
     for rids in groups.values():
-        keys = sorted({k for rid in rids for k in flat[rid]} - set(_NOT_SETTINGS))
-        differ = [k for k in keys if len({json.dumps(flat[rid].get(k)) for rid in rids}) > 1]
+        differ = differing_fields({rid: flat[rid] for rid in rids}, _NOT_SETTINGS)
         for rid in rids:
-            labels[rid] = ", ".join(f"{k}={flat[rid].get(k)}" for k in differ)
+            labels[rid] = settings_label(flat[rid], differ)
     return labels
 
 
