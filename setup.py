@@ -1,8 +1,9 @@
-"""Builds the one C extension, ballbot_lab.balance._aniso; everything else is in pyproject.toml.
+"""Builds the C extensions; everything else is in pyproject.toml.
 
-The extension includes only MuJoCo's headers, which the mujoco wheel ships in ``mujoco/include``
-(pyproject.toml's [build-system] requires mujoco for that); it does not link against libmujoco,
-whose collision table it receives at run time (ballbot_lab/balance/aniso.py).
+ballbot_lab.humanoid._fold (the damage accounting's one pass over a chunk) is plain C.
+ballbot_lab.balance._aniso includes only MuJoCo's headers, which the mujoco wheel ships in
+``mujoco/include`` (pyproject.toml's [build-system] requires mujoco for that); it does not link
+against libmujoco, whose collision table it receives at run time (ballbot_lab/balance/aniso.py).
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ class BuildExtWithMujoco(build_ext):
 
 
 setup(
-    ext_modules=[Extension("ballbot_lab.balance._aniso", sources=["ballbot_lab/balance/_aniso.c"])],
+    ext_modules=[
+        Extension("ballbot_lab.balance._aniso", sources=["ballbot_lab/balance/_aniso.c"]),
+        Extension("ballbot_lab.humanoid._fold", sources=["ballbot_lab/humanoid/_fold.c"]),
+    ],
     cmdclass={"build_ext": BuildExtWithMujoco},
 )

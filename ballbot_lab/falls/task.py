@@ -116,6 +116,9 @@ class FallTask:
         self.episode_arms = ["along"] * num_envs
         self.flag_reason: list[str | None] = [None] * num_envs
         self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
+        self._buffers: dict[str, np.ndarray] = {}
+        """The control schedule and the records of a step of all robots, reused (no 20 MB allocation
+        per step); a step's records are read before the next step overwrites them."""
         self.qpos_log: list[np.ndarray] | None = None
         """Set to a list to collect (len(ids), decimation, nq) joint positions of every step (rendering)."""
 
@@ -182,10 +185,17 @@ class FallTask:
         action = np.clip(np.nan_to_num(np.asarray(actions, float)), -1.0, 1.0)
         start = self.target[ids]
         goal = np.clip(start + action * self.spec.action.max_joint_velocity * self.control_dt, self.lo, self.hi)
-        ctrl = np.broadcast_to(sim.get("ctrl", ids)[:, None, :], (len(ids), k, fm.model.nu)).copy()
+        full = len(ids) == self.n
+        ctrl = self._buffers.get("ctrl") if full else None
+        if ctrl is None:
+            ctrl = np.empty((len(ids), k, fm.model.nu))
+        ctrl[...] = sim.get("ctrl", ids)[:, None, :]
         ctrl[:, :, fm.arm_actuator_ids] = target_schedule(start, goal, k, self.hold)
         record = RECORD if self.qpos_log is None else RECORD + ("qpos",)
-        rec = sim.rollout(k, ids, control=ctrl, record=record)
+        out = {f: self._buffers[f] for f in RECORD if f in self._buffers} if full else None
+        rec = sim.rollout(k, ids, control=ctrl, record=record, out=out)
+        if full and not out:  # the whole batch steps every control step: record into the same arrays
+            self._buffers.update({f: rec[f] for f in RECORD}, ctrl=ctrl)
         if self.qpos_log is not None:
             self.qpos_log.append(rec["qpos"])
         self.target[ids] = goal

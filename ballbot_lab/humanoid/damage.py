@@ -1,4 +1,5 @@
-"""Per-episode damage statistics, updated chunk by chunk in numpy (no per-contact Python loop).
+"""Per-episode damage statistics, updated chunk by chunk (no per-contact Python loop): the
+reductions over bodies in one C pass (`_fold.body_sums`), the rest in numpy.
 
 The quantities follow the thesis' chapter 3 (eqs. 3.3-3.7):
 - contact force on body b at simulator step t, cf_b(t), from the floor (world frame, newtons);
@@ -14,6 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
+try:
+    from ballbot_lab.humanoid import _fold  # type: ignore[attr-defined]
+except ImportError as err:  # a checkout whose extensions were never compiled
+    raise ImportError(
+        f"the compiled module ballbot_lab.humanoid._fold is missing ({err}); reinstall the package with a "
+        "C compiler: pip install -e ."
+    ) from err
+
 TOP_K = 5
 """Values kept for the thesis' mean-based reward (mean of the five largest, eq. 3.7)."""
 IMPACT_FORCE_N = 1.0
@@ -27,8 +36,10 @@ class DamageAccumulator:
         self, nsim: int, damage_mask: np.ndarray, body_mass: np.ndarray, dt: float, trace_steps: int | None = None
     ):
         self.nsim, self.nbody, self.dt = nsim, len(damage_mask), dt
-        self.mask = np.asarray(damage_mask, bool)
-        self.mass2 = np.where(self.mask, np.asarray(body_mass, float) ** 2, 0.0)
+        self.mask = np.ascontiguousarray(damage_mask, bool)
+        if not self.mask.any():
+            raise ValueError("damage_mask counts no body")
+        self.mass2 = np.ascontiguousarray(np.where(self.mask, np.asarray(body_mass, float) ** 2, 0.0))
         self.trace = np.zeros((nsim, trace_steps, self.nbody)) if trace_steps else None
         self.reset(np.arange(nsim))
 
@@ -82,29 +93,37 @@ class DamageAccumulator:
         joint_force: np.ndarray,
         acc: np.ndarray,
         valid: np.ndarray,
+        gravity: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """Fold in one chunk: for simulations `ids` (n,), records of K steps starting at `step0` (n,).
 
         sensed_force, acc: (n, K, nbody, 3) minus the world-frame floor force on each body (as the
-        contact sensor reports it) and the acceleration of its centre of mass; joint_force: (n, K,
-        njoint); valid: (n, K) which records belong to the episode. Returns the per-step sums S_c,
-        S_y, S_m, each (n, K), for rewards that need them.
+        contact sensor reports it) and the acceleration of its centre of mass, `gravity` (3,) added
+        to it (an accelerometer's reading plus gravity, without a copy: arrays may be strided views
+        of the simulator's records); joint_force: (n, K, njoint); valid: (n, K) which records belong
+        to the episode. Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need
+        them.
         """
         n, k = valid.shape
-        all_valid = bool(valid.all())
-        if not all_valid:
-            sensed_force = np.where(valid[:, :, None, None], sensed_force, 0.0)
-            acc = np.where(valid[:, :, None, None], acc, 0.0)
-        fz = -sensed_force[..., 2]
-        dmg_norm2 = np.einsum("nkbj,nkbj->nkb", sensed_force, sensed_force)
-        dmg_norm2[..., ~self.mask] = 0.0
-        step_norm2 = dmg_norm2.max(axis=2)
+        step_norm2, sc, step_fz, sm = (np.empty((n, k)) for _ in range(4))
+        step_body = np.empty((n, k), np.int64)
+        body_fz = np.empty((n, self.nbody))
+        _fold.body_sums(
+            sensed_force,
+            acc,
+            np.zeros(3) if gravity is None else np.asarray(gravity, float),
+            self.mask,
+            self.mass2,
+            np.asarray(valid, bool),
+            step_norm2,
+            sc,
+            step_fz,
+            step_body,
+            sm,
+            body_fz,
+        )
         self.max_norm[ids] = np.maximum(self.max_norm[ids], np.sqrt(step_norm2.max(axis=1)))
 
-        dmg_fz = fz.copy()
-        dmg_fz[..., ~self.mask] = -np.inf
-        step_body = dmg_fz.argmax(axis=2)
-        step_fz = np.take_along_axis(dmg_fz, step_body[..., None], axis=2)[..., 0]
         best = step_fz.argmax(axis=1)
         rows = np.arange(n)
         best_fz = step_fz[rows, best]
@@ -113,17 +132,13 @@ class DamageAccumulator:
         self.max_fz[upd] = best_fz[better]
         self.max_fz_step[upd] = step0[better] + best[better]
         self.max_fz_body[upd] = step_body[rows, best][better]
-        self.body_max_fz[ids] = np.maximum(self.body_max_fz[ids], fz.max(axis=1))
+        self.body_max_fz[ids] = np.maximum(self.body_max_fz[ids], body_fz)
 
-        touching = step_norm2 > IMPACT_FORCE_N**2
-        if not all_valid:
-            touching &= valid
+        touching = step_norm2 > IMPACT_FORCE_N**2  # zero on invalid steps
         new_impact = touching.any(axis=1) & (self.impact_step[ids] < 0)
         if new_impact.any():
             self.impact_step[ids[new_impact]] = step0[new_impact] + touching[new_impact].argmax(axis=1)
 
-        sc = dmg_norm2.sum(axis=2)
-        sm = np.einsum("nkbj,nkbj,b->nk", acc, acc, self.mass2)
         sy = self._yank(ids, joint_force, valid)
         self.max_sc[ids] = np.maximum(self.max_sc[ids], sc.max(axis=1))
         self.max_sy[ids] = np.maximum(self.max_sy[ids], sy.max(axis=1))
@@ -135,7 +150,7 @@ class DamageAccumulator:
             cols = step0[:, None] + np.arange(k)[None, :]
             keep = valid & (cols < self.trace.shape[1])
             sims = np.broadcast_to(ids[:, None], cols.shape)
-            self.trace[sims[keep], cols[keep]] = fz[keep]
+            self.trace[sims[keep], cols[keep]] = -sensed_force[..., 2][keep]
         return {"sc": sc, "sy": sy, "sm": sm}
 
     def _yank(self, ids: np.ndarray, joint_force: np.ndarray, valid: np.ndarray) -> np.ndarray:

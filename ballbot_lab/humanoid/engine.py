@@ -223,7 +223,7 @@ def fold_chunk(
     sens = rec["sensordata"]
     # the sensor reports minus the floor's force on the body (DamageAccumulator flips F_z)
     force = sens[:, :, fm.force_slice].reshape(n, k, fm.nbody, 3)
-    lin_acc = sens[:, :, fm.acc_slice].reshape(n, k, fm.nbody, 3) + fm.gravity
+    sensed_acc = sens[:, :, fm.acc_slice].reshape(n, k, fm.nbody, 3)  # views: no copy
     trunk_z = sens[:, :, fm.trunk_pos_slice.start + 2]
     trunk_v = sens[:, :, fm.trunk_vel_slice]
     joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
@@ -238,7 +238,7 @@ def fold_chunk(
     reached = (run >= settle_needed) & valid
     landed = np.any(reached, axis=1)
     valid &= ~landed[:, None] | (cols <= reached.argmax(axis=1)[:, None])
-    sums = acc.update(ids, step0, force, joint_force, lin_acc, valid)
+    sums = acc.update(ids, step0, force, joint_force, sensed_acc, valid, gravity=fm.gravity)
     return Chunk(valid, landed, finite.all(axis=1), sums)
 
 
