@@ -31,7 +31,7 @@ from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
-from ballbot_lab.report.settings import differing_fields, settings_label
+from ballbot_lab.report.settings import differing_fields, one_training, settings_label
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.files import RunFiles, default_files
@@ -75,6 +75,8 @@ paradigm and controller (`report.settings`; empty where they agree)."""
 _NOT_TRAINING = ("seed", "ppo.save_interval", "eval.episodes")
 """Spec fields that do not make a run a different training: the seed (a table row's runs are its
 seeds), how often it saved checkpoints and how many test episodes it ran."""
+_TRAINING_COLUMNS = ("training", "seed", "finished")
+"""The columns `settings.one_training` reads of a row's runs."""
 _LEARNING = ("ppo.", "reward.")
 """Spec sections the LQR (designed, not trained) never reads."""
 
@@ -344,20 +346,10 @@ def balance_table(
 
 
 def _one_training(group: pd.DataFrame, where: str) -> tuple[pd.DataFrame, list[str]]:
-    """The runs of one table row trained alike, so that a row's mean is over seeds of one training:
-    those of the training with the most seeds (ties: the most recently finished run's); a note names
-    the runs left out."""
-    trainings = set(group["training"])
-    if len(trainings) < 2:
-        return group, []
-    by = group.groupby("training")
-    rank = by["seed"].nunique().to_frame("seeds").join(by["finished"].max())
-    chosen = max(trainings, key=lambda t: (rank.loc[t, "seeds"], rank.loc[t, "finished"]))
-    others = "; ".join(f"{len(g)} trained with {t}" for t, g in by if t != chosen)
-    return group[group["training"] == chosen], [
-        f"{where}: runs of {len(trainings)} different trainings; counted those with {chosen} "
-        f"({rank.loc[chosen, 'seeds']} seeds), left out {others}; pick one with --sweep."
-    ]
+    """The runs of one table row of one training (`settings.one_training`) and the note."""
+    labels, seeds, finished = ({str(r["run_id"]): r[c] for r in group.to_dict("records")} for c in _TRAINING_COLUMNS)
+    ids, notes = one_training(labels, seeds, finished, where)
+    return group[group["run_id"].isin(ids)], notes
 
 
 def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, str]:

@@ -20,7 +20,7 @@ from ballbot_lab.experiments import describe_physics, physics_id, stored_spec
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.humanoid.metrics import METRICS, metric_arrays
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
-from ballbot_lab.report.settings import differing_fields, settings_label
+from ballbot_lab.report.settings import differing_fields, one_training, settings_label
 from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -172,28 +172,17 @@ def _method_rows(
 
 
 def _one_training(runs: list[store_runs.RunRecord], where: str) -> tuple[list[store_runs.RunRecord], list[str]]:
-    """Of one method's runs, those trained alike (`_NOT_TRAINING` aside), so that seeds of one
-    training are averaged and never two trainings: the settings with the most seeds (ties: the most
-    recently finished run's); a note names what was left out."""
+    """Of one method's runs, those of one training (`settings.one_training`; `_NOT_TRAINING` and,
+    for a controller that does not learn, the `_LEARNING` sections aside) and the note."""
     specs = {r.id: stored_spec("policy", r.spec["spec"]) for r in runs}
     flat = {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
     unused = {k for rid, f in flat.items() if specs[rid].controller != "ppo" for k in f if k.startswith(_LEARNING)}
     differ = differing_fields(flat, {*_NOT_TRAINING, *unused})
-    if not differ:
-        return runs, []
-    groups: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
-    for r in runs:
-        groups[settings_label(flat[r.id], differ)].append(r)
-
-    def rank(label: str) -> tuple:
-        return len({r.spec["spec"]["seed"] for r in groups[label]}), max(_finished(r) for r in groups[label])
-
-    chosen = max(groups, key=rank)
-    others = "; ".join(f"{len(rs)} trained with {label}" for label, rs in sorted(groups.items()) if label != chosen)
-    return groups[chosen], [
-        f"{where}: runs of {len(groups)} different trainings; counted those with {chosen} "
-        f"({rank(chosen)[0]} seeds), left out {others}; pick one with --sweep."
-    ]
+    labels = {rid: settings_label(f, differ) for rid, f in flat.items()}
+    ids, notes = one_training(
+        labels, {rid: spec.seed for rid, spec in specs.items()}, {r.id: _finished(r) for r in runs}, where
+    )
+    return [r for r in runs if r.id in set(ids)], notes
 
 
 def _paired_falls(rows: list[tuple[str, int, float]], test: str) -> dict[int, tuple[float, ...]]:

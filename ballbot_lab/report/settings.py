@@ -23,3 +23,27 @@ def differing_fields(flat: Mapping[str, Mapping[str, Any]], ignore: Collection[s
 def settings_label(flat_spec: Mapping[str, Any], fields: Collection[str]) -> str:
     """`field=value, ...` of one run's `fields` (empty where there are none)."""
     return ", ".join(f"{k}={flat_spec.get(k)}" for k in fields)
+
+
+def one_training(
+    labels: Mapping[str, str], seeds: Mapping[str, int], finished: Mapping[str, Any], where: str
+) -> tuple[list[str], list[str]]:
+    """Of the runs of one table row (run id -> its `settings_label` among them, its seed, when it
+    finished), the ids of those trained alike, so that a row averages seeds of one training and never
+    two trainings: the training with the most seeds (ties: the most recently finished run's). And a
+    note, where some were left out, naming them (`where` names the row)."""
+    groups: dict[str, list[str]] = {}
+    for rid, label in labels.items():
+        groups.setdefault(label, []).append(rid)
+    if len(groups) < 2:
+        return list(labels), []
+
+    def rank(label: str) -> tuple[int, Any]:
+        return len({seeds[rid] for rid in groups[label]}), max(finished[rid] for rid in groups[label])
+
+    chosen = max(groups, key=rank)
+    others = "; ".join(f"{len(ids)} trained with {label}" for label, ids in sorted(groups.items()) if label != chosen)
+    return groups[chosen], [
+        f"{where}: runs of {len(groups)} different trainings; counted those with {chosen} "
+        f"({rank(chosen)[0]} seeds), left out {others}; pick one with --sweep."
+    ]
