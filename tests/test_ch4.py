@@ -4,6 +4,7 @@ SQLite), and Tables 4.3 / 4.4 in every format."""
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import hashlib
 import json
@@ -350,6 +351,53 @@ def test_job_end_to_end_stores_per_pose_rows_and_the_summary(tmp_path: Path, mon
 
 
 # --------------------------------------------------------------------------- tables
+
+
+def _store_summary_run(store, spec: Ch4PolicySpec, deltas: dict[int, float]) -> str:
+    """A finished run with the per-pose rows and the summary `poses/job.py` stores, for `deltas`."""
+    rid = run_id(spec)
+    values = np.array(list(deltas.values()))
+    rows = [(f"pose/{p}/delta", 0, d) for p, d in deltas.items()]
+    rows += [(f"pose/{p}/success", 0, float(d > 0)) for p, d in deltas.items()]
+    rows += summary_rows(values, values > 0)
+    with store.session() as s:
+        store_runs.register_run(s, rid, spec.kind, canonical_json(spec))
+        attempt = store_runs.claim_run(s, rid, host="test", pid=1)
+        store_runs.finish_run(s, rid, versions={}, run_dir=None, attempt=attempt)
+        store_results.add_metrics(s, rid, rows)
+    return rid
+
+
+def test_a_row_is_the_mean_over_seeds_with_intervals_over_seeds_and_poses(tmp_path: Path):
+    rng = np.random.default_rng(0)
+    poses = range(40)
+    seed0 = {p: 0.1 + 0.2 * rng.standard_normal() for p in poses}
+    seed1 = {p: d + 0.1 for p, d in seed0.items() if p != 7}  # pose 7 not measured in seed 1
+    with open_store(str(tmp_path / "results.sqlite")) as store:
+        for seed, deltas in ((0, seed0), (1, seed1)):
+            _store_summary_run(store, Ch4PolicySpec(method="single", seed=seed), deltas)
+        other = Ch4PolicySpec(method="single", seed=2, ppo=dataclasses.replace(Ch4PolicySpec().ppo, learning_rate=1e-4))
+        _store_summary_run(store, other, {p: 0.9 for p in poses})  # another training, one seed: left out
+        with store.session() as s:
+            results = ch4_results(s, "4.4")
+    row = results.to_dict("records")[0]
+    common = [p for p in poses if p != 7]
+    per_seed = [np.mean([seed0[p] for p in common]), np.mean([seed1[p] for p in common])]
+    assert (row["seeds"], row["poses"]) == (2, 39)
+    assert row["t_delta_m"] == pytest.approx(np.mean(per_seed))
+    assert row["t_delta_m_lo"] < row["t_delta_m"] < row["t_delta_m_hi"]
+    half = np.std([seed0[p] for p in common]) / np.sqrt(39) * 1.96  # about the poses' standard error
+    assert 0.5 * half < (row["t_delta_m_hi"] - row["t_delta_m_lo"]) / 2 < 3 * half
+    success = np.mean([np.mean([seed0[p] > 0 for p in common]), np.mean([seed1[p] > 0 for p in common])])
+    assert row["ts"] == pytest.approx(success) and row["ts_lo"] <= row["ts"] <= row["ts_hi"]
+    _, frame, notes = ch4_table("4.4", results, paper=False, sweep_hint="sweeps/ch4-quick.toml")
+    cells = frame.set_index("Method").loc["Single-policy w/o clustering information"]
+    assert cells["T-Delta-M (%)"] == (
+        f"{row['t_delta_m'] * 100:+.2f} [{row['t_delta_m_lo'] * 100:+.2f}, {row['t_delta_m_hi'] * 100:+.2f}]"
+    )
+    assert cells["Poses"] == "39 x 2"
+    assert "Single-policy w/o clustering information: runs of 2 different trainings; counted those with " in notes[1]
+    assert notes[1].endswith("(2 seeds), left out 1 trained with ppo.learning_rate=0.0001; pick one with --sweep.")
 
 
 @pytest.mark.parametrize("table_id", TABLE_IDS)

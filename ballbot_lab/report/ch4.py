@@ -10,13 +10,17 @@ units, its thesis rows are converted).
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
 from ballbot_lab.poses.spec import Ch4PolicySpec
+from ballbot_lab.report.settings import differing_fields, one_training, settings_label
+from ballbot_lab.report.stats import mean_interval
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
@@ -33,7 +37,16 @@ METHOD_ROWS = {
 METHOD_CLUSTERING = "k12"
 """Table 4.4 is on the 12-cluster configuration."""
 SUMMARY = ("t_delta_m", "ts", "s_delta_m", "s_delta_std", "f_delta_m", "f_delta_std", "poses")
-RESULT_COLUMNS = ("row", "run_id", "method", "clustering", "eval_episodes", *SUMMARY)
+RESULT_COLUMNS = (
+    *("row", "run_id", "method", "clustering", "eval_episodes", "seeds", *SUMMARY),
+    *("t_delta_m_lo", "t_delta_m_hi", "ts_lo", "ts_hi"),
+)
+"""`run_id`: the latest seed's run; `poses`: those measured in every seed; `*_lo`, `*_hi`: the 95 %
+bootstrap interval (fractions, NaN with fewer than two poses)."""
+_NOT_TRAINING = ("seed", "ppo.save_interval", "eval_episodes")
+"""Spec fields that do not make a run a different training (`report.settings`): the seed, how often
+it saved checkpoints and how many test falls per pose it ran (`eval_seed`, which draws the starts,
+does: a pose is compared across seeds from the same starts)."""
 THESIS_EPISODES = 20
 
 
@@ -50,31 +63,84 @@ def row_of(table_id: str, spec: Ch4PolicySpec) -> str | None:
 
 
 def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd.DataFrame:
-    """One row per table row with results (columns `RESULT_COLUMNS`): the summary of the latest
-    finished run on the default pose grid that fills it (of `sweep`, if given). `attrs["other_grid"]`
-    counts the finished runs that would fill a row but are on another grid."""
-    rows: dict[str, dict] = {}
+    """One row per table row with results (columns `RESULT_COLUMNS`), from the finished runs on the
+    default pose grid that fill it (of `sweep`, if given): of one training (`settings.one_training`),
+    the latest run of each training seed. T-Delta-M and TS are means over seeds of each seed's mean
+    over the poses measured in every seed, with 95 % bootstrap intervals over seeds and poses
+    (`stats.mean_interval`); the success / failure means and stds are means over seeds of each
+    run's. `attrs["other_grid"]` counts the finished runs that would fill a row but are on another
+    grid, `attrs["notes"]` says what else was left out."""
     runs = store_runs.list_runs(session, sweep=sweep, status="done", kind=Ch4PolicySpec.kind)
-    specs = [(r, stored_spec(Ch4PolicySpec.kind, r.spec["spec"])) for r in runs]
-    rows_of = [(r, s, row_of(table_id, s)) for r, s in specs]
-    filling = [(r, s, row) for r, s, row in rows_of if row is not None]
-    found = [(r, s, row) for r, s, row in filling if s.grid == Ch4PolicySpec.grid]
-    metrics = store_results.metrics_of_runs(session, [r.id for r, _, _ in found], prefix="summary/")
-    for r, spec, row in found:
-        values = {key.removeprefix("summary/"): value for key, _, value in metrics[r.id]}
-        if "t_delta_m" not in values:
-            continue
-        rows[row] = {
-            "row": row,
-            "run_id": r.id,
-            "method": spec.method,
-            "clustering": spec.clustering,
-            "eval_episodes": spec.eval_episodes,
-            **{k: values.get(k) for k in SUMMARY},
-        }
-    frame = pd.DataFrame(list(rows.values()), columns=list(RESULT_COLUMNS))
+    specs = {r.id: stored_spec(Ch4PolicySpec.kind, r.spec["spec"]) for r in runs}
+    filling = [(r, row) for r in runs if (row := row_of(table_id, specs[r.id])) is not None]
+    found = [(r, row) for r, row in filling if specs[r.id].grid == Ch4PolicySpec.grid]
+    metrics = store_results.metrics_of_runs(session, [r.id for r, _ in found])
+    by_row: dict[str, list[store_runs.RunRecord]] = {}
+    for r, row in found:
+        by_row.setdefault(row, []).append(r)
+    rows, notes = [], []
+    for row, row_runs in by_row.items():
+        counted, note = _one_training(row_runs, specs, row)
+        notes += note
+        latest: dict[int, tuple[store_runs.RunRecord, dict[str, float]]] = {}
+        for r in sorted(counted, key=lambda r: (r.ended_at or r.created_at, r.id)):
+            values = {key: value for key, _, value in metrics[r.id]}
+            if "summary/t_delta_m" in values:
+                latest[specs[r.id].seed] = (r, values)
+        if latest:
+            rows.append(_row(row, [(specs[r.id], values) for r, values in latest.values()], latest[max(latest)][0].id))
+    frame = pd.DataFrame(rows, columns=list(RESULT_COLUMNS))
     frame.attrs["other_grid"] = len(filling) - len(found)
+    frame.attrs["notes"] = notes
     return frame
+
+
+def _one_training(
+    runs: list[store_runs.RunRecord], specs: dict[str, Ch4PolicySpec], row: str
+) -> tuple[list[store_runs.RunRecord], list[str]]:
+    flat = {r.id: flat_fields(spec_to_dict(specs[r.id])) for r in runs}
+    differ = differing_fields(flat, _NOT_TRAINING)
+    labels = {rid: settings_label(f, differ) for rid, f in flat.items()}
+    seeds = {r.id: specs[r.id].seed for r in runs}
+    ids, notes = one_training(labels, seeds, {r.id: (r.ended_at or r.created_at, r.id) for r in runs}, row)
+    return [r for r in runs if r.id in set(ids)], notes
+
+
+def _row(row: str, seeds: list[tuple[Ch4PolicySpec, dict[str, float]]], run_id: str) -> dict:
+    """The result row from the latest run of each seed (its spec and stored metrics)."""
+    spec = seeds[0][0]
+    per_pose = [_pose_values(values) for _, values in seeds]
+    common = sorted(set.intersection(*(set(p) for p in per_pose)))
+    out: dict = {
+        "row": row,
+        "run_id": run_id,
+        "method": spec.method,
+        "clustering": spec.clustering,
+        "eval_episodes": spec.eval_episodes,
+        "seeds": len(seeds),
+        "poses": len(common),
+    }
+    for j, name in enumerate(("t_delta_m", "ts")):
+        interval = mean_interval([[p[i][j] for i in common] for p in per_pose])
+        out.update({name: interval.value, f"{name}_lo": interval.lo, f"{name}_hi": interval.hi})
+    if not common:  # runs stored without per-pose rows: their summaries, no interval
+        out.update(t_delta_m=np.mean([v["summary/t_delta_m"] for _, v in seeds]))
+        out.update(ts=np.mean([v.get("summary/ts", np.nan) for _, v in seeds]))
+        out["poses"] = int(np.mean([v.get("summary/poses", 0) for _, v in seeds]))
+    for name in ("s_delta_m", "s_delta_std", "f_delta_m", "f_delta_std"):
+        present = [v[f"summary/{name}"] for _, v in seeds if f"summary/{name}" in v]
+        out[name] = float(np.mean(present)) if present else None
+    return out
+
+
+def _pose_values(values: dict[str, float]) -> dict[int, tuple[float, float]]:
+    """Pose id -> (Delta-M, success) of the poses a run measured (`poses/job.py` stores both)."""
+    found: dict[int, dict[str, float]] = {}
+    for key, value in values.items():
+        parts = key.split("/")
+        if len(parts) == 3 and parts[0] == "pose" and parts[2] in ("delta", "success"):
+            found.setdefault(int(parts[1]), {})[parts[2]] = value
+    return {p: (v["delta"], v["success"]) for p, v in found.items() if len(v) == 2}
 
 
 def ch4_table(
@@ -100,11 +166,11 @@ def ch4_table(
             records.append(
                 [
                     label,
-                    _pct(r["t_delta_m"]),
-                    _pct(r["ts"], sign=False),
+                    _pct(r["t_delta_m"]) + _bounds(r.get("t_delta_m_lo"), r.get("t_delta_m_hi")),
+                    _pct(r["ts"], sign=False) + _bounds(r.get("ts_lo"), r.get("ts_hi"), sign=False),
                     _pm(r["s_delta_m"], r["s_delta_std"]),
                     _pm(r["f_delta_m"], r["f_delta_std"]),
-                    str(int(r["poses"])),
+                    str(int(r["poses"])) + (f" x {_seeds(r)}" if _seeds(r) > 1 else ""),
                 ]
             )
         if paper:
@@ -113,8 +179,11 @@ def ch4_table(
         (
             "Delta-M = (free - policy) / free per pose (eq. 4.7), from the mean over its test falls of the "
             "largest floor F_z (Mcf, eq. 4.6); success: policy below free fall. T-Delta-M and TS in percent, "
-            "success / failure mean +- std (population) as fractions."
-        )
+            "success / failure mean +- std (population) as fractions. [lo, hi]: 95 % bootstrap interval over "
+            "training seeds and poses (the same poses in every seed); Poses: poses x training seeds. Means over "
+            "seeds of each seed's value."
+        ),
+        *results.attrs.get("notes", []),
     ]
     if table_id == "4.3":
         notes.append("Large / Medium / Small: multi-policy on the highest-force clusters of k4 / k12 / k52.")
@@ -152,6 +221,17 @@ def _thesis_record(label: str, published: dict) -> list[str]:
     ]
     t, ts, s, s_std, f, f_std = as_fraction
     return [f"{label} (thesis)", _pct(t), _pct(ts, sign=False), _pm(s, s_std), _pm(f, f_std), "-"]
+
+
+def _bounds(lo: float | None, hi: float | None, sign: bool = True) -> str:
+    """ " [lo, hi]" in percent, or "" where there is no interval (fewer than two poses)."""
+    if lo is None or hi is None or pd.isna(lo) or pd.isna(hi):
+        return ""
+    return f" [{_pct(lo, sign)}, {_pct(hi, sign)}]"
+
+
+def _seeds(r: dict) -> int:
+    return 1 if r.get("seeds") is None or pd.isna(r["seeds"]) else int(r["seeds"])
 
 
 def _pct(value: float | None, sign: bool = True) -> str:

@@ -30,6 +30,7 @@ What is resampled, and why:
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,19 +151,45 @@ def seed_intervals(
     if n_falls < 2:
         nan = np.full_like(observed, np.nan)
         return _intervals(observed, nan, nan, n_falls, n_seeds)
+    lo, hi = _two_level_bounds(data, _statistics, n_resamples, seed)
+    return _intervals(observed, lo, hi, n_falls, n_seeds)
+
+
+def mean_interval(values: ArrayLike, *, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> Interval:
+    """The mean over training seeds of each seed's mean over items (chapter 4: the poses), with the
+    two-level percentile bootstrap of `seed_intervals` (seeds, then the same items for every drawn
+    seed: item i is the same pose, tested from the same starts, in every seed). `values`: (n_seeds,
+    n_items), or (n_items,) for one seed. Fewer than two items give NaN bounds."""
+    v = np.atleast_2d(np.asarray(values, float))
+    n_seeds, n_items = v.shape
+    observed = float(v.mean())
+    if n_items < 2:
+        return Interval(observed, np.nan, np.nan, n_items, n_seeds)
+    lo, hi = _two_level_bounds((v,), lambda a: a.mean(axis=-1)[None], n_resamples, seed)
+    return Interval(observed, float(lo[0]), float(hi[0]), n_items, n_seeds)
+
+
+def _two_level_bounds(
+    data: tuple[np.ndarray, ...], statistic: Callable[..., np.ndarray], n_resamples: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile bounds of the mean over seeds of `statistic` (of arrays (..., n_items), giving
+    (k, ...)): each resample draws the seeds with replacement and, independently, the item indices
+    with replacement, the same for every drawn seed and every array of `data` ((n_seeds, n_items)
+    each)."""
+    n_seeds, n_items = data[0].shape
     rng = np.random.default_rng(seed)
-    batch = max(1, _BATCH_VALUES // (n_seeds * n_falls))
+    batch = max(1, _BATCH_VALUES // (n_seeds * n_items))
     draws = []
     for start in range(0, n_resamples, batch):
         size = min(batch, n_resamples - start)
         seeds = rng.integers(0, n_seeds, (size, n_seeds))[:, :, None]
-        falls = rng.integers(0, n_falls, (size, n_falls))[:, None, :]
-        # (size, n_seeds, n_falls): resampled seeds, each on the same resampled falls
-        draws.append(_statistics(*(a[seeds, falls] for a in data)).mean(axis=-1))
+        items = rng.integers(0, n_items, (size, n_items))[:, None, :]
+        # (size, n_seeds, n_items): resampled seeds, each on the same resampled items
+        draws.append(statistic(*(a[seeds, items] for a in data)).mean(axis=-1))
     distribution = np.concatenate(draws, axis=-1)
     alpha = (1 - CONFIDENCE) / 2
     lo, hi = np.percentile(distribution, [100 * alpha, 100 * (1 - alpha)], axis=-1)
-    return _intervals(observed, lo, hi, n_falls, n_seeds)
+    return lo, hi
 
 
 def _per_seed(free_norm: ArrayLike, free_fz: ArrayLike, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
