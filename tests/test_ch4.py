@@ -129,7 +129,7 @@ def test_the_curriculum_threshold_is_physical_and_follows_the_reward_scale():
 
 def test_a_spec_stored_before_the_grid_and_units_existed_keeps_its_id_and_what_it_ran():
     old = spec_to_dict(Ch4PolicySpec(method="curriculum", clusters=(2,)))
-    for name in ("grid", "curriculum_cap_unit", "curriculum_threshold_unit"):
+    for name in ("grid", "curriculum_cap_unit", "curriculum_threshold_unit", "observation"):
         del old[name]
     del old["ppo"]["bf16"], old["sim"]["engine"]  # added later too (PPOSpec.LEGACY, SimSpec.LEGACY)
     old["curriculum_threshold"] = -0.022  # the scaled r_eb it was given in

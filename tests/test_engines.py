@@ -23,7 +23,7 @@ def test_the_engine_is_part_of_the_run_id_and_old_runs_keep_theirs():
     assert '"engine"' not in canonical_json(spec) and '"engine":"warp"' in canonical_json(warp)
     assert run_id(warp) != run_id(spec)
     stored = dataclasses.asdict(spec)
-    del stored["sim"]["engine"]
+    del stored["sim"]["engine"], stored["observation"]
     assert stored_spec("policy", stored).sim.engine == "mujoco"
     assert run_id(stored_spec("policy", stored)) == run_id(spec)
 

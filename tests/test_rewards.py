@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.falls.rewards import TERMS, reward_terms, total
 from ballbot_lab.falls.spec import PolicySpec, RewardSpec
@@ -131,3 +132,28 @@ def test_zero_actions_are_the_free_fall_and_the_reflex_helps():
     np.testing.assert_array_equal(zero, engine.acc.max_fz)
     reflex = run(lambda obs: scripted_reflex(task, obs, spec.reflex_shoulder))
     assert reflex.mean() < zero.mean()
+
+
+def test_the_base_frame_observation_rotates_the_linear_velocity_only():
+    import mujoco
+
+    from ballbot_lab.falls.spec import ObservationSpec
+
+    world = FallTask(PolicySpec(), 3, nthread=1, seed=2)
+    base = FallTask(PolicySpec(observation=ObservationSpec(frame="base")), 3, nthread=1, seed=2)
+    for task in (world, base):
+        task.reset()
+        for _ in range(6):  # falling and tilted: the trunk's frame is not the world's
+            task.step(np.full((3, 14), 0.3))
+    ow, ob = world.observe(), base.observe()
+    lin = slice(28 + 4, 28 + 7)
+    np.testing.assert_array_equal(np.delete(ow, np.r_[lin], axis=1), np.delete(ob, np.r_[lin], axis=1))
+    for i in range(3):
+        quat, conj, rotated = ow[i, 28:32], np.zeros(4), np.zeros(3)
+        mujoco.mju_negQuat(conj, quat)
+        mujoco.mju_rotVecQuat(rotated, ow[i, lin], conj)
+        np.testing.assert_allclose(ob[i, lin], rotated, rtol=0, atol=1e-12)
+        assert np.linalg.norm(ob[i, lin]) == pytest.approx(np.linalg.norm(ow[i, lin]))
+    assert np.abs(ob[:, lin] - ow[:, lin]).max() > 1e-3  # the frames differ here
+    with pytest.raises(UserError, match=r"observation.frame = 'trunk': choose one of world, base"):
+        PolicySpec(observation=ObservationSpec(frame="trunk")).validate()

@@ -127,6 +127,25 @@ class ActionSpec:
             raise UserError(f"{where}.max_joint_velocity must be > 0, got {self.max_joint_velocity}")
 
 
+OBS_FRAMES = ("world", "base")
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """The frame of the root's linear velocity in the observation. The thesis (section 4.3.1, its
+    chapter 4 policies; chapter 3 does not say): "The root orientation and velocities are aligned
+    with those of the robot's base". `world` (ours, and what every run stored before this field had):
+    the linear velocity in the world frame, as MuJoCo's free joint gives it; `base`: rotated into the
+    trunk's frame (the thesis' reading). In both the angular velocity is the trunk frame's (MuJoCo's
+    free joint) and the orientation the trunk's quaternion in the world."""
+
+    frame: str = "world"
+
+    def validate(self, where: str) -> None:
+        if self.frame not in OBS_FRAMES:
+            raise UserError(f"{where}.frame = {self.frame!r}: choose one of {', '.join(OBS_FRAMES)}")
+
+
 CHECKPOINTS = ("best", "last")
 
 
@@ -202,8 +221,12 @@ class PolicySpec:
     """
 
     kind: ClassVar[str] = "policy"
-    LEGACY: ClassVar[dict[str, Any]] = {"validation": {"every": 0, "falls": 32, "seed": 2_000_000}}
-    """Runs stored before validation existed trained without one (`core.spec.LEGACY`)."""
+    LEGACY: ClassVar[dict[str, Any]] = {
+        "validation": {"every": 0, "falls": 32, "seed": 2_000_000},
+        "observation": {"frame": "world"},
+    }
+    """Runs stored before validation existed trained without one, before the observation frame was a
+    choice in the world frame (`core.spec.LEGACY`)."""
 
     arms: str = "along"
     """Training configuration: along, left_bent, right_bent, both_bent or mixed."""
@@ -221,6 +244,7 @@ class PolicySpec:
     ground: GroundRule = field(default_factory=GroundRule)
     reward: RewardSpec = field(default_factory=RewardSpec)
     action: ActionSpec = field(default_factory=ActionSpec)
+    observation: ObservationSpec = field(default_factory=ObservationSpec)
     ppo: PPOSpec = field(default_factory=PPOSpec)
     validation: ValidationSpec = field(default_factory=ValidationSpec)
     eval: EvalSpec = field(default_factory=EvalSpec)
@@ -235,7 +259,7 @@ class PolicySpec:
             raise UserError(f"{where}.controller = {self.controller!r}: choose one of {', '.join(CONTROLLERS)}")
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
-        validate_sections(self, where, "reward", "action", "ppo", "validation", "eval")
+        validate_sections(self, where, "reward", "action", "observation", "ppo", "validation", "eval")
         if self.controller == "ppo" and self.eval.checkpoint == "best" and self.validation.every == 0:
             raise UserError(
                 f'{where}.eval.checkpoint = "best" needs a validation: set validation.every > 0, '

@@ -29,7 +29,7 @@ import numpy as np
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.engines import make_simulator
 from ballbot_lab.falls.rewards import reward_terms, total
-from ballbot_lab.falls.spec import ActionSpec, RewardSpec
+from ballbot_lab.falls.spec import ActionSpec, ObservationSpec, RewardSpec
 from ballbot_lab.humanoid import constants as C
 from ballbot_lab.humanoid.damage import DamageAccumulator
 from ballbot_lab.humanoid.engine import RECORD, arm_targets, fold_chunk, tilt_state
@@ -75,6 +75,8 @@ class FallTaskSpec(Protocol):
     def reward(self) -> RewardSpec: ...
     @property
     def action(self) -> ActionSpec: ...
+    @property
+    def observation(self) -> ObservationSpec: ...
 
 
 class FallTask:
@@ -166,12 +168,16 @@ class FallTask:
         ids = np.arange(self.n) if ids is None else ids
         qpos, qvel = self.sim.get("qpos", ids), self.sim.get("qvel", ids)
         a, d = fm.root_qpos_adr, fm.root_dof_adr
+        quat, linear = qpos[:, a + 3 : a + 7], qvel[:, d : d + 3]
+        if self.spec.observation.frame == "base":
+            linear = into_frame(quat, linear)
         return np.concatenate(
             [
                 qpos[:, fm.arm_qpos_adr],
                 qvel[:, fm.arm_dof_adr],
-                qpos[:, a + 3 : a + 7],
-                qvel[:, d : d + 6],
+                quat,
+                linear,
+                qvel[:, d + 3 : d + 6],  # MuJoCo's free joint: the angular velocity in the trunk's frame
                 self.prev_action[ids],
             ],
             axis=1,
@@ -244,6 +250,14 @@ class FallTask:
             terms[name] = np.where(flagged, 0.0, terms[name])
         obs = np.nan_to_num(self.observe(ids))
         return StepResult(ids, obs, total(terms), terms, done, time_out, flagged)
+
+
+def into_frame(quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """World-frame `vectors` (n, 3) in the frames of the unit quaternions `quat` (n, 4, w x y z):
+    R(q)^T v = v - 2 w (u x v) + 2 u x (u x v), u the quaternion's vector part."""
+    w, u = quat[:, :1], quat[:, 1:]
+    uv = np.cross(u, vectors)
+    return vectors - 2.0 * w * uv + 2.0 * np.cross(u, uv)
 
 
 def target_schedule(start: np.ndarray, goal: np.ndarray, steps: int, hold: int) -> np.ndarray:

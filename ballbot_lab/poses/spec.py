@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 
 from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import MAX_EPISODES, SimSpec, check_count, check_steps, robots_bytes
-from ballbot_lab.falls.spec import ACT_DIM, OBS_DIM, ActionSpec, RewardSpec
+from ballbot_lab.falls.spec import ACT_DIM, OBS_DIM, ActionSpec, ObservationSpec, RewardSpec
 from ballbot_lab.humanoid.spec import FallInit, GroundRule, PhysicsSpec, validate_sections
 from ballbot_lab.poses.grid import check_grid
 from ballbot_lab.rl.spec import PPOSpec
@@ -156,6 +156,7 @@ class Ch4PolicySpec:
         "grid": LEGACY_GRID,
         "curriculum_cap_unit": "robot_episodes",
         "curriculum_threshold_unit": "reward",
+        "observation": {"frame": "world"},
     }
     """Fields added after runs were stored, at the value those runs had (`core.spec.canonical_json`
     leaves them out there, so an old run keeps its id and is read as what it ran)."""
@@ -185,6 +186,8 @@ class Ch4PolicySpec:
     reward: RewardSpec = field(default_factory=RewardSpec)
     """Table 4.2: w_eb = -0.005, w_ej = -0.05, w_m (our w_v, the joint-velocity term) = -0.005."""
     action: ActionSpec = field(default_factory=ActionSpec)
+    observation: ObservationSpec = field(default_factory=ObservationSpec)
+    """The thesis' chapter 4 says "aligned with those of the robot's base" (`base`); `world` is ours."""
     ppo: Ch4PPOSpec = field(default_factory=Ch4PPOSpec)
     """Table 4.1 and what the thesis leaves open (see Ch4PPOSpec)."""
     eval_episodes: int = 20
@@ -257,7 +260,7 @@ class Ch4PolicySpec:
                 )
             if not self.reward.w_b < 0:
                 raise UserError(f"{where}.reward.w_b must be < 0 for the curriculum threshold, got {self.reward.w_b}")
-        validate_sections(self, where, "reward", "action", "ppo")
+        validate_sections(self, where, "reward", "action", "observation", "ppo")
         training = self.ppo.total_steps * self.physics.steps_per_control(self.sim)
         testing = 2 * N_POSES * self.eval_episodes * self.physics.max_steps(self.sim)
         check_steps(where, training + testing, "ppo.total_steps x physics steps per control step + test falls")
