@@ -13,7 +13,8 @@ if [ -n "$missing" ] && command -v apt-get >/dev/null 2>&1; then
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq && apt-get install -y -qq --no-install-recommends $missing >/dev/null
 fi
-# A C compiler and Python's headers for the extension ballbot_lab.balance._aniso (setup.py), the
+# A C compiler and Python's headers for the extensions ballbot_lab.humanoid._fold and
+# ballbot_lab.balance._aniso (setup.py), the
 # same way: only when missing and apt-get exists.
 if command -v apt-get >/dev/null 2>&1; then
     build_pkgs=""
