@@ -14,8 +14,7 @@ if [ -n "$missing" ] && command -v apt-get >/dev/null 2>&1; then
     apt-get update -qq && apt-get install -y -qq --no-install-recommends $missing >/dev/null
 fi
 # A C compiler and Python's headers for the extensions ballbot_lab.humanoid._fold and
-# ballbot_lab.balance._aniso (setup.py), the
-# same way: only when missing and apt-get exists.
+# ballbot_lab.balance._aniso (setup.py), the same way: only when missing and apt-get exists.
 if command -v apt-get >/dev/null 2>&1; then
     build_pkgs=""
     command -v cc >/dev/null 2>&1 || build_pkgs="build-essential"
