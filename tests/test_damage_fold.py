@@ -1,64 +1,38 @@
 """The C pass of the damage accounting (`humanoid/_fold.c`) against its definition in numpy.
 
-`reference_update` is the whole-array numpy accounting the C pass replaced (one pass per
-reduction over the (n, K, nbody, 3) records): on random chunks with invalid steps, bodies off the
-mask, non-contiguous views of a simulator record and several chunks in a row, every statistic
-of `DamageAccumulator` and every per-step sum agree to rounding (the sums are added in another
-order), and the maxima, argmax bodies and steps exactly.
+`reference_body_sums` is the whole-array numpy code the C pass replaced (one pass per reduction
+over the (n, K, nbody, 3) records): on random chunks with invalid steps, bodies off the mask and
+non-contiguous views of a simulator record, the sums agree to rounding (added in another order)
+and the maxima and their bodies exactly. The rest of the accounting, on the pass's results, is
+tested by hand here and in test_rewards.py.
 """
 
 from __future__ import annotations
-
-import copy
 
 import numpy as np
 import pytest
 
 from ballbot_lab.humanoid import _fold  # type: ignore[attr-defined]
-from ballbot_lab.humanoid.damage import IMPACT_FORCE_N, DamageAccumulator, _top_k
+from ballbot_lab.humanoid.damage import DamageAccumulator
 
 NBODY, NJOINT, GRAVITY = 7, 4, np.array([0.0, 0.0, -9.81])
-STATE = (
-    *("max_norm", "max_fz", "max_fz_body", "max_fz_step", "body_max_fz", "max_sc", "max_sy", "max_sm"),
-    *("top_sc", "top_sy", "impact_step", "prev_df", "has_prev"),
-)
 
 
-def reference_update(a: DamageAccumulator, ids, step0, sensed_force, joint_force, acc, valid) -> dict:
-    """The numpy accounting as it stood before the C pass; `acc` includes gravity."""
-    n, k = valid.shape
-    sensed_force = np.where(valid[:, :, None, None], sensed_force, 0.0)
-    acc = np.where(valid[:, :, None, None], acc, 0.0)
-    fz = -sensed_force[..., 2]
-    dmg_norm2 = np.einsum("nkbj,nkbj->nkb", sensed_force, sensed_force)
-    dmg_norm2[..., ~a.mask] = 0.0
-    step_norm2 = dmg_norm2.max(axis=2)
-    a.max_norm[ids] = np.maximum(a.max_norm[ids], np.sqrt(step_norm2.max(axis=1)))
-    dmg_fz = fz.copy()
-    dmg_fz[..., ~a.mask] = -np.inf
-    step_body = dmg_fz.argmax(axis=2)
-    step_fz = np.take_along_axis(dmg_fz, step_body[..., None], axis=2)[..., 0]
-    best = step_fz.argmax(axis=1)
-    rows = np.arange(n)
-    best_fz = step_fz[rows, best]
-    better = best_fz > a.max_fz[ids]
-    upd = ids[better]
-    a.max_fz[upd] = best_fz[better]
-    a.max_fz_step[upd] = step0[better] + best[better]
-    a.max_fz_body[upd] = step_body[rows, best][better]
-    a.body_max_fz[ids] = np.maximum(a.body_max_fz[ids], fz.max(axis=1))
-    touching = (step_norm2 > IMPACT_FORCE_N**2) & valid
-    new_impact = touching.any(axis=1) & (a.impact_step[ids] < 0)
-    a.impact_step[ids[new_impact]] = step0[new_impact] + touching[new_impact].argmax(axis=1)
-    sc = dmg_norm2.sum(axis=2)
-    sm = np.einsum("nkbj,nkbj,b->nk", acc, acc, a.mass2)
-    sy = a._yank(ids, joint_force, valid)
-    a.max_sc[ids] = np.maximum(a.max_sc[ids], sc.max(axis=1))
-    a.max_sy[ids] = np.maximum(a.max_sy[ids], sy.max(axis=1))
-    a.max_sm[ids] = np.maximum(a.max_sm[ids], sm.max(axis=1))
-    a.top_sc[ids] = _top_k(np.concatenate([a.top_sc[ids], sc], axis=1))
-    a.top_sy[ids] = _top_k(np.concatenate([a.top_sy[ids], sy], axis=1))
-    return {"sc": sc, "sy": sy, "sm": sm}
+def reference_body_sums(force, acc, gravity, mask, mass2, valid) -> tuple[np.ndarray, ...]:
+    """The reductions over bodies as the numpy accounting computed them before the C pass, one
+    whole-array pass each, on the records with invalid steps zeroed: (norm2, sc, fz, body, sm,
+    body_max), `body_max` the maximum over steps of every body's F_z (invalid steps give 0)."""
+    force = np.where(valid[:, :, None, None], force, 0.0)
+    acc = np.where(valid[:, :, None, None], acc + gravity, 0.0)
+    fz = -force[..., 2]
+    norm2 = np.einsum("nkbj,nkbj->nkb", force, force)
+    norm2[..., ~mask] = 0.0
+    masked_fz = fz.copy()
+    masked_fz[..., ~mask] = -np.inf
+    body = masked_fz.argmax(axis=2)
+    step_fz = np.take_along_axis(masked_fz, body[..., None], axis=2)[..., 0]
+    sm = np.einsum("nkbj,nkbj,b->nk", acc, acc, mass2)
+    return norm2.max(axis=2), norm2.sum(axis=2), step_fz, body, sm, fz.max(axis=1)
 
 
 def _chunk(rng: np.random.Generator, n: int, k: int):
@@ -73,30 +47,47 @@ def _chunk(rng: np.random.Generator, n: int, k: int):
     return force, acc, joint, valid
 
 
-@pytest.mark.parametrize("trace", [None, 40])
-def test_c_pass_equals_the_numpy_accounting_over_several_chunks(trace):
+def test_c_pass_equals_the_numpy_reductions_on_strided_records():
     rng = np.random.default_rng(3)
     mask = np.array([True, True, False, True, True, True, False])
-    mass = rng.uniform(0.5, 5.0, NBODY)
-    fast = DamageAccumulator(12, mask, mass, dt=0.0025, trace_steps=trace)
-    slow = copy.deepcopy(fast)
-    step = np.zeros(12, int)
-    for chunk in range(6):
-        ids = np.sort(rng.choice(12, size=8, replace=False))
-        force, acc, joint, valid = _chunk(rng, len(ids), 5)
-        if chunk == 4:
-            fast.reset(ids[:3]), slow.reset(ids[:3])
-        got = fast.update(ids, step[ids], force, joint, acc, valid, gravity=GRAVITY)
-        want = reference_update(slow, ids, step[ids], force, joint, acc + GRAVITY, valid)
-        step[ids] += valid.sum(axis=1)
-        for name in ("sc", "sy", "sm"):
-            np.testing.assert_allclose(got[name], want[name], rtol=1e-13, atol=0.0, err_msg=name)
-    for name in STATE:
-        exact = name in ("max_fz", "max_fz_body", "max_fz_step", "body_max_fz", "impact_step", "has_prev")
-        np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=0.0 if exact else 1e-13, err_msg=name)
-    assert (fast.impact_step >= 0).any() and (fast.max_fz_step > 0).any()
-    if trace:
-        assert np.abs(fast.trace).sum() > 0
+    mass2 = np.where(mask, rng.uniform(0.5, 5.0, NBODY) ** 2, 0.0)
+    for n, k in ((8, 5), (3, 32), (1, 1)):
+        force, acc, _, valid = _chunk(rng, n, k)
+        assert not force.flags.c_contiguous or n * k == 1  # views of the record, as the simulator's
+        got = [np.empty((n, k)) for _ in range(3)] + [
+            np.empty((n, k), np.int64),
+            np.empty((n, k)),
+            np.empty((n, NBODY)),
+        ]
+        _fold.body_sums(force, acc, GRAVITY, mask, mass2, valid, *got)
+        want = reference_body_sums(force, acc, GRAVITY, mask, mass2, valid)
+        names = ("norm2", "sc", "fz", "body", "sm")
+        for name, g, w in zip(names, got[:5], want[:5], strict=True):
+            exact = name in ("fz", "body")  # a maximum of read values and its body: the same chosen
+            np.testing.assert_allclose(g, w, rtol=0.0 if exact else 1e-13, atol=0.0, err_msg=name)
+        # invalid steps give 0 in the numpy accounting, no step in the C pass (-inf); the accumulator
+        # takes the maximum with its running maxima, which start at 0 (`DamageAccumulator.update`)
+        np.testing.assert_array_equal(np.maximum(got[5], 0.0), np.maximum(want[5], 0.0))
+        assert (~valid).any() or n == 1
+
+
+def test_the_accumulator_over_chunks_keeps_the_peak_its_body_and_step():
+    mask = np.array([True, True, False])
+    a = DamageAccumulator(2, mask, np.ones(3), dt=0.01)
+    force = np.zeros((2, 4, 3, 3))
+    force[0, 2, 1, 2] = -500.0  # robot 0: 500 N up on body 1 at step 2 of the first chunk
+    force[1, 1, 2, 2] = -900.0  # robot 1: only the unmasked body
+    a.update(
+        np.array([0, 1]), np.array([0, 0]), force, np.zeros((2, 4, 2)), np.zeros((2, 4, 3, 3)), np.ones((2, 4), bool)
+    )
+    force[:] = 0.0
+    force[0, 0, 0, 2] = -300.0
+    a.update(
+        np.array([0, 1]), np.array([4, 4]), force, np.zeros((2, 4, 2)), np.zeros((2, 4, 3, 3)), np.ones((2, 4), bool)
+    )
+    assert a.max_fz.tolist() == [500.0, 0.0] and a.max_fz_body[0] == 1 and a.max_fz_step[0] == 2
+    assert a.body_max_fz.tolist() == [[300.0, 500.0, 0.0], [0.0, 0.0, 900.0]]
+    assert a.impact_step.tolist() == [2, -1] and a.max_norm[0] == 500.0
 
 
 def test_an_invalid_step_reads_as_a_zero_record():
