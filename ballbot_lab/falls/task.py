@@ -119,8 +119,9 @@ class FallTask:
         self.flag_reason: list[str | None] = [None] * num_envs
         self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
         self._buffers: dict[str, np.ndarray] = {}
-        """The control schedule and the records of a step of all robots, reused (no 20 MB allocation
-        per step); a step's records are read before the next step overwrites them."""
+        """The control schedule and the records of a step of all robots, reused (25 MB a step at 512
+        robots and 12.5 Hz, not allocated again); a step's records are read before the next step
+        overwrites them."""
         self.qpos_log: list[np.ndarray] | None = None
         """Set to a list to collect (len(ids), decimation, nq) joint positions of every step (rendering)."""
 

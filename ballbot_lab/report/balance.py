@@ -29,9 +29,8 @@ from ballbot_lab.balance.spec import (
 )
 from ballbot_lab.balance.trace import TRACE_ARTIFACT, BalanceTrace
 from ballbot_lab.core.errors import UserError, closest
-from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
-from ballbot_lab.report.settings import differing_fields, one_training, settings_label
+from ballbot_lab.report.settings import flat_specs, one_training, settings_labels
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 from ballbot_lab.store.files import RunFiles, default_files
@@ -226,10 +225,9 @@ def _trainings(runs: list[store_runs.RunRecord]) -> dict[str, str]:
         groups.setdefault((spec.paradigm, spec.controller), []).append(rid)
     labels = {}
     for (_, controller), rids in groups.items():
-        flat = {rid: flat_fields(spec_to_dict(specs[rid])) for rid in rids}
+        flat = flat_specs({rid: specs[rid] for rid in rids})
         unused = [k for f in flat.values() for k in f if controller == "lqr" and k.startswith(_LEARNING)]
-        differ = differing_fields(flat, {*_NOT_TRAINING, *unused})
-        labels.update({rid: settings_label(flat[rid], differ) for rid in rids})
+        labels.update(settings_labels(flat, {*_NOT_TRAINING, *unused}))
     return labels
 
 

@@ -15,12 +15,12 @@ import numpy as np
 import pandas as pd
 from sqlalchemy.orm import Session
 
-from ballbot_lab.core.spec import flat_fields, spec_to_dict
+from ballbot_lab.core.spec import spec_to_dict
 from ballbot_lab.experiments import describe_physics, physics_id, stored_spec
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.humanoid.metrics import METRICS, metric_arrays
 from ballbot_lab.report.ch3 import RESULT_COLUMNS, table_train_test
-from ballbot_lab.report.settings import differing_fields, one_training, settings_label
+from ballbot_lab.report.settings import flat_specs, one_training, settings_labels
 from ballbot_lab.report.stats import metric_intervals
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -175,10 +175,9 @@ def _one_training(runs: list[store_runs.RunRecord], where: str) -> tuple[list[st
     """Of one method's runs, those of one training (`settings.one_training`; `_NOT_TRAINING` and,
     for a controller that does not learn, the `_LEARNING` sections aside) and the note."""
     specs = {r.id: stored_spec("policy", r.spec["spec"]) for r in runs}
-    flat = {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
+    flat = flat_specs(specs)
     unused = {k for rid, f in flat.items() if specs[rid].controller != "ppo" for k in f if k.startswith(_LEARNING)}
-    differ = differing_fields(flat, {*_NOT_TRAINING, *unused})
-    labels = {rid: settings_label(f, differ) for rid, f in flat.items()}
+    labels = settings_labels(flat, {*_NOT_TRAINING, *unused})
     ids, notes = one_training(
         labels, {rid: spec.seed for rid, spec in specs.items()}, {r.id: _finished(r) for r in runs}, where
     )

@@ -16,10 +16,9 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core import thesis
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
 from ballbot_lab.poses.spec import Ch4PolicySpec
-from ballbot_lab.report.settings import differing_fields, one_training, settings_label
+from ballbot_lab.report.settings import flat_specs, one_training, settings_labels
 from ballbot_lab.report.stats import mean_interval
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -41,8 +40,8 @@ RESULT_COLUMNS = (
     *("row", "run_id", "method", "clustering", "eval_episodes", "seeds", *SUMMARY),
     *("t_delta_m_lo", "t_delta_m_hi", "ts_lo", "ts_hi"),
 )
-"""`run_id`: the latest seed's run; `poses`: those measured in every seed; `*_lo`, `*_hi`: the 95 %
-bootstrap interval (fractions, NaN with fewer than two poses)."""
+"""`run_id`: the most recently finished of the row's runs; `poses`: those measured in every seed;
+`*_lo`, `*_hi`: the 95 % bootstrap interval (fractions, NaN with fewer than two poses)."""
 _NOT_TRAINING = ("seed", "ppo.save_interval", "eval_episodes")
 """Spec fields that do not make a run a different training (`report.settings`): the seed, how often
 it saved checkpoints and how many test falls per pose it ran (`eval_seed`, which draws the starts,
@@ -74,7 +73,8 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
     specs = {r.id: stored_spec(Ch4PolicySpec.kind, r.spec["spec"]) for r in runs}
     filling = [(r, row) for r in runs if (row := row_of(table_id, specs[r.id])) is not None]
     found = [(r, row) for r, row in filling if specs[r.id].grid == Ch4PolicySpec.grid]
-    metrics = store_results.metrics_of_runs(session, [r.id for r, _ in found])
+    ids = [r.id for r, _ in found]
+    summaries, poses = (store_results.metrics_of_runs(session, ids, prefix=p) for p in ("summary/", "pose/"))
     by_row: dict[str, list[store_runs.RunRecord]] = {}
     for r, row in found:
         by_row.setdefault(row, []).append(r)
@@ -82,13 +82,14 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
     for row, row_runs in by_row.items():
         counted, note = _one_training(row_runs, specs, row)
         notes += note
-        latest: dict[int, tuple[store_runs.RunRecord, dict[str, float]]] = {}
+        latest: dict[int, tuple[Ch4PolicySpec, dict[str, float]]] = {}
+        last = ""
         for r in sorted(counted, key=lambda r: (r.ended_at or r.created_at, r.id)):
-            values = {key: value for key, _, value in metrics[r.id]}
+            values = {key: value for key, _, value in summaries[r.id] + poses[r.id]}
             if "summary/t_delta_m" in values:
-                latest[specs[r.id].seed] = (r, values)
+                latest[specs[r.id].seed], last = (specs[r.id], values), r.id  # later runs replace earlier ones
         if latest:
-            rows.append(_row(row, [(specs[r.id], values) for r, values in latest.values()], latest[max(latest)][0].id))
+            rows.append(_row(row, list(latest.values()), last))
     frame = pd.DataFrame(rows, columns=list(RESULT_COLUMNS))
     frame.attrs["other_grid"] = len(filling) - len(found)
     frame.attrs["notes"] = notes
@@ -98,9 +99,7 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
 def _one_training(
     runs: list[store_runs.RunRecord], specs: dict[str, Ch4PolicySpec], row: str
 ) -> tuple[list[store_runs.RunRecord], list[str]]:
-    flat = {r.id: flat_fields(spec_to_dict(specs[r.id])) for r in runs}
-    differ = differing_fields(flat, _NOT_TRAINING)
-    labels = {rid: settings_label(f, differ) for rid, f in flat.items()}
+    labels = settings_labels(flat_specs({r.id: specs[r.id] for r in runs}), _NOT_TRAINING)
     seeds = {r.id: specs[r.id].seed for r in runs}
     ids, notes = one_training(labels, seeds, {r.id: (r.ended_at or r.created_at, r.id) for r in runs}, row)
     return [r for r in runs if r.id in set(ids)], notes
@@ -121,11 +120,12 @@ def _row(row: str, seeds: list[tuple[Ch4PolicySpec, dict[str, float]]], run_id: 
         "poses": len(common),
     }
     for j, name in enumerate(("t_delta_m", "ts")):
-        interval = mean_interval([[p[i][j] for i in common] for p in per_pose])
-        out.update({name: interval.value, f"{name}_lo": interval.lo, f"{name}_hi": interval.hi})
-    if not common:  # runs stored without per-pose rows: their summaries, no interval
-        out.update(t_delta_m=np.mean([v["summary/t_delta_m"] for _, v in seeds]))
-        out.update(ts=np.mean([v.get("summary/ts", np.nan) for _, v in seeds]))
+        if common:
+            interval = mean_interval([[p[i][j] for i in common] for p in per_pose])
+            out.update({name: interval.value, f"{name}_lo": interval.lo, f"{name}_hi": interval.hi})
+        else:  # runs stored without per-pose rows: the mean of their summaries, no interval
+            out[name] = float(np.mean([v.get(f"summary/{name}", np.nan) for _, v in seeds]))
+    if not common:
         out["poses"] = int(np.mean([v.get("summary/poses", 0) for _, v in seeds]))
     for name in ("s_delta_m", "s_delta_std", "f_delta_m", "f_delta_std"):
         present = [v[f"summary/{name}"] for _, v in seeds if f"summary/{name}" in v]

@@ -22,9 +22,8 @@ from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
-from ballbot_lab.core.spec import flat_fields, spec_to_dict
 from ballbot_lab.experiments import stored_spec
-from ballbot_lab.report.settings import differing_fields, settings_label
+from ballbot_lab.report.settings import flat_specs, settings_labels
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
@@ -74,15 +73,13 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
 
 def _settings_labels(specs: dict[str, Any]) -> dict[str, str]:
     """Per run, the fields (but seed and budget) that differ among the runs of its method and arms."""
-    flat = {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
+    flat = flat_specs(specs)
     groups: dict[tuple[str, str], list[str]] = {}
     for rid, spec in specs.items():
         groups.setdefault((spec.method, spec.arms), []).append(rid)
     labels = {}
     for rids in groups.values():
-        differ = differing_fields({rid: flat[rid] for rid in rids}, _NOT_SETTINGS)
-        for rid in rids:
-            labels[rid] = settings_label(flat[rid], differ)
+        labels.update(settings_labels({rid: flat[rid] for rid in rids}, _NOT_SETTINGS))
     return labels
 
 

@@ -12,17 +12,21 @@ import json
 from collections.abc import Collection, Mapping
 from typing import Any
 
+from ballbot_lab.core.spec import flat_fields, spec_to_dict
 
-def differing_fields(flat: Mapping[str, Mapping[str, Any]], ignore: Collection[str]) -> list[str]:
-    """The fields (sorted, `ignore` left out) whose values are not the same in all of `flat`'s runs
-    (run id -> flat spec); a field one run lacks differs from one the others have."""
+
+def flat_specs(specs: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Run id -> spec as dotted fields (`core.spec.flat_fields`)."""
+    return {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
+
+
+def settings_labels(flat: Mapping[str, Mapping[str, Any]], ignore: Collection[str]) -> dict[str, str]:
+    """Run id -> `field=value, ...` of the fields (sorted, `ignore` left out) whose values are not
+    the same in all of `flat`'s runs (run id -> dotted spec); empty where they all agree. A field
+    one run lacks differs from one the others have."""
     keys = sorted({k for spec in flat.values() for k in spec} - set(ignore))
-    return [k for k in keys if len({json.dumps(spec.get(k), default=str) for spec in flat.values()}) > 1]
-
-
-def settings_label(flat_spec: Mapping[str, Any], fields: Collection[str]) -> str:
-    """`field=value, ...` of one run's `fields` (empty where there are none)."""
-    return ", ".join(f"{k}={flat_spec.get(k)}" for k in fields)
+    differ = [k for k in keys if len({json.dumps(spec.get(k), default=str) for spec in flat.values()}) > 1]
+    return {rid: ", ".join(f"{k}={spec.get(k)}" for k in differ) for rid, spec in flat.items()}
 
 
 def one_training(
