@@ -36,7 +36,7 @@ from ballbot_lab.poses.task import (
     uniform_arms,
 )
 from ballbot_lab.report.appendix_b import appendix_b_figure
-from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table
+from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table, row_of
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
 from ballbot_lab.store import open_store
@@ -147,12 +147,18 @@ def test_a_spec_stored_before_the_grid_and_units_existed_keeps_its_id_and_what_i
 
 
 def test_sweeps_expand():
-    assert [s.spec.method for s in load_sweep(SWEEPS / "ch4-quick.toml").runs] == [
-        "multi",
-        "cluster_obs",
-        "single",
-        "curriculum",
+    quick = load_sweep(SWEEPS / "ch4-quick.toml").runs
+    assert [(s.spec.method, s.spec.clustering, s.spec.top_clusters) for s in quick] == [
+        ("multi", "k4", 1),
+        ("multi", "k12", 1),
+        ("multi", "k52", 1),
+        ("multi", "k12", 0),
+        ("cluster_obs", "k12", 0),
+        ("single", "k12", 0),
+        ("curriculum", "k12", 0),
     ]
+    assert [row_of("4.3", s.spec) for s in quick[:3]] == ["Large", "Medium", "Small"]
+    assert [s.spec.ppo.total_steps for s in quick[:3]] == [368640] * 3
     full = load_sweep(SWEEPS / "ch4.toml").runs
     assert [r.spec.clustering for r in full[:3]] == ["k4", "k12", "k52"]
     assert all(r.spec.ppo.num_envs == 4096 for r in full)
