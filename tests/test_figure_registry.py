@@ -47,13 +47,14 @@ def test_an_appendix_a_figure_of_an_empty_database_says_what_to_run(tmp_path):
 FALLS = 5
 
 
-def _store_policy_runs(url: str, root: Path) -> None:
+def _store_policy_runs(url: str, root: Path, runs: tuple = ((0, 1.0, {}), (1, 3.0, {}))) -> None:
     """Two Baseline seeds trained and tested on `along`, FALLS test falls each (fall 4 of seed 1
-    flagged), with their trace files: what a quickstart database holds for Figure A.1 and not A.2."""
+    flagged), with their trace files: what a quickstart database holds for Figure A.1 and not A.2.
+    `runs`: (seed, scale of the peak force, more spec fields) of each run."""
     bodies = np.array(["head", "trunk"])
     with open_store(url) as store:
-        for seed, scale in ((0, 1.0), (1, 3.0)):
-            spec = spec_from_dict("policy", {"arms": "along", "seed": seed, "eval": {"episodes": FALLS}})
+        for seed, scale, fields in runs:
+            spec = spec_from_dict("policy", {"arms": "along", "seed": seed, "eval": {"episodes": FALLS}, **fields})
             rid = run_id(spec)
             with store.session() as s:
                 sweep = store_runs.upsert_sweep(s, "quickstart", "sweeps/quickstart.toml", "")
@@ -89,6 +90,18 @@ def test_appendix_a_panels_share_one_force_axis_and_say_how_many_falls_they_are_
         assert [t.get_text() for t in panel.get_yticklabels() if t.get_visible() and t.get_text()]
     assert base.get_ylim()[1] >= 4 * 1500.0  # the free fall's peak shows on the Baseline's panel too
     assert base.get_ylim()[1] < 2 * 4 * 1500.0
+
+
+def test_appendix_a_draws_the_worst_fall_of_one_training(tmp_path):
+    url = str(tmp_path / "r.sqlite")
+    other = (2, 9.0, {"ppo": {"learning_rate": 5e-4}})  # a third Baseline run, trained otherwise, worst of all
+    _store_policy_runs(url, tmp_path / "runs", ((0, 1.0, {}), (1, 3.0, {}), other))
+    with open_store(url, create=False) as store, store.session() as s:
+        fig, notes = build_figure(s, "A.1")
+    base = next(ax for ax in fig.get_axes() if "Baseline" in ax.get_title())
+    assert base.get_title().endswith("worst of 9 test falls")  # the two seeds of one training only
+    assert max(line.get_ydata().max() for line in base.get_lines()) == pytest.approx(3.0 * 500.0)
+    assert any("Baseline (along -> along): runs of 2 different trainings" in n for n in notes)
 
 
 def test_appendix_a_figure_with_every_panel_empty_exits_2_naming_the_sweep(tmp_path, monkeypatch):

@@ -240,7 +240,8 @@ def ch3_traces(
     artifacts the database lists (under `files`' run root, default beside the database), from runs
     of one physics (chosen as by `ch3_results`); per method, how many test falls that is the worst
     of (the unflagged `eval/<test>/episode_max_fz` rows of its runs; for the free fall, the distinct
-    starts (eval seed, fall) among theirs); and notes naming the physics. A missing file, or one
+    starts (eval seed, fall) among theirs); and notes naming the physics and, where a method's runs
+    were trained differently, the runs of the one training counted (as in `ch3_results`). A missing file, or one
     whose checksum differs from the stored one, is an error (`RunFiles.verified`)."""
     files = files or default_files(s)
     traces: dict[str, tuple[np.ndarray, tuple[str, ...], float]] = {}
@@ -248,9 +249,16 @@ def ch3_traces(
     measured: dict[str, set[tuple[object, ...]]] = defaultdict(set)
     runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] == train]
     chosen, notes = _choose_physics(runs, physics)
+    by_method: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
     for r in runs:
-        if _physics_of(r) != chosen:
-            continue
+        if _physics_of(r) == chosen:
+            by_method[method_of(r)].append(r)
+    counted = []
+    for method, method_runs in by_method.items():
+        kept, note = _one_training(method_runs, f"{method} ({train} -> {test})")
+        counted += kept
+        notes += note
+    for r in counted:
         art = next((a for a in store_results.list_artifacts(s, r.id) if a.name == f"eval_traces/{test}"), None)
         if art is None:
             continue
