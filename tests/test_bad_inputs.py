@@ -138,6 +138,7 @@ CASES: list[Case] = [
     sweep_case("sweep-balance-duration", BALANCE + "[base]\neval.duration_s = 1e308\n", "duration_s"),
     sweep_case("sweep-balance-eval-episodes", BALANCE + "[base]\neval.episodes = 1000000000\n", "above the limit"),
     sweep_case("sweep-ch4-eval-huge", CH4 + "[base]\neval_episodes = 1000000000000\n", "above the limit"),
+    sweep_case("sweep-ch4-observation-frame", CH4 + "[base]\nobservation = { frame = 1 }\n", "observation.frame"),
     # ------------------------------------------------------------------ sweep: flags
     sweep_case("sweep-jobs-zero", TWO_RUNS, "--jobs", "--jobs", "0"),
     sweep_case("sweep-jobs-text", TWO_RUNS, "--jobs", "--jobs", "abc"),
@@ -179,6 +180,7 @@ CASES: list[Case] = [
     ),
     sweep_case("sweep-engine-flag-unknown", TWO_RUNS, "choose mujoco or warp", "--engine", "wrap"),
     sweep_case("sweep-engine-flag-balance", BALANCE, "the anisotropic-capsule wheels", "--engine", "warp"),
+    spec_case("train-observation-frame", POLICY + 'observation = { frame = "trunk" }\n', "choose one of world, base"),
     spec_case("train-kind-freefall", FREEFALL, "this command runs"),
     spec_case("train-num-envs-huge", POLICY + "ppo = { num_envs = 1000000000 }\n", "is above"),
     spec_case("train-control-denormal", POLICY + "sim = { sim_hz = 200, control_hz = 5e-324 }\n", "control_hz"),
