@@ -131,7 +131,7 @@ def test_a_spec_stored_before_the_grid_and_units_existed_keeps_its_id_and_what_i
     old = spec_to_dict(Ch4PolicySpec(method="curriculum", clusters=(2,)))
     for name in ("grid", "curriculum_cap_unit", "curriculum_threshold_unit", "observation"):
         del old[name]
-    del old["ppo"]["bf16"], old["sim"]["engine"]  # added later too (PPOSpec.LEGACY, SimSpec.LEGACY)
+    del old["ppo"]["bf16"], old["ppo"]["schedule"], old["sim"]["engine"]  # added later too (the LEGACY values)
     old["curriculum_threshold"] = -0.022  # the scaled r_eb it was given in
     text = json.dumps({"kind": "ch4_policy", "spec": old}, sort_keys=True, separators=(",", ":"))
     spec = spec_from_json(text)

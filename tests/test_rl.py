@@ -291,3 +291,14 @@ def test_ppo_bf16_at_its_default_leaves_run_ids_alone_and_trains_when_set(tmp_pa
     assert '"bf16":true' in canonical_json(on) and run_id(on) != run_id(SPEC)
     result = train(with_iterations(on, 1), tmp_path, nthread=1, env_factory=fall_env)
     assert all(np.isfinite(v) for key, _, v in result.curves if key.startswith("loss/"))
+
+
+def test_a_linear_learning_rate_schedule_for_a_fall_policy(tmp_path):
+    spec = with_iterations(SPEC, 4, schedule="linear", learning_rate=1e-3)
+    assert rsl_rl_config(spec)["algorithm"]["schedule"] == "fixed"  # rsl-rl leaves the rate to the trainer
+    assert rsl_rl_config(SPEC)["algorithm"]["schedule"] == "adaptive"  # the default, as every stored run
+    curves = train(spec, tmp_path / "linear", nthread=1, env_factory=fall_env).curves
+    rates = [v for name, _, v in sorted(curves, key=lambda row: row[1]) if name == "learning_rate"]
+    assert rates == pytest.approx([1e-3, 7.5e-4, 5e-4, 2.5e-4])
+    with pytest.raises(UserError, match=r"ppo.schedule = 'linar': choose one of adaptive, fixed, linear"):
+        dataclasses.replace(SPEC, ppo=dataclasses.replace(SPEC.ppo, schedule="linar")).validate()

@@ -115,7 +115,7 @@ def test_best_needs_a_validation_and_old_specs_read_as_last():
         spec_from_dict("policy", {"eval": {"checkpoint": "lats"}})
     stored = dataclasses.asdict(PolicySpec())
     del stored["validation"], stored["eval"]["checkpoint"]
-    del stored["ppo"]["bf16"], stored["sim"]["engine"], stored["observation"]  # added later (LEGACY)
+    del stored["ppo"]["bf16"], stored["ppo"]["schedule"], stored["sim"]["engine"], stored["observation"]  # added later
     old = stored_spec("policy", stored)
     assert old.validation.every == 0 and old.eval.checkpoint == "last" and not old.ppo.bf16
     # and keeps the run id it was stored under: the id of exactly the data that was stored

@@ -32,7 +32,6 @@ MODEL_VERSION = 2
 1, every spec stored before the field existed: `planar` was the trunk-fixed linear model (now
 `planar_fixed`) and a test episode lasted 40 s; 2: `planar` is the thesis' hinge chain, test
 episodes default to 120 s."""
-SCHEDULES = ("adaptive", "fixed", "linear")
 OBS_DIM, ACT_DIM = 18, 3
 """The balance task's observation and action sizes (`balance/task.py`)."""
 TRACE_WIDTH = 64
@@ -123,17 +122,8 @@ class BalancePPOSpec(PPOSpec):
     save_interval: int = 50
     learning_rate: float = 3e-4
     schedule: str = "fixed"
-    """Learning rate: "adaptive" (rsl-rl's KL-driven schedule, from `learning_rate`, aiming at
-    `kl_target`), "fixed" (`learning_rate` throughout) or "linear" (from `learning_rate` at the
-    first iteration down to `learning_rate` / iterations at the last, set by the trainer)."""
-
-    def validate(self, where: str) -> None:
-        super().validate(where)
-        if self.schedule not in SCHEDULES:
-            raise UserError(
-                f"{where}.schedule = {self.schedule!r}: choose one of {', '.join(SCHEDULES)}"
-                f"{closest(self.schedule, SCHEDULES)}"
-            )
+    LEGACY: ClassVar[dict[str, Any]] = {"bf16": False}
+    """As `PPOSpec.LEGACY` but the schedule: a balance spec has always stored its own."""
 
 
 @dataclass(frozen=True)

@@ -89,9 +89,8 @@ def rsl_rl_config(spec: TrainSpec) -> dict[str, Any]:
 
 
 def schedule(spec: TrainSpec) -> str:
-    """The learning-rate schedule of `spec`: its ppo section's `schedule` field where it has one
-    (chapter 5's `BalancePPOSpec`), else "adaptive" (chapters 3-4)."""
-    return getattr(spec.ppo, "schedule", "adaptive")
+    """The learning-rate schedule of `spec` (`PPOSpec.schedule`)."""
+    return spec.ppo.schedule
 
 
 def learning_rate_at(spec: TrainSpec, iteration: int) -> float:

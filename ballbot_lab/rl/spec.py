@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.errors import UserError, closest
 from ballbot_lab.core.spec import MAX_ENVS, check_count, robots_bytes
 
 MAX_EPOCHS = 1000
@@ -19,6 +19,10 @@ SAMPLE_BYTES = 4 * 8
 and critic, actions, their mean and std, log-prob, value, return, advantage): float32 x 8, rounded up."""
 
 
+SCHEDULES = ("adaptive", "fixed", "linear")
+"""The learning-rate schedules (`PPOSpec.schedule`)."""
+
+
 @dataclass(frozen=True)
 class PPOSpec:
     """PPO on rsl-rl's OnPolicyRunner. The defaults of num_envs, horizon, minibatch_size, epochs,
@@ -26,7 +30,7 @@ class PPOSpec:
     `Ch4PPOSpec`); the thesis gives none of the others (activation, learning_rate, gamma, lam, clip,
     entropy_coef, init_noise_std): those defaults are ours, rsl-rl's usual values, and marked so."""
 
-    LEGACY: ClassVar[dict[str, Any]] = {"bf16": False}
+    LEGACY: ClassVar[dict[str, Any]] = {"bf16": False, "schedule": "adaptive"}
     """Fields added after runs were stored, at the value those runs had (`core.spec.LEGACY`)."""
 
     num_envs: int = 8192
@@ -39,6 +43,10 @@ class PPOSpec:
     """Passes over each batch (num_learning_epochs)."""
     kl_target: float = 0.016
     """Desired KL of the adaptive learning-rate schedule."""
+    schedule: str = "adaptive"
+    """Ours: the learning rate, "adaptive" (rsl-rl's KL-driven schedule, from `learning_rate`,
+    aiming at `kl_target`), "fixed" (`learning_rate` throughout) or "linear" (from `learning_rate`
+    at the first iteration down to `learning_rate` / iterations at the last, set by the trainer)."""
     hidden: tuple[int, ...] = (256, 128, 64)
     """Hidden units of the actor and the critic MLPs."""
     activation: str = "elu"
@@ -82,6 +90,11 @@ class PPOSpec:
         return robots_bytes(self.num_envs) + rollout + 2 * 4 * 4 * params
 
     def validate(self, where: str) -> None:
+        if self.schedule not in SCHEDULES:
+            raise UserError(
+                f"{where}.schedule = {self.schedule!r}: choose one of {', '.join(SCHEDULES)}"
+                f"{closest(self.schedule, SCHEDULES)}"
+            )
         for name in ("num_envs", "horizon", "minibatch_size", "epochs", "total_steps", "save_interval"):
             if getattr(self, name) < 1:
                 raise UserError(f"{where}.{name} must be at least 1, got {getattr(self, name)}")
