@@ -44,7 +44,9 @@ def freefall(
 @bench_app.command("train")
 @user_errors
 def train(
-    num_envs: Annotated[int, typer.Option("--num-envs", min=4, max=MAX_ENVS, help="Robots per PPO batch.")] = 512,
+    num_envs: Annotated[
+        int, typer.Option("--num-envs", "--envs", min=4, max=MAX_ENVS, help="Robots per PPO batch.")
+    ] = 512,
     horizon: Annotated[int, typer.Option(min=1, help="Control steps per robot per PPO iteration.")] = 24,
     control_hz: Annotated[
         float,
