@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ballbot_lab.humanoid.metrics import METRICS, five_metrics, reduction
-from ballbot_lab.report.stats import metric_intervals, paired_intervals, seed_intervals
+from ballbot_lab.report.stats import mean_interval, metric_intervals, paired_intervals, seed_intervals
 
 
 def _falls(n: int = 60, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -105,3 +105,17 @@ def test_one_fall_or_a_zero_free_fall_gives_no_interval():
         red = result["mean_max_fz"].reduction
         assert np.isnan(red.value) and np.isnan(red.lo) and np.isnan(red.hi)
         assert result["mean_max_fz"].value.value == pytest.approx(150.0)
+
+
+def test_mean_interval_over_seeds_and_items():
+    constant = mean_interval(np.full((3, 20), 0.25))
+    assert (constant.value, constant.lo, constant.hi, constant.n_falls, constant.n_seeds) == (0.25, 0.25, 0.25, 20, 3)
+    assert np.isnan(mean_interval([0.5]).lo) and mean_interval([0.5]).value == 0.5
+    rng = np.random.default_rng(1)
+    items = rng.normal(0.1, 0.2, size=200)
+    one = mean_interval(items)  # one seed: the percentile bootstrap of a mean, about +-1.96 standard errors
+    half = 1.96 * items.std() / np.sqrt(len(items))
+    assert one.value == pytest.approx(items.mean()) and one.lo < one.value < one.hi
+    assert (one.hi - one.lo) / 2 == pytest.approx(half, rel=0.15)
+    shifted = mean_interval(np.stack([items, items + 0.2]))  # two seeds apart: the seeds' spread widens it
+    assert shifted.value == pytest.approx(items.mean() + 0.1) and shifted.hi - shifted.lo > 2 * (one.hi - one.lo)
