@@ -3,7 +3,8 @@
 A tuned recipe beside Table 3.1's values, or two budgets of one method, are different trainings: a
 figure draws them as separate lines and a table must not average them as seeds of one method. Both
 ask the same question of a group of runs: the dotted spec fields (`core.spec.flat_fields`), but the
-ones the caller ignores, whose values differ among them.
+ones the caller ignores, whose values differ among them (`settings_labels`). A table row then
+counts one training's runs (`one_training`).
 """
 
 from __future__ import annotations
