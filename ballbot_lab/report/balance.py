@@ -245,7 +245,7 @@ def latest_run(s: Session, paradigm: str, controller: str, sweep: str | None = N
             f"no finished balance run of {paradigm} with {CONTROLLER_LABELS.get(controller, controller)}"
             f"{where}; run `ballbot-lab sweep {BALANCE_SWEEP}`"
         )
-    return max(runs, key=lambda r: (r.ended_at or r.created_at, r.id))
+    return max(runs, key=lambda r: r.finished)
 
 
 def load_trace(s: Session, record: store_runs.RunRecord, files: RunFiles | None = None) -> BalanceTrace:

@@ -89,7 +89,7 @@ def _choose_physics(runs: Sequence[store_runs.RunRecord], physics: str | None) -
     if physics is None and default in counts:
         chosen, why = default, " (the default specs')"
     elif physics is None:
-        latest = max(runs, key=_finished)
+        latest = max(runs, key=lambda r: r.finished)
         chosen, why = _physics_of(latest), " (that of the most recently finished run)"
     elif physics in counts:
         chosen, why = physics, ""
@@ -124,11 +124,6 @@ def _results(
     return pd.DataFrame(rows, columns=list(RESULT_COLUMNS)), notes
 
 
-def _finished(r: store_runs.RunRecord) -> tuple:
-    """Sort key: when the run finished (ties by id)."""
-    return (r.ended_at or r.created_at, r.id)
-
-
 def _method_rows(
     runs: list[store_runs.RunRecord],
     metrics: dict[str, list[tuple[str, int, float]]],
@@ -137,16 +132,12 @@ def _method_rows(
     physics: str | None,
 ) -> tuple[list[dict], list[str]]:
     """Result rows of (train, test) from runs of one physics, and notes on what was left out."""
-    by_method: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
-    for r in runs:
-        by_method[method_of(r)].append(r)
+    by_method, notes = _trainings_by_method(runs, train, test)
     latest: dict[str, dict[int, store_runs.RunRecord]] = defaultdict(dict)
     superseded = 0
-    rows, notes = [], []
-    for method, method_runs in by_method.items():
-        counted, note = _one_training(method_runs, f"{method} ({train} -> {test})")
-        notes += note
-        for r in sorted(counted, key=_finished):
+    rows: list[dict] = []
+    for method, counted in by_method.items():
+        for r in sorted(counted, key=lambda r: r.finished):
             seeds = latest[method]
             superseded += r.spec["spec"]["seed"] in seeds
             seeds[r.spec["spec"]["seed"]] = r  # later runs replace earlier ones
@@ -171,6 +162,20 @@ def _method_rows(
     return rows, notes
 
 
+def _trainings_by_method(
+    runs: list[store_runs.RunRecord], train: str, test: str
+) -> tuple[dict[str, list[store_runs.RunRecord]], list[str]]:
+    """Per method, its runs of one training (`_one_training`), and the notes on the runs left out."""
+    by_method: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
+    for r in runs:
+        by_method[method_of(r)].append(r)
+    counted, notes = {}, []
+    for method, method_runs in by_method.items():
+        counted[method], note = _one_training(method_runs, f"{method} ({train} -> {test})")
+        notes += note
+    return counted, notes
+
+
 def _one_training(runs: list[store_runs.RunRecord], where: str) -> tuple[list[store_runs.RunRecord], list[str]]:
     """Of one method's runs, those of one training (`settings.one_training`; `_NOT_TRAINING` and,
     for a controller that does not learn, the `_LEARNING` sections aside) and the note."""
@@ -179,7 +184,7 @@ def _one_training(runs: list[store_runs.RunRecord], where: str) -> tuple[list[st
     unused = {k for rid, f in flat.items() if specs[rid].controller != "ppo" for k in f if k.startswith(_LEARNING)}
     labels = settings_labels(flat, {*_NOT_TRAINING, *unused})
     ids, notes = one_training(
-        labels, {rid: spec.seed for rid, spec in specs.items()}, {r.id: _finished(r) for r in runs}, where
+        labels, {rid: spec.seed for rid, spec in specs.items()}, {r.id: r.finished for r in runs}, where
     )
     return [r for r in runs if r.id in set(ids)], notes
 
@@ -241,24 +246,17 @@ def ch3_traces(
     of one physics (chosen as by `ch3_results`); per method, how many test falls that is the worst
     of (the unflagged `eval/<test>/episode_max_fz` rows of its runs; for the free fall, the distinct
     starts (eval seed, fall) among theirs); and notes naming the physics and, where a method's runs
-    were trained differently, the runs of the one training counted (as in `ch3_results`). A missing file, or one
-    whose checksum differs from the stored one, is an error (`RunFiles.verified`)."""
+    were trained differently, the runs of the one training counted (as in `ch3_results`). A missing
+    file, or one whose checksum differs from the stored one, is an error (`RunFiles.verified`)."""
     files = files or default_files(s)
     traces: dict[str, tuple[np.ndarray, tuple[str, ...], float]] = {}
     best: dict[str, float] = {}
     measured: dict[str, set[tuple[object, ...]]] = defaultdict(set)
     runs = [r for r in policy_runs(s, sweep) if r.spec["spec"]["arms"] == train]
     chosen, notes = _choose_physics(runs, physics)
-    by_method: dict[str, list[store_runs.RunRecord]] = defaultdict(list)
-    for r in runs:
-        if _physics_of(r) == chosen:
-            by_method[method_of(r)].append(r)
-    counted = []
-    for method, method_runs in by_method.items():
-        kept, note = _one_training(method_runs, f"{method} ({train} -> {test})")
-        counted += kept
-        notes += note
-    for r in counted:
+    by_method, more = _trainings_by_method([r for r in runs if _physics_of(r) == chosen], train, test)
+    notes += more
+    for r in (r for counted in by_method.values() for r in counted):
         art = next((a for a in store_results.list_artifacts(s, r.id) if a.name == f"eval_traces/{test}"), None)
         if art is None:
             continue

@@ -84,7 +84,7 @@ def ch4_results(session: Session, table_id: str, sweep: str | None = None) -> pd
         notes += note
         latest: dict[int, tuple[Ch4PolicySpec, dict[str, float]]] = {}
         last = ""
-        for r in sorted(counted, key=lambda r: (r.ended_at or r.created_at, r.id)):
+        for r in sorted(counted, key=lambda r: r.finished):
             values = {key: value for key, _, value in summaries[r.id] + poses[r.id]}
             if "summary/t_delta_m" in values:
                 latest[specs[r.id].seed], last = (specs[r.id], values), r.id  # later runs replace earlier ones
@@ -101,7 +101,7 @@ def _one_training(
 ) -> tuple[list[store_runs.RunRecord], list[str]]:
     labels = settings_labels(flat_specs({r.id: specs[r.id] for r in runs}), _NOT_TRAINING)
     seeds = {r.id: specs[r.id].seed for r in runs}
-    ids, notes = one_training(labels, seeds, {r.id: (r.ended_at or r.created_at, r.id) for r in runs}, row)
+    ids, notes = one_training(labels, seeds, {r.id: r.finished for r in runs}, row)
     return [r for r in runs if r.id in set(ids)], notes
 
 

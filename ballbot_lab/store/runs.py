@@ -49,6 +49,11 @@ class RunRecord:
     run_dir: str | None  # relative to the run root (store/files.py); None until it is done
     sweeps: tuple[str, ...]  # names of the sweeps it belongs to, oldest sweep first
 
+    @property
+    def finished(self) -> tuple[datetime, str]:
+        """Sort key: when the run finished (its creation where it has not), ties by id."""
+        return (self.ended_at or self.created_at, self.id)
+
 
 @dataclass(frozen=True)
 class RunEventRecord:
