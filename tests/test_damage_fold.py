@@ -1,38 +1,25 @@
-"""The C pass of the damage accounting (`humanoid/_fold.c`) against its definition in numpy.
+"""The C pass of the damage accounting (`humanoid/_fold.c`) against its definition, and the one
+accounting on numpy against the same code on torch (what the warp engine's device runs).
 
-`reference_body_sums` is the whole-array numpy code the C pass replaced (one pass per reduction
-over the (n, K, nbody, 3) records): on random chunks with invalid steps, bodies off the mask and
-non-contiguous views of a simulator record, the sums agree to rounding (added in another order)
-and the maxima and their bodies exactly. The rest of the accounting, on the pass's results, is
-tested by hand here and in test_rewards.py.
+`damage.body_sums` is the whole-array code the C pass replaced (one pass per reduction over the
+(n, K, nbody, 3) records; the torch path runs it): on random chunks with invalid steps, bodies off
+the mask and non-contiguous views of a simulator record, the sums agree to rounding (added in
+another order) and the maxima and their bodies exactly. The rest of the accounting, on the pass's
+results, is tested by hand here and in test_rewards.py.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
+from array_api_compat import torch as torch_xp
 
+from ballbot_lab.core.arrays import host, numpy_xp
 from ballbot_lab.humanoid import _fold  # type: ignore[attr-defined]
-from ballbot_lab.humanoid.damage import DamageAccumulator
+from ballbot_lab.humanoid.damage import _STATS, DamageAccumulator, body_sums
 
 NBODY, NJOINT, GRAVITY = 7, 4, np.array([0.0, 0.0, -9.81])
-
-
-def reference_body_sums(force, acc, gravity, mask, mass2, valid) -> tuple[np.ndarray, ...]:
-    """The reductions over bodies as the numpy accounting computed them before the C pass, one
-    whole-array pass each, on the records with invalid steps zeroed: (norm2, sc, fz, body, sm,
-    body_max), `body_max` the maximum over steps of every body's F_z (invalid steps give 0)."""
-    force = np.where(valid[:, :, None, None], force, 0.0)
-    acc = np.where(valid[:, :, None, None], acc + gravity, 0.0)
-    fz = -force[..., 2]
-    norm2 = np.einsum("nkbj,nkbj->nkb", force, force)
-    norm2[..., ~mask] = 0.0
-    masked_fz = fz.copy()
-    masked_fz[..., ~mask] = -np.inf
-    body = masked_fz.argmax(axis=2)
-    step_fz = np.take_along_axis(masked_fz, body[..., None], axis=2)[..., 0]
-    sm = np.einsum("nkbj,nkbj,b->nk", acc, acc, mass2)
-    return norm2.max(axis=2), norm2.sum(axis=2), step_fz, body, sm, fz.max(axis=1)
 
 
 def _chunk(rng: np.random.Generator, n: int, k: int):
@@ -60,7 +47,7 @@ def test_c_pass_equals_the_numpy_reductions_on_strided_records():
             np.empty((n, NBODY)),
         ]
         _fold.body_sums(force, acc, GRAVITY, mask, mass2, valid, *got)
-        want = reference_body_sums(force, acc, GRAVITY, mask, mass2, valid)
+        want = body_sums(numpy_xp, force, acc, GRAVITY, mask, mass2, valid)
         names = ("norm2", "sc", "fz", "body", "sm")
         for name, g, w in zip(names, got[:5], want[:5], strict=True):
             exact = name in ("fz", "body")  # a maximum of read values and its body: the same chosen
@@ -69,6 +56,41 @@ def test_c_pass_equals_the_numpy_reductions_on_strided_records():
         # takes the maximum with its running maxima, which start at 0 (`DamageAccumulator.update`)
         np.testing.assert_array_equal(np.maximum(got[5], 0.0), np.maximum(want[5], 0.0))
         assert (~valid).any() or n == 1
+
+
+def test_the_accumulator_on_torch_keeps_the_statistics_of_the_numpy_accumulator():
+    """The same chunks folded by the C pass on numpy and by `body_sums` and the array-API code on
+    torch (float64 here, so that only the order of additions differs): equal to rounding, and the
+    bodies, steps and impact steps exactly."""
+    rng = np.random.default_rng(5)
+    mask = np.array([True, True, False, True, True, True, False])
+    mass = rng.uniform(0.5, 5.0, NBODY)
+    n, k = 6, 8
+    accs = [
+        DamageAccumulator(n, mask, mass, 0.0025, trace_steps=3 * k),
+        DamageAccumulator(n, mask, mass, 0.0025, trace_steps=3 * k, xp=torch_xp, device="cpu", dtype=torch.float64),
+    ]
+    ids, sub = np.arange(n), np.array([0, 2, 3, 5])
+    steps = np.zeros(n, np.int64)
+    for chunk_ids in (ids, sub, ids):
+        force, acc, joint, valid = _chunk(rng, len(chunk_ids), k)
+        sums = []
+        for a in accs:
+            args = (chunk_ids, steps[chunk_ids], force, joint, acc, valid)
+            if a.xp is torch_xp:
+                args = tuple(torch.as_tensor(np.ascontiguousarray(x)) for x in args)
+            sums.append(a.update(*args, gravity=GRAVITY))
+        for name in sums[0]:
+            np.testing.assert_allclose(host(sums[1][name]), sums[0][name], rtol=1e-12, atol=1e-9, err_msg=name)
+        steps[chunk_ids] += valid.sum(axis=1)
+    want, got = accs[0], accs[1].on_host()
+    assert isinstance(accs[1].max_fz, torch.Tensor) and isinstance(got.max_fz, np.ndarray)
+    for name in (*_STATS, "impact_step", "trace"):
+        exact = name in ("max_fz", "max_fz_body", "max_fz_step", "body_max_fz", "impact_step", "trace")
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=0 if exact else 1e-12, err_msg=name)
+    assert want.max_fz.max() > 0 and (want.impact_step >= 0).any()
+    accs[1].reset(torch.as_tensor([1, 4]))
+    assert (accs[1].on_host().max_fz[[1, 4]] == 0).all() and (accs[1].on_host().impact_step[[1, 4]] == -1).all()
 
 
 def test_the_accumulator_over_chunks_keeps_the_peak_its_body_and_step():

@@ -52,6 +52,7 @@ import numpy as np
 from ballbot_lab.balance.metrics import ENDINGS
 from ballbot_lab.balance.physics import BalancePhysics
 from ballbot_lab.balance.spec import BalanceSpec
+from ballbot_lab.core.arrays import numpy_xp
 
 OBS_DIM = 18
 ACT_DIM = 3
@@ -121,6 +122,10 @@ class BalanceTask:
     rng) or `reset_to` (given states); a finished robot keeps its last state until the caller
     resets it, as in `falls.task.FallTask`.
     """
+
+    xp = numpy_xp
+    """Its arrays are numpy's, on the host (C MuJoCo only)."""
+    device = "cpu"
 
     def __init__(self, spec: BalanceSpec, num_envs: int, *, nthread: int = 0, seed: int | None = None):
         spec.validate("spec")

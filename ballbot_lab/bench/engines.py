@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ballbot_lab.bench.freefall import NEVER_SETTLE
+from ballbot_lab.core.arrays import host
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.engines import make_simulator
 from ballbot_lab.engines.base import DEVICE_ENV, c_forward, quiet_warp, start
@@ -95,7 +96,7 @@ def agreement(device: str, falls: int = 16) -> tuple[list[Agreement], bool]:
     want, ncon = c_forward(m, qpos, qvel, ctrl)
     sim = WarpSimulator(m, falls, device=device)
     ids = start(sim, qpos, qvel, ctrl)
-    got = sim.get("sensordata", ids)
+    got = host(sim.get("sensordata", ids))
     rows = []
     for name, part, unit in (
         ("contact force per body", fm.force_slice, "N"),

@@ -1,9 +1,12 @@
 """The engine interface the humanoid's tasks step through, and the choice of engine and device.
 
 A `Simulator` holds `n` copies ("worlds") of one MjModel. Robots are addressed by index arrays
-`ids`; every array in or out is a numpy float64 array of len(ids) rows, whatever the engine keeps
-inside, so that the damage accounting (`humanoid.engine.fold_chunk`) and the tasks' observation and
-reward code are one implementation for both engines.
+`ids`; every array out is one of len(ids) rows in the engine's array namespace `xp` on its
+`device`: numpy float64 on the host for C MuJoCo, torch float32 tensors on the GPU (or Warp's CPU
+device) for MuJoCo Warp, so that nothing leaves the device between control steps. The damage
+accounting (`humanoid.engine.fold_chunk`) and the tasks' observation and reward code are written
+once against `xp` (`core/arrays.py`), one implementation for both engines. Arrays in (`ids`,
+`set`'s values, `rollout`'s control) may be numpy or of `xp`.
 """
 
 from __future__ import annotations
@@ -36,14 +39,26 @@ class Simulator(Protocol):
     n: int
     model: mujoco.MjModel
 
+    @property
+    def xp(self) -> Any:
+        """The array-api-compat namespace of the arrays it returns (numpy or torch)."""
+
+    @property
+    def device(self) -> Any:
+        """Where they live ("cpu", or a torch device)."""
+
+    @property
+    def dtype(self) -> Any:
+        """Their floating type: float64 (C MuJoCo) or float32 (MuJoCo Warp)."""
+
     def reset(self, ids: np.ndarray) -> None:
         """Worlds `ids` back to the model's defaults (qpos0, zero velocities, controls and time)."""
 
-    def get(self, field: str, ids: np.ndarray) -> np.ndarray:
+    def get(self, field: str, ids: Any) -> Any:
         """A copy of `field` ("qpos", "qvel", "ctrl", "sensordata", ...) of worlds `ids`, (len(ids), size)."""
         ...
 
-    def set(self, field: str, ids: np.ndarray, values: np.ndarray) -> None:
+    def set(self, field: str, ids: Any, values: Any) -> None:
         """Write `field` ("qpos", "qvel", "ctrl") of worlds `ids`."""
 
     def forward(self, ids: np.ndarray) -> None:
@@ -52,20 +67,22 @@ class Simulator(Protocol):
     def rollout(
         self,
         steps: int,
-        ids: np.ndarray,
+        ids: Any,
         *,
-        control: np.ndarray | None = None,
+        control: Any = None,
         record: tuple[str, ...] = RECORD,
         out: dict[str, np.ndarray] | None = None,
-    ) -> dict[str, np.ndarray]:
+    ) -> dict[str, Any]:
         """Step worlds `ids` `steps` times, with `control` (len(ids), steps, nu) applied at each step
         (else the controls held), and return each `record` field after every step, (len(ids), steps,
-        size). Worlds outside `ids` keep their state."""
+        size). Worlds outside `ids` keep their state. `out`: host arrays to record into (C MuJoCo;
+        MuJoCo Warp records into its own device buffers and returns views of them, which its next
+        rollout of as many steps overwrites)."""
         ...
 
-    def warnings(self, ids: np.ndarray) -> np.ndarray:
-        """MuJoCo's warning counters of worlds `ids`, (len(ids), mjNWARNING); a count that grows
-        during a step flags the robot's episode."""
+    def warnings(self, ids: Any) -> np.ndarray:
+        """MuJoCo's warning counters of worlds `ids`, (len(ids), mjNWARNING), on the host; a count
+        that grows during a step flags the robot's episode."""
         ...
 
 

@@ -6,13 +6,18 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from ballbot_lab.core.arrays import numpy_xp
 from ballbot_lab.engines.base import RECORD
 
 
 class BatchSimulator:
-    """`Simulator` over one `Batch`: fields are read and written through its bound views."""
+    """`Simulator` over one `Batch`: fields are read and written through its bound views, numpy
+    float64 arrays on the host."""
 
     engine = "mujoco"
+    xp = numpy_xp
+    device = "cpu"
+    dtype = np.float64
 
     def __init__(self, model: mujoco.MjModel, n: int, *, nthread: int = 0):
         self.model, self.n = model, n

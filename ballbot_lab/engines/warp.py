@@ -5,8 +5,9 @@ every world with a full control schedule and then puts back the state (qpos, qve
 warm start, time) of the worlds outside `ids`. One control step (its physics steps, the control
 schedule written into `ctrl` before each and the records copied out after each) is a single
 function of device copies and MuJoCo Warp kernels; on CUDA it is captured once per step count as a
-graph and launched as one. The records come back to the host as float64 numpy arrays, once per
-rollout, where the one damage accounting (`humanoid.engine.fold_chunk`) reads them.
+graph and launched as one. Every array out is a torch float32 tensor on the engine's device: the
+records are views of the rollout's device buffers, which the one damage accounting
+(`humanoid.engine.fold_chunk`, in the array API) reads where they are.
 
 Preallocated room: `nconmax` contacts and `njmax` constraint rows per world (sized for the robot on
 a floor; BALLBOT_LAB_WARP_NCONMAX / BALLBOT_LAB_WARP_NJMAX override). MuJoCo Warp drops what does not
@@ -25,6 +26,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import torch
+from array_api_compat import torch as torch_xp
 
 from ballbot_lab.engines.base import RECORD, EngineOverflow, quiet_warp
 
@@ -52,15 +54,18 @@ class WarpSimulator:
     """`Simulator` of `n` worlds on MuJoCo Warp (`device`: "cpu", "cuda" or "cuda:N")."""
 
     engine = "warp"
+    xp = torch_xp
+    dtype = torch.float32
 
     def __init__(self, model: mujoco.MjModel, n: int, *, device: str = "cpu"):
         self.model, self.n = model, n
-        self.device = wp.get_device(device)
+        self.warp_device = wp.get_device(device)
         self.nconmax, self.njmax = capacities(model)
-        self.torch_device = wp.device_to_torch(self.device)
+        self.torch_device = wp.device_to_torch(self.warp_device)
+        self.device = torch.device(self.torch_device)
         # on CUDA, torch's copies and Warp's kernels go to one stream of their own, in order (and
         # graph capture needs a stream other than the legacy default one)
-        self.torch_stream = torch.cuda.Stream(self.torch_device) if self.device.is_cuda else None
+        self.torch_stream = torch.cuda.Stream(self.torch_device) if self.warp_device.is_cuda else None
         self.stream = wp.stream_from_torch(self.torch_stream) if self.torch_stream is not None else None
         with self._on_device():
             self.m = mjw.put_model(model)
@@ -68,11 +73,11 @@ class WarpSimulator:
         self._views: dict[str, torch.Tensor] = {}
         self._buffers: dict[tuple[int, tuple[str, ...]], tuple[Any, dict[str, Any]]] = {}
         self._graphs: dict[tuple[int, tuple[str, ...]], Any] = {}
-        self.capture = self.device.is_cuda
+        self.capture = self.warp_device.is_cuda
 
     @contextmanager
     def _on_device(self) -> Iterator[None]:
-        with wp.ScopedDevice(self.device):
+        with wp.ScopedDevice(self.warp_device):
             if self.torch_stream is None:
                 yield
                 return
@@ -86,26 +91,29 @@ class WarpSimulator:
             self._views[field] = wp.to_torch(getattr(self.d, field))
         return self._views[field]
 
-    def _ids(self, ids: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(ids, np.int64), device=self.torch_device)
+    def _ids(self, ids: Any) -> torch.Tensor:
+        return torch.as_tensor(ids, dtype=torch.int64, device=self.device)
 
-    def get(self, field: str, ids: np.ndarray) -> np.ndarray:
+    def _everyone(self, idx: torch.Tensor) -> bool:
+        return len(idx) == self.n and bool((idx == torch.arange(self.n, device=self.device)).all())
+
+    def get(self, field: str, ids: Any) -> torch.Tensor:
         with self._on_device():
-            return self.view(field)[self._ids(ids)].to("cpu", torch.float64).numpy()
+            return self.view(field)[self._ids(ids)]
 
-    def set(self, field: str, ids: np.ndarray, values: np.ndarray) -> None:
+    def set(self, field: str, ids: Any, values: Any) -> None:
         with self._on_device():
             view = self.view(field)
-            view[self._ids(ids)] = torch.as_tensor(np.asarray(values), dtype=view.dtype).to(self.torch_device)
+            view[self._ids(ids)] = torch.as_tensor(values, dtype=view.dtype, device=self.device)
 
     # ------------------------------------------------------------------ stepping
-    def reset(self, ids: np.ndarray) -> None:
-        mask = np.zeros(self.n, bool)
-        mask[np.asarray(ids)] = True
+    def reset(self, ids: Any) -> None:
         with self._on_device():
-            mjw.reset_data(self.m, self.d, reset=wp.array(mask, dtype=bool))
+            mask = torch.zeros(self.n, dtype=torch.bool, device=self.device)
+            mask[self._ids(ids)] = True
+            mjw.reset_data(self.m, self.d, reset=wp.from_torch(mask, dtype=wp.bool))
 
-    def forward(self, ids: np.ndarray) -> None:
+    def forward(self, ids: Any) -> None:
         """Every world's derived quantities (MuJoCo Warp computes all worlds; the others' state is
         unchanged by a forward pass)."""
         with self._on_device():
@@ -114,45 +122,42 @@ class WarpSimulator:
     def rollout(
         self,
         steps: int,
-        ids: np.ndarray,
+        ids: Any,
         *,
-        control: np.ndarray | None = None,
+        control: Any = None,
         record: tuple[str, ...] = RECORD,
         out: dict[str, np.ndarray] | None = None,
-    ) -> dict[str, np.ndarray]:
+    ) -> dict[str, torch.Tensor]:
+        """See `Simulator.rollout`; `out` is not used (the records stay in the device buffers)."""
         with self._on_device():
-            return self._rollout(steps, np.asarray(ids), control, record, out)
+            return self._rollout(steps, self._ids(ids), control, record)
 
-    def _rollout(
-        self,
-        steps: int,
-        ids: np.ndarray,
-        control: np.ndarray | None,
-        record: tuple[str, ...],
-        out: dict[str, np.ndarray] | None,
-    ) -> dict[str, np.ndarray]:
-        idx = self._ids(ids)
+    def _rollout(self, steps: int, idx: torch.Tensor, control: Any, record: tuple[str, ...]) -> dict[str, torch.Tensor]:
         schedule, records = self._buffers_for(steps, record)
         sched = wp.to_torch(schedule)
-        others = self._ids(np.setdiff1d(np.arange(self.n), ids))
-        if control is None or len(others):  # the worlds no control is given for hold theirs
+        everyone = self._everyone(idx)
+        if not everyone:
+            left_out = torch.ones(self.n, dtype=torch.bool, device=self.device)
+            left_out[idx] = False
+            others = torch.nonzero(left_out)[:, 0]
+        if control is None or not everyone:  # the worlds no control is given for hold theirs
             sched[:] = self.view("ctrl")[None]
         if control is not None:
-            given = torch.as_tensor(np.asarray(control), dtype=torch.float32).to(self.torch_device)
-            sched[:, idx] = given.transpose(0, 1)
-        kept = {f: self.view(f)[others].clone() for f in STATE} if len(others) else {}
+            given = torch.as_tensor(control, dtype=torch.float32, device=self.device)
+            if everyone:
+                sched.copy_(given.transpose(0, 1))
+            else:
+                sched[:, idx] = given.transpose(0, 1)
+        kept = {} if everyone else {f: self.view(f)[others].clone() for f in STATE}
         self._launch(steps, record, schedule, records)
         for f, values in kept.items():
             self.view(f)[others] = values
         self.check_overflow()
-        result = {}
-        for f in record:
-            host = wp.to_torch(records[f])[:, idx].transpose(0, 1).to("cpu", torch.float64).numpy()
-            if out is not None and f in out:
-                out[f][...] = host
-                host = out[f]
-            result[f] = host
-        return result
+        # (steps, n, size) buffers as (len(ids), steps, size): a view for the whole batch
+        return {
+            f: wp.to_torch(records[f]).transpose(0, 1) if everyone else wp.to_torch(records[f])[:, idx].transpose(0, 1)
+            for f in record
+        }
 
     def _buffers_for(self, steps: int, record: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
         key = (steps, record)
@@ -212,7 +217,7 @@ class WarpSimulator:
             worlds = wp.to_torch(self.d.contact.worldid)[:nacon].cpu().numpy()
         return np.bincount(worlds, minlength=self.n)
 
-    def warnings(self, ids: np.ndarray) -> np.ndarray:
+    def warnings(self, ids: Any) -> np.ndarray:
         """MuJoCo Warp keeps no warning counters: zeros (a failed simulation still shows as
         non-finite records, which the damage accounting flags)."""
         return np.zeros((len(ids), mujoco.mjtWarning.mjNWARNING.value))

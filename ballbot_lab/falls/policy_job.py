@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ballbot_lab.core.arrays import host
 from ballbot_lab.core.results import Artifact, JobResult, Stage, job_result
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.falls.spec import PolicySpec
@@ -170,7 +171,8 @@ def rollout(task: FallTask, states: list, policy: Policy) -> Rollouts:
         saturated[ids] += np.abs(np.asarray(actions, float)) >= 1.0
 
     flagged = run_episodes(task, states, policy, on_actions=count)
-    return _rollouts(task.fm, task.acc, flagged, task.sim_steps, saturated, task.control_steps.copy())
+    steps, control_steps = (host(a).copy() for a in (task.sim_steps, task.control_steps))
+    return _rollouts(task.fm, task.acc.on_host(), flagged, steps, saturated, control_steps)
 
 
 def free_fall(task: FallTask, states: list, nthread: int = 0) -> Rollouts:

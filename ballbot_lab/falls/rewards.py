@@ -13,8 +13,9 @@ the spec's one `scale`. The total reward of a step is the sum of its terms, alwa
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
+from ballbot_lab.core.arrays import namespace
 from ballbot_lab.falls.spec import RewardSpec
 
 TERMS = ("r_m", "r_eb", "r_ej", "r_em")
@@ -23,40 +24,41 @@ TERMS = ("r_m", "r_eb", "r_ej", "r_em")
 def reward_terms(
     spec: RewardSpec,
     *,
-    joint_speed: np.ndarray,
-    done: np.ndarray,
-    max_sc: np.ndarray,
-    max_sy: np.ndarray,
-    max_sm: np.ndarray,
-    top_sc: np.ndarray,
-    top_sy: np.ndarray,
-) -> dict[str, np.ndarray]:
+    joint_speed: Any,
+    done: Any,
+    max_sc: Any,
+    max_sy: Any,
+    max_sm: Any,
+    top_sc: Any,
+    top_sy: Any,
+) -> dict[str, Any]:
     """Each term for a batch of robots at one control step.
 
     joint_speed: ||qdot|| of the 14 arm joints at the end of the step; done: whether the episode
     ends with this step; max_*: the episode's running maxima of S_c, S_y, S_m so far (this step
-    included); top_*: its five largest S_c and S_y so far.
+    included); top_*: its five largest S_c and S_y so far. Arrays of numpy or torch (one namespace).
     """
-    zero = np.zeros_like(joint_speed, dtype=float)
-    terms = {name: zero.copy() for name in TERMS}
+    xp = namespace(joint_speed, max_sc)
+    terms = {name: xp.zeros_like(max_sc) for name in TERMS}
     v = spec.variant
     if v == "dense":
         terms["r_eb"] = spec.w_b * max_sc
         terms["r_ej"] = spec.w_j * max_sy
     else:
         terms["r_m"] = spec.w_v * joint_speed
-        end = np.asarray(done, bool)
+        end = xp.astype(xp.asarray(done), xp.bool)
         if v == "mean":
-            terms["r_eb"] = np.where(end, spec.w_b * top_sc.mean(axis=1), 0.0)
-            terms["r_ej"] = np.where(end, spec.w_j * top_sy.mean(axis=1), 0.0)
+            terms["r_eb"] = xp.where(end, spec.w_b * xp.mean(top_sc, axis=1), 0.0)
+            terms["r_ej"] = xp.where(end, spec.w_j * xp.mean(top_sy, axis=1), 0.0)
         else:
-            terms["r_eb"] = np.where(end, spec.w_b * max_sc, 0.0)
-            terms["r_ej"] = np.where(end, spec.w_j * max_sy, 0.0)
+            terms["r_eb"] = xp.where(end, spec.w_b * max_sc, 0.0)
+            terms["r_ej"] = xp.where(end, spec.w_j * max_sy, 0.0)
         if v == "momentum":
-            terms["r_em"] = np.where(end, spec.w_m * max_sm, 0.0)
+            terms["r_em"] = xp.where(end, spec.w_m * max_sm, 0.0)
     return {name: spec.scale * value for name, value in terms.items()}
 
 
-def total(terms: dict[str, np.ndarray]) -> np.ndarray:
+def total(terms: dict[str, Any]) -> Any:
     """The reward: the sum of its terms."""
-    return np.sum([terms[name] for name in TERMS], axis=0)
+    xp = namespace(*terms.values())
+    return xp.sum(xp.stack([terms[name] for name in TERMS]), axis=0)

@@ -15,17 +15,24 @@ simulator step (`sim.sim_hz`, thesis Fig. 3.2), each increment held for the phys
 moves once per control step, at 12.5/200 Hz in 16 increments.
 An episode ends when the robot lies on the ground (`GroundRule`), at `sim.episode_s` (a time-out),
 or when MuJoCo warns or the state turns non-finite (flagged; its rewards are zero).
+
+Arrays: the task's state, its observations, rewards and damage statistics live in the simulator's
+namespace (`Simulator.xp`): numpy float64 on the C MuJoCo engine, torch float32 tensors on the warp
+engine's device, where they stay (one implementation, `core/arrays.py`). A reset draws its falls on
+the host from the task's seeded numpy generator (the same falls on either engine) and writes only
+the new states to the device. `run_episodes` hands the policy numpy observations.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
 
+from ballbot_lab.core.arrays import device_of, host, namespace, nan_to_num
 from ballbot_lab.core.spec import SimSpec
 from ballbot_lab.engines import make_simulator
 from ballbot_lab.falls.rewards import reward_terms, total
@@ -42,15 +49,15 @@ ACT_DIM = 14
 
 @dataclass(frozen=True)
 class StepResult:
-    """One control step of the robots `ids`."""
+    """One control step of the robots `ids` (arrays of the task's namespace, `FallTask.xp`)."""
 
-    ids: np.ndarray
-    obs: np.ndarray
-    reward: np.ndarray
-    terms: dict[str, np.ndarray]
-    done: np.ndarray
-    time_out: np.ndarray
-    flagged: np.ndarray
+    ids: Any
+    obs: Any
+    reward: Any
+    terms: dict[str, Any]
+    done: Any
+    time_out: Any
+    flagged: Any
 
 
 class FallTaskSpec(Protocol):
@@ -95,11 +102,19 @@ class FallTask:
         self.fm: FallModel = load_fall_model(spec.physics)
         fm = self.fm
         self.sim = make_simulator(fm.model, num_envs, spec.sim.engine, nthread=nthread)
+        self.xp, self.device = xp, dev = self.sim.xp, self.sim.device
         mask = np.ones(fm.nbody, bool)
         mask[fm.ball_index] = spec.count_ball
-        self.acc = DamageAccumulator(num_envs, mask, fm.body_mass, fm.model.opt.timestep, trace_steps)
+        self.acc = DamageAccumulator(
+            num_envs, mask, fm.body_mass, fm.model.opt.timestep, trace_steps, xp=xp, device=dev, dtype=self.sim.dtype
+        )
         ranges = np.array([fm.model.joint(int(j)).range for j in fm.model.actuator_trnid[fm.arm_actuator_ids, 0]])
-        self.lo, self.hi = ranges[:, 0], ranges[:, 1]
+        self.lo, self.hi = (self._array(ranges[:, i]) for i in (0, 1))
+        self._index = {
+            name: xp.asarray(getattr(fm, name), device=dev)
+            for name in ("arm_qpos_adr", "arm_dof_adr", "arm_actuator_ids")
+        }
+        """The model's index arrays, on the task's device."""
         self.decimation = spec.physics.steps_per_control(spec.sim)
         """Physics steps per control step."""
         self.hold = spec.physics.hold(spec.sim)
@@ -109,21 +124,32 @@ class FallTask:
         self.max_control_steps = -(-self.max_steps // self.decimation)
         self.settle_needed = max(1, round(spec.ground.settle_s / fm.model.opt.timestep))
         self.rng = np.random.default_rng(spec.seed if seed is None else seed)
-        self.target = np.zeros((num_envs, ACT_DIM))
-        self.prev_action = np.zeros((num_envs, ACT_DIM))
-        self.sim_steps = np.zeros(num_envs, int)
-        self.control_steps = np.zeros(num_envs, int)
-        self.settled = np.zeros(num_envs, int)
-        self.on_ground = np.zeros(num_envs, bool)
+        zeros = lambda *shape, dtype=None: xp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        self.target = zeros(num_envs, ACT_DIM, dtype=self.sim.dtype)
+        self.prev_action = zeros(num_envs, ACT_DIM, dtype=self.sim.dtype)
+        self.sim_steps = zeros(num_envs, dtype=xp.int64)
+        self.control_steps = zeros(num_envs, dtype=xp.int64)
+        self.settled = zeros(num_envs, dtype=xp.int64)
+        self.on_ground = zeros(num_envs, dtype=xp.bool)
         self.episode_arms = ["along"] * num_envs
         self.flag_reason: list[str | None] = [None] * num_envs
         self._warnings0 = np.zeros((num_envs, mujoco.mjtWarning.mjNWARNING.value))
-        self._buffers: dict[str, np.ndarray] = {}
+        self._buffers: dict[str, Any] = {}
         """The control schedule and the records of a step of all robots, reused (25 MB a step at 512
         robots and 12.5 Hz, not allocated again); a step's records are read before the next step
         overwrites them."""
         self.qpos_log: list[np.ndarray] | None = None
         """Set to a list to collect (len(ids), decimation, nq) joint positions of every step (rendering)."""
+
+    def _array(self, values: Any) -> Any:
+        """`values` (numpy or the task's namespace) as an array of the task's namespace and device,
+        floating values in the simulator's precision (`Simulator.dtype`)."""
+        xp = self.xp
+        values = xp.asarray(values, device=self.device)
+        return xp.astype(values, self.sim.dtype) if xp.isdtype(values.dtype, "real floating") else values
+
+    def _ids(self, ids: Any) -> Any:
+        return self.xp.arange(self.n, device=self.device) if ids is None else self._array(ids)
 
     # ------------------------------------------------------------------ resets
     def draw_state(self, rng: np.random.Generator, arms: str) -> tuple[np.ndarray, np.ndarray, str]:
@@ -134,28 +160,27 @@ class FallTask:
         qpos[self.fm.arm_qpos_adr] = arm_targets(arms, self.spec.init)
         return qpos, qvel, arms
 
-    def reset(
-        self, ids: np.ndarray | None = None, states: list[tuple[np.ndarray, np.ndarray, str]] | None = None
-    ) -> None:
+    def reset(self, ids: Any = None, states: list[tuple[np.ndarray, np.ndarray, str]] | None = None) -> None:
         """Start new episodes in `ids` (all by default): from `states`, else drawn from the task's rng."""
-        ids = np.arange(self.n) if ids is None else np.asarray(ids)
+        on_host = np.arange(self.n) if ids is None else host(ids)
+        ids = self._array(on_host)
         if states is None:
-            states = [self.draw_state(self.rng, self.spec.arms) for _ in ids]
+            states = [self.draw_state(self.rng, self.spec.arms) for _ in on_host]
         fm, sim = self.fm, self.sim
         sim.reset(ids)
-        self._warnings0[ids] = sim.warnings(ids)
-        for i, (_, _, arms) in zip(ids, states):
+        self._warnings0[on_host] = sim.warnings(ids)
+        for i, (_, _, arms) in zip(on_host, states):
             self.episode_arms[i] = arms
             self.flag_reason[i] = None
-        qpos = np.array([state[0] for state in states], float).reshape(len(ids), fm.model.nq)
+        qpos = np.array([state[0] for state in states], float).reshape(len(on_host), fm.model.nq)
         sim.set("qpos", ids, qpos)
-        sim.set("qvel", ids, np.array([state[1] for state in states], float).reshape(len(ids), fm.model.nv))
+        sim.set("qvel", ids, np.array([state[1] for state in states], float).reshape(len(on_host), fm.model.nv))
         pose = qpos[:, fm.arm_qpos_adr]
-        ctrl = np.zeros((len(ids), fm.model.nu))
+        ctrl = np.zeros((len(on_host), fm.model.nu))
         ctrl[:, fm.arm_actuator_ids] = pose
         sim.set("ctrl", ids, ctrl)
         sim.forward(ids)
-        self.target[ids] = pose
+        self.target[ids] = self._array(pose)
         self.prev_action[ids] = 0.0
         self.sim_steps[ids] = 0
         self.control_steps[ids] = 0
@@ -164,18 +189,18 @@ class FallTask:
         self.acc.reset(ids)
 
     # ------------------------------------------------------------------ observation
-    def observe(self, ids: np.ndarray | None = None) -> np.ndarray:
-        fm = self.fm
-        ids = np.arange(self.n) if ids is None else ids
+    def observe(self, ids: Any = None) -> Any:
+        fm, index = self.fm, self._index
+        ids = self._ids(ids)
         qpos, qvel = self.sim.get("qpos", ids), self.sim.get("qvel", ids)
         a, d = fm.root_qpos_adr, fm.root_dof_adr
         quat, linear = qpos[:, a + 3 : a + 7], qvel[:, d : d + 3]
         if self.spec.observation.frame == "base":
             linear = into_frame(quat, linear)
-        return np.concatenate(
+        return self.xp.concat(
             [
-                qpos[:, fm.arm_qpos_adr],
-                qvel[:, fm.arm_dof_adr],
+                qpos[:, index["arm_qpos_adr"]],
+                qvel[:, index["arm_dof_adr"]],
                 quat,
                 linear,
                 qvel[:, d + 3 : d + 6],  # MuJoCo's free joint: the angular velocity in the trunk's frame
@@ -185,26 +210,26 @@ class FallTask:
         )
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> StepResult:
+    def step(self, actions: Any, ids: Any = None) -> StepResult:
         """Apply one control step of `actions` (len(ids), 14) to the robots `ids` (all by default)."""
-        fm, sim, k = self.fm, self.sim, self.decimation
-        ids = np.arange(self.n) if ids is None else np.asarray(ids)
-        action = np.clip(np.nan_to_num(np.asarray(actions, float)), -1.0, 1.0)
+        fm, sim, k, xp, index = self.fm, self.sim, self.decimation, self.xp, self._index
+        ids = self._ids(ids)
+        action = xp.clip(nan_to_num(self._array(actions)), -1.0, 1.0)
         start = self.target[ids]
-        goal = np.clip(start + action * self.spec.action.max_joint_velocity * self.control_dt, self.lo, self.hi)
+        goal = xp.clip(start + action * self.spec.action.max_joint_velocity * self.control_dt, self.lo, self.hi)
         full = len(ids) == self.n
         ctrl = self._buffers.get("ctrl") if full else None
         if ctrl is None:
-            ctrl = np.empty((len(ids), k, fm.model.nu))
+            ctrl = xp.empty((len(ids), k, fm.model.nu), dtype=sim.dtype, device=self.device)
         ctrl[...] = sim.get("ctrl", ids)[:, None, :]
-        ctrl[:, :, fm.arm_actuator_ids] = target_schedule(start, goal, k, self.hold)
+        ctrl[:, :, index["arm_actuator_ids"]] = target_schedule(start, goal, k, self.hold)
         record = RECORD if self.qpos_log is None else RECORD + ("qpos",)
         out = {f: self._buffers[f] for f in RECORD if f in self._buffers} if full else None
         rec = sim.rollout(k, ids, control=ctrl, record=record, out=out)
         if full and not out:  # the whole batch steps every control step: record into the same arrays
             self._buffers.update({f: rec[f] for f in RECORD}, ctrl=ctrl)
         if self.qpos_log is not None:
-            self.qpos_log.append(rec["qpos"])
+            self.qpos_log.append(host(rec["qpos"]).copy())
         self.target[ids] = goal
         self.prev_action[ids] = action
 
@@ -220,22 +245,18 @@ class FallTask:
             self.max_steps,
         )
         landed, finite = chunk.landed, chunk.finite
-        self.sim_steps[ids] += chunk.valid.sum(axis=1)
+        self.sim_steps[ids] += xp.sum(xp.astype(chunk.valid, xp.int64), axis=1)
         self.control_steps[ids] += 1
-        self.on_ground[ids] |= landed
+        self.on_ground[ids] = self.on_ground[ids] | landed
 
-        deltas = sim.warnings(ids) - self._warnings0[ids]
-        flagged = (deltas > 0).any(axis=1) | ~finite
-        for i in np.flatnonzero(flagged):
-            delta = deltas[i]
-            self.flag_reason[ids[i]] = "; ".join(
-                (["non-finite values in the simulation"] if not finite[i] else [])
-                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(delta)]
-            )
+        deltas = sim.warnings(ids) - (self._warnings0 if full else self._warnings0[host(ids)])
+        flagged = self._array(np.any(deltas > 0, axis=1)) | ~finite
+        if bool(xp.any(flagged)):
+            self._note_flags(host(ids), host(flagged), host(finite), deltas)
         time_out = (self.sim_steps[ids] >= self.max_steps) & ~landed & ~flagged
         done = landed | flagged | time_out
 
-        joint_speed = np.linalg.norm(np.nan_to_num(sim.get("qvel", ids)[:, fm.arm_dof_adr]), axis=1)
+        joint_speed = xp.linalg.vector_norm(nan_to_num(sim.get("qvel", ids)[:, index["arm_dof_adr"]]), axis=1)
         a = self.acc
         terms = reward_terms(
             self.spec.reward,
@@ -248,25 +269,36 @@ class FallTask:
             top_sy=a.top_sy[ids],
         )
         for name in terms:
-            terms[name] = np.where(flagged, 0.0, terms[name])
-        obs = np.nan_to_num(self.observe(ids))
+            terms[name] = xp.where(flagged, 0.0, terms[name])
+        obs = nan_to_num(self.observe(ids))
         return StepResult(ids, obs, total(terms), terms, done, time_out, flagged)
 
+    def _note_flags(self, ids: np.ndarray, flagged: np.ndarray, finite: np.ndarray, deltas: np.ndarray) -> None:
+        """Why the flagged robots' episodes cannot be trusted (host arrays of one step)."""
+        for i in np.flatnonzero(flagged):
+            self.flag_reason[ids[i]] = "; ".join(
+                (["non-finite values in the simulation"] if not finite[i] else [])
+                + [f"MuJoCo warning {mujoco.mjtWarning(int(w)).name}" for w in np.flatnonzero(deltas[i])]
+            )
 
-def into_frame(quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+
+def into_frame(quat: Any, vectors: Any) -> Any:
     """World-frame `vectors` (n, 3) in the frames of the unit quaternions `quat` (n, 4, w x y z):
     R(q)^T v = v - 2 w (u x v) + 2 u x (u x v), u the quaternion's vector part."""
+    xp = namespace(quat, vectors)
     w, u = quat[:, :1], quat[:, 1:]
-    uv = np.cross(u, vectors)
-    return vectors - 2.0 * w * uv + 2.0 * np.cross(u, uv)
+    uv = xp.linalg.cross(u, vectors)
+    return vectors - 2.0 * w * uv + 2.0 * xp.linalg.cross(u, uv)
 
 
-def target_schedule(start: np.ndarray, goal: np.ndarray, steps: int, hold: int) -> np.ndarray:
+def target_schedule(start: Any, goal: Any, steps: int, hold: int) -> Any:
     """The position targets of one control step at every physics step, (n, steps, 14): the way from
     `start` to `goal` in steps // hold equal increments, each held for `hold` physics steps (thesis
     Fig. 3.2; at 50/50 Hz a single increment: the target jumps to `goal` at the first step)."""
+    xp = namespace(start, goal)
     moves = steps // hold
-    fractions = (np.arange(steps) // hold + 1)[None, :, None] / moves
+    increments = xp.arange(steps, device=device_of(start)) // hold + 1
+    fractions = xp.astype(increments, start.dtype)[None, :, None] / moves
     return start[:, None, :] + fractions * (goal - start)[:, None, :]
 
 
@@ -279,17 +311,17 @@ def run_episodes(
     """Reset every robot of `task` to `states` and step each with `policy` until its episode ends
     (no auto-reset); returns which episodes were flagged. The statistics are left in `task.acc`.
     `on_actions(ids, actions)`, where given, sees each control step's actions as the policy gave
-    them, before the task clips them."""
+    them, before the task clips them. The policy sees numpy observations, whatever the engine."""
     task.reset(states=states)
     active = np.arange(task.n)
     flagged = np.zeros(task.n, bool)
     while len(active):
-        actions = policy(task.observe(active))
+        actions = policy(host(task.observe(active)))
         if on_actions is not None:
             on_actions(active, actions)
         result = task.step(actions, active)
-        flagged[active[result.flagged]] = True
-        active = active[~result.done]
+        flagged[active[host(result.flagged)]] = True
+        active = active[~host(result.done)]
     return flagged
 
 

@@ -35,7 +35,7 @@ class FallValidation:
         ]
         # arms held (zero joint velocity): the free fall, bit-identical to `humanoid.engine.free_falls`
         self.free_flagged = run_episodes(self.task, self.states, lambda obs: np.zeros((len(obs), ACT_DIM)))
-        self.free_max_fz = self.task.acc.max_fz.copy()
+        self.free_max_fz = self.task.acc.on_host().max_fz.copy()
 
     def __call__(self, policy: Callable[[np.ndarray], np.ndarray]) -> float:
         """Percent by which `policy` lowers the mean max F_z of the validation falls (NaN if every
@@ -43,7 +43,7 @@ class FallValidation:
         flagged = run_episodes(self.task, self.states, policy) | self.free_flagged
         if flagged.all():
             return float("nan")
-        ours = float(self.task.acc.max_fz[~flagged].mean())
+        ours = float(self.task.acc.on_host().max_fz[~flagged].mean())
         free = float(self.free_max_fz[~flagged].mean())
         return 100.0 * (free - ours) / free
 

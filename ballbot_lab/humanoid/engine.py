@@ -1,9 +1,10 @@
 """Batched free falls on a `Simulator` (`engines/`): C MuJoCo's `mujoco.batch` or MuJoCo Warp.
 
 The engine advances the active simulations in chunks with `Simulator.rollout`, which records the
-damage sensors after every simulator step (in native code, or on the device); numpy then folds each
-chunk into the episode statistics (`damage.DamageAccumulator`), the same code for either engine.
-Python runs once per chunk, not once per step.
+damage sensors after every simulator step (in native code, or on the device); `fold_chunk` then
+folds each chunk into the episode statistics (`damage.DamageAccumulator`), one implementation in the
+array API: numpy for the free falls here, and the training task's own namespace (torch on the warp
+engine's device, `falls/task.py`). Python runs once per chunk, not once per step.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ballbot_lab.core.arrays import cummax, device_of, host, namespace
 from ballbot_lab.engines import make_simulator
 from ballbot_lab.engines.base import RECORD
 from ballbot_lab.humanoid import constants as C
@@ -160,8 +162,14 @@ class FallEngine:
     ) -> tuple:
         k = int(min(self.chunk_steps, max_steps - launched[ids].max()))
         launched[ids] += k
-        future = pool.submit(self.sim.rollout, k, ids, record=RECORD, out=self._buffers(slot, len(ids), k))
+        future = pool.submit(self._rollout, k, ids, slot)
         return future, ids, k, slot
+
+    def _rollout(self, k: int, ids: np.ndarray, slot: int) -> dict[str, np.ndarray]:
+        """One chunk's records on the host: free falls fold in numpy on either engine (the warp
+        engine's device arrays are copied once per chunk; only the training task folds on the device)."""
+        rec = self.sim.rollout(k, ids, record=RECORD, out=self._buffers(slot, len(ids), k))
+        return {f: host(a) for f, a in rec.items()}
 
     def _fold(
         self,
@@ -219,6 +227,7 @@ def fold_chunk(
     length of the current run of 'lying still' steps across chunks. Damage is counted up to and
     including the step on which the ground rule is met, never after it.
     """
+    xp = acc.xp
     n, k = len(ids), rec["sensordata"].shape[1]
     sens = rec["sensordata"]
     # the sensor reports minus the floor's force on the body (DamageAccumulator flips F_z)
@@ -229,17 +238,19 @@ def fold_chunk(
     joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
 
     # NaN and inf propagate into sums: one pass instead of an elementwise isfinite
-    finite = np.isfinite(sens.sum(axis=2) + joint_force.sum(axis=2))
-    cols = np.arange(k)[None, :]
-    valid = np.cumprod(finite, axis=1).astype(bool) & (step0[:, None] + cols < max_steps)
-    still = (trunk_z < ground.trunk_height_m) & (np.einsum("nkj,nkj->nk", trunk_v, trunk_v) < ground.max_speed_mps**2)
+    finite = xp.isfinite(xp.sum(sens, axis=2) + xp.sum(joint_force, axis=2))
+    cols = xp.arange(k, device=acc.device)[None, :]
+    valid = xp.astype(xp.cumulative_prod(xp.astype(finite, xp.int8), axis=1), xp.bool)
+    valid = valid & (step0[:, None] + cols < max_steps)
+    speed2 = xp.sum(trunk_v * trunk_v, axis=2)
+    still = (trunk_z < ground.trunk_height_m) & (speed2 < ground.max_speed_mps**2)
     run = run_length(still, settled[ids])
     settled[ids] = run[:, -1]
     reached = (run >= settle_needed) & valid
-    landed = np.any(reached, axis=1)
-    valid &= ~landed[:, None] | (cols <= reached.argmax(axis=1)[:, None])
+    landed = xp.any(reached, axis=1)
+    valid = valid & (~landed[:, None] | (cols <= xp.argmax(xp.astype(reached, xp.int8), axis=1)[:, None]))
     sums = acc.update(ids, step0, force, joint_force, sensed_acc, valid, gravity=fm.gravity)
-    return Chunk(valid, landed, finite.all(axis=1), sums)
+    return Chunk(valid, landed, xp.all(finite, axis=1), sums)
 
 
 @dataclass(frozen=True)
@@ -290,10 +301,11 @@ class _RunState:
 def run_length(flags: np.ndarray, carry: np.ndarray) -> np.ndarray:
     """Per row, the length of the run of True ending at each column; `carry` continues a run
     from the previous chunk. (n, K) bool, (n,) int -> (n, K) int."""
-    n, k = flags.shape
-    cols = np.arange(k)
-    last_false = np.maximum.accumulate(np.where(flags, -1, cols[None, :]), axis=1)
-    return np.where(flags, cols[None, :] - last_false + np.where(last_false < 0, carry[:, None], 0), 0)
+    xp = namespace(flags)
+    k = flags.shape[1]
+    cols = xp.arange(k, device=device_of(flags))[None, :]
+    last_false = cummax(xp.where(flags, -1, cols), axis=1)
+    return xp.where(flags, cols - last_false + xp.where(last_false < 0, carry[:, None], 0), 0)
 
 
 def _flag_reason(warning_delta: np.ndarray, finite: bool) -> str:

@@ -347,7 +347,7 @@ def _factory(labels: dict[int, int], k: int, made: list[Ch4FallTask]) -> Callabl
 def _falls(task: Ch4FallTask, states: list, policy: Policy) -> tuple[np.ndarray, np.ndarray]:
     """(Mcf, flagged) per robot of `task` run from `states` until its episode ends (no traces kept)."""
     flagged = run_episodes(task, states, policy)
-    return task.acc.max_fz.copy(), flagged
+    return task.acc.on_host().max_fz.copy(), flagged
 
 
 def _test_state(task: Ch4FallTask, spec: Ch4PolicySpec, pose: int, episode: int) -> tuple[np.ndarray, np.ndarray, str]:

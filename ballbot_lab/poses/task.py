@@ -26,9 +26,11 @@ curriculum and `reset` draws from the stage it is in then.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from ballbot_lab.core.arrays import host
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.falls.task import OBS_DIM, FallTask, StepResult
 from ballbot_lab.humanoid.engine import tilt_state
@@ -197,8 +199,8 @@ class Ch4FallTask(FallTask):
             self._table[p] = lab
         self.with_cluster = spec.method == "cluster_obs"
         self.curriculum = curriculum_of(spec, num_envs) if spec.method == "curriculum" else None
-        self.cluster_id = np.zeros(num_envs, int)
         super().__init__(spec, num_envs, nthread=nthread, seed=seed, trace_steps=trace_steps)
+        self.cluster_id = self.xp.zeros(num_envs, dtype=self.xp.int64, device=self.device)
 
     @property
     def obs_dim(self) -> int:
@@ -219,27 +221,29 @@ class Ch4FallTask(FallTask):
         qpos[self.fm.arm_qpos_adr] = self.draw_arms(rng)
         return qpos, qvel, "ch4"
 
-    def reset(self, ids: np.ndarray | None = None, states: list | None = None) -> None:
+    def reset(self, ids: Any = None, states: list | None = None) -> None:
         super().reset(ids, states)
-        ids = np.arange(self.n) if ids is None else np.asarray(ids)
+        ids = self._ids(ids)
         if len(ids):
-            grid = np.atleast_1d(pose_of(self.sim.get("qpos", ids)[:, self.fm.arm_qpos_adr], self.spec.grid))
+            arms = host(self.sim.get("qpos", ids)[:, self._index["arm_qpos_adr"]])
+            grid = np.atleast_1d(pose_of(arms, self.spec.grid))
             # a curriculum pose may fall on a grid pose a subset clustering lacks: cluster 0 (unused there)
-            self.cluster_id[ids] = np.maximum(self._table[grid], 0)
+            self.cluster_id[ids] = self._array(np.maximum(self._table[grid], 0))
 
-    def observe(self, ids: np.ndarray | None = None) -> np.ndarray:
+    def observe(self, ids: Any = None) -> Any:
         base = super().observe(ids)
         if not self.with_cluster:
             return base
-        ids = np.arange(self.n) if ids is None else ids
-        onehot = np.zeros((len(base), self.k))
-        onehot[np.arange(len(base)), self.cluster_id[ids]] = 1.0
-        return np.concatenate([base, onehot], axis=1)
+        xp, ids = self.xp, self._ids(ids)
+        onehot = xp.zeros((len(base), self.k), dtype=base.dtype, device=self.device)
+        onehot[xp.arange(len(base), device=self.device), self.cluster_id[ids]] = 1.0
+        return xp.concat([base, onehot], axis=1)
 
-    def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> StepResult:
+    def step(self, actions: Any, ids: Any = None) -> StepResult:
         result = super().step(actions, ids)
         if self.curriculum is not None:
             finished = result.done & ~result.flagged
             # a control step of the batch only when every robot stepped (training; tests step subsets)
-            self.curriculum.update(result.terms["r_eb"][finished], steps=int(ids is None or len(ids) == self.n))
+            r_eb = host(result.terms["r_eb"][finished])
+            self.curriculum.update(r_eb, steps=int(ids is None or len(ids) == self.n))
         return result

@@ -7,18 +7,23 @@ storage and logger expect. `TaskVecEnv` holds that loop and the statistics every
 `falls/vecenv.py` (falls) and `balance/vecenv.py` (balancing) add what their tasks count and say
 whether the episode limit is a truncation.
 
-The task contract (`envs.fall_task.FallTask`, `balance.task.BalanceTask`): `n`, `control_steps`,
+The task contract (`falls.task.FallTask`, `balance.task.BalanceTask`): `n`, `xp` and `device` (the
+array namespace of its arrays and where they live: numpy, or torch on the warp engine's device), `control_steps`,
 `max_control_steps`, `spec`, `reset(ids=None)`, `observe(ids=None)`, and `step(actions)` returning
 a result with `obs`, `reward`, `terms` (name -> per-robot array), `done`, `time_out`, `flagged`.
+A torch task's arrays go to rsl-rl without leaving its device; a numpy task's are copied in.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from ballbot_lab.core.arrays import is_numpy, nan_to_num
 from ballbot_lab.core.spec import spec_to_dict
 
 
@@ -52,16 +57,17 @@ class TaskVecEnv(VecEnv):
         self.device = device
         self.cfg = {"num_envs": task.n, **spec_to_dict(task.spec)}
         self.max_episode_length = task.max_control_steps
-        self._return = np.zeros(task.n)
+        self.xp = task.xp
+        self._return = self.xp.zeros(task.n, device=task.device)
         task.reset()
-        self._obs = self._wrap(np.nan_to_num(task.observe()))
+        self._obs = self._wrap(nan_to_num(task.observe()))
         self._clear_stats()
 
     # ------------------------------------------------------------------ rsl-rl interface
     @property
     def episode_length_buf(self) -> torch.Tensor:
         """Control steps taken in each robot's current episode (int64, a fresh copy at each read)."""
-        return torch.tensor(self.task.control_steps, dtype=torch.long, device=self.device)
+        return torch.as_tensor(self.task.control_steps).to(self.device, torch.long, copy=True)
 
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
@@ -71,20 +77,20 @@ class TaskVecEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        task = self.task
-        result = task.step(actions.detach().to("cpu", torch.float64).numpy())
+        task, xp = self.task, self.xp
+        result = task.step(self._to_task(actions.detach()))
         self._return += result.reward
         log: dict[str, float | torch.Tensor] = {
-            f"Reward/{name}": float(result.terms[name].mean()) for name in self.terms
+            f"Reward/{name}": float(xp.mean(result.terms[name])) for name in self.terms
         }
         s = self._stats
         s["steps"] += task.n
-        s["reward"] += float(result.reward.sum())
+        s["reward"] += float(xp.sum(result.reward))
         for name in self.terms:
-            s[name] += float(result.terms[name].sum())
+            s[name] += float(xp.sum(result.terms[name]))
 
         obs = result.obs
-        done = np.flatnonzero(result.done)
+        done = xp.nonzero(result.done)[0]
         if len(done):
             returns, lengths = self._return[done], task.control_steps[done]
             log["Episode/return"] = torch.as_tensor(returns, dtype=torch.float32)
@@ -95,8 +101,8 @@ class TaskVecEnv(VecEnv):
             self._episodes_ended(result, done, log)
             task.reset(done)
             self._return[done] = 0.0
-            obs = obs.copy()
-            obs[done] = np.nan_to_num(task.observe(done))
+            obs = xp.asarray(obs, copy=True)
+            obs[done] = nan_to_num(task.observe(done))
 
         self._obs = self._wrap(obs)
         rewards = torch.as_tensor(result.reward, dtype=torch.float32).to(self.device)
@@ -143,6 +149,10 @@ class TaskVecEnv(VecEnv):
             ("steps", "reward", *self.terms, "episodes", "return", "length", *self.counters), 0
         )
 
-    def _wrap(self, obs: np.ndarray) -> TensorDict:
+    def _to_task(self, actions: torch.Tensor) -> Any:
+        """rsl-rl's actions for the task: float64 numpy for a numpy task, else the tensor as it is."""
+        return actions.to("cpu", torch.float64).numpy() if is_numpy(self.xp) else actions
+
+    def _wrap(self, obs: Any) -> TensorDict:
         t = torch.as_tensor(obs, dtype=torch.float32).to(self.device)
         return TensorDict({"policy": t, "critic": t}, batch_size=[self.num_envs])
