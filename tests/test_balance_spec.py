@@ -16,6 +16,7 @@ from ballbot_lab.balance.spec import (
     MODEL_VERSION,
     PARADIGMS,
     BalanceEvalSpec,
+    BalanceRewardSpec,
     BalanceSpec,
     upgrade_stored_balance,
 )
@@ -93,3 +94,30 @@ def test_an_upgraded_old_run_is_not_mistaken_for_a_new_planar_run():
 def test_a_sweep_cannot_ask_for_another_model_version():
     with pytest.raises(UserError, match=r"spec\.model_version = 1: .*leave model_version out"):
         spec_from_dict("balance", {"model_version": 1})
+
+
+# ---------------------------------------------------------------------- reward.w_v (ours, added later)
+@pytest.mark.parametrize(
+    ("paradigm", "stored_id"),
+    # the ids of the default specs before reward.w_v existed (commit 5b758c8)
+    [("aniso_capsules", "d4f21b04e803d807"), ("ideal_omni", "ab0026dc4ae341af"), ("planar", "f7fd0f289bbb6f34")],
+)
+def test_the_speed_penalty_off_keeps_the_run_ids_stored_before_it(paradigm, stored_id):
+    spec = BalanceSpec(paradigm=paradigm)
+    assert spec.reward.w_v == 0.0
+    assert run_id(spec) == stored_id
+    assert "w_v" not in canonical_json(spec)
+
+
+def test_a_spec_stored_without_w_v_reads_as_the_penalty_off_and_a_set_one_is_its_own_run():
+    data = spec_to_dict(BalanceSpec())
+    del data["reward"]["w_v"]
+    assert stored_spec("balance", data).reward.w_v == 0.0
+    on = spec_from_dict("balance", {"reward": {"w_v": -1.0}})
+    assert on.reward.w_v == -1.0 and run_id(on) != run_id(BalanceSpec())
+    assert '"w_v":-1.0' in canonical_json(on)
+
+
+def test_the_speed_penalty_must_be_a_penalty():
+    with pytest.raises(UserError, match="w_v"):
+        BalanceRewardSpec(w_v=0.5).validate("reward")

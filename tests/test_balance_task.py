@@ -58,10 +58,52 @@ def test_reward_terms_match_hand_computed_values():
         "r_l": -0.1 * 0.5,
         "r_vl": math.exp(-0.25 / 0.05),
         "r_va": math.exp(-0.25 / 0.25),
+        "r_v": 0.0,  # the speed penalty is off by default (w_v = 0)
     }
     assert set(terms) == set(TERMS)
     for name, value in expected.items():
         assert terms[name][0] == pytest.approx(value, rel=1e-12), name
+
+
+def test_speed_penalty_is_w_v_times_the_squared_speed_error():
+    spec = dataclasses.replace(PLANAR, reward=dataclasses.replace(PLANAR.reward, w_v=-2.0))
+    commands = np.array([[0.0, 0.0, 0.0], [0.1, -0.2, 0.0]])
+    terms = reward_terms(
+        spec,
+        gravity=np.tile([0.0, 0.0, -1.0], (2, 1)),
+        action=np.zeros((2, 3)),
+        prev_action=np.zeros((2, 3)),
+        v_xy=np.array([[0.3, 0.4], [0.1, -0.2]]),
+        yaw_rate=np.zeros(2),
+        commands=commands,
+    )
+    assert terms["r_v"][0] == pytest.approx(-2.0 * 0.25, rel=1e-12)
+    assert terms["r_v"][1] == 0.0  # tracking the command exactly costs nothing
+    # the thesis' terms do not depend on w_v
+    plain = reward_terms(
+        PLANAR,
+        gravity=np.tile([0.0, 0.0, -1.0], (2, 1)),
+        action=np.zeros((2, 3)),
+        prev_action=np.zeros((2, 3)),
+        v_xy=np.array([[0.3, 0.4], [0.1, -0.2]]),
+        yaw_rate=np.zeros(2),
+        commands=commands,
+    )
+    assert all(np.array_equal(terms[t], plain[t]) for t in TERMS if t != "r_v")
+    assert np.all(plain["r_v"] == 0.0)
+
+
+def test_step_reward_includes_the_speed_penalty():
+    spec = dataclasses.replace(PLANAR, reward=dataclasses.replace(PLANAR.reward, w_v=-1.5))
+    task = BalanceTask(spec, 2, nthread=1, seed=3)
+    task.reset_to(np.arange(2), [task.physics.tilted_state(3.0, 0.0, 5.0), task.physics.tilted_state(0.0)])
+    result = None
+    for _ in range(5):
+        result = task.step(np.full((2, 3), 0.3))
+    _, v = task.physics.trunk_velocity()
+    assert result.terms["r_v"] == pytest.approx(-1.5 * (v[:, 0] ** 2 + v[:, 1] ** 2), rel=1e-12)
+    assert result.terms["r_v"][0] < 0
+    assert np.array_equal(result.reward, sum(result.terms[t] for t in TERMS))
 
 
 def test_tracking_terms_peak_at_zero_velocity_and_fall_with_speed():

@@ -57,8 +57,9 @@ class BallbotBalanceEnv(SingleRobotEnv):
     | 15-17 | previous action (clipped; zeros after a reset)                  |         |
 
     ## Rewards
-    The sum of five terms per step, each in `info` under its name (thesis eqs. 5.1-5.5, with
-    the tracking exponents negative; weights in `BalanceRewardSpec`):
+    The sum of the terms per step, each in `info` under its name (thesis eqs. 5.1-5.5, with
+    the tracking exponents negative, and our speed penalty `r_v` = w_v |v_xy|^2, zero at the
+    default w_v = 0; weights in `BalanceRewardSpec`):
     `r_o` = -5 (g_x^2 + g_y^2) + 1 (upright), `r_a` = -0.01 sum a^2 (effort),
     `r_l` = -0.1 sum (a(t-1) - a(t))^2 (smoothness), `r_vl` = exp(-|v_xy|^2 / 0.05) (standing still),
     `r_va` = exp(-yaw_rate^2 / 0.25) (not turning). `info` also holds `tilt_deg`, `fell`,

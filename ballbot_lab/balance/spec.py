@@ -80,7 +80,12 @@ class BalanceRewardSpec:
     r_vl = exp(-sum (c_l - v_l)^2 / sigma_l), r_va = exp(-(c_a - v_a)^2 / sigma_a)
     (the thesis prints the exponents without their minus sign; tracking rewards peak at zero error).
     a is the policy action in [-1, 1]; v_l the trunk's horizontal velocity (m/s), v_a its yaw rate
-    (rad/s), both in the world frame; the commands c are zero (balancing in place)."""
+    (rad/s), both in the world frame; the commands c are zero (balancing in place).
+    Ours, beside the thesis' five: r_v = w_v |c_l - v_l|^2, a speed penalty whose slope does not
+    vanish at large speeds as r_vl's does (`w_v`; 0, off, in runs stored before it existed)."""
+
+    LEGACY: ClassVar[dict[str, Any]] = {"w_v": 0.0}
+    """Fields added after runs were stored, at the value those runs had (`core.spec.LEGACY`)."""
 
     w_o: float = 5.0
     c: float = 1.0
@@ -91,12 +96,16 @@ class BalanceRewardSpec:
     """(m/s)^2: 0.2 m/s of drift halves r_vl. With 0.25 a planar policy learnt to balance while
     rolling away (0.5 m/s still paid 0.37), sped up until its action hit the limit, and fell."""
     sigma_a: float = 0.25
+    w_v: float = 0.0
+    """Ours, per (m/s)^2 (<= 0): r_v = w_v |c_l - v_l|^2 (docs/balance.md, "Balancing in place")."""
 
     def validate(self, where: str) -> None:
         if not self.w_o > 0:
             raise UserError(f"{where}.w_o must be > 0 (eq. 5.1), got {self.w_o}")
         if self.w_a > 0 or self.w_l > 0:
             raise UserError(f"{where}: w_a and w_l are penalties (<= 0, eqs. 5.2-5.3), got {self.w_a}, {self.w_l}")
+        if self.w_v > 0:
+            raise UserError(f"{where}.w_v is a speed penalty (<= 0), got {self.w_v}")
         if not (self.sigma_l > 0 and self.sigma_a > 0):
             raise UserError(f"{where}: sigma_l and sigma_a must be > 0, got {self.sigma_l}, {self.sigma_a}")
 

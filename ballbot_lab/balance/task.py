@@ -35,7 +35,8 @@ Reward (per control step, `BalanceRewardSpec`): the sum of `TERMS`, computed at 
 with the step's action a and the previous one (zeros after a reset):
 r_o = -w_o (g_x^2 + g_y^2) + c, r_a = w_a sum a^2, r_l = w_l sum (a_prev - a)^2,
 r_vl = exp(-|c_l - v_l|^2 / sigma_l) (v_l the trunk centre of mass's horizontal velocity),
-r_va = exp(-(c_a - v_a)^2 / sigma_a) (v_a the trunk's yaw rate, world z).
+r_va = exp(-(c_a - v_a)^2 / sigma_a) (v_a the trunk's yaw rate, world z), and ours,
+r_v = w_v |c_l - v_l|^2 (zero at the default w_v = 0).
 
 Reset (`BalancePhysics.tilted_state`): the settled rest pose rotated rigidly about the ball centre (the
 ball stays where it lies on the floor, the wheels keep their contacts with it), moving as a rigid
@@ -55,7 +56,7 @@ from ballbot_lab.balance.spec import BalanceSpec
 
 OBS_DIM = 18
 ACT_DIM = 3
-TERMS = ("r_o", "r_a", "r_l", "r_vl", "r_va")
+TERMS = ("r_o", "r_a", "r_l", "r_vl", "r_va", "r_v")
 OBS_SLICES = {
     "gravity": slice(0, 3),
     "actuator_velocity": slice(3, 6),
@@ -97,14 +98,17 @@ def reward_terms(
     yaw_rate: np.ndarray,
     commands: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """The five terms (thesis eqs. 5.1-5.5, exponents negative) for n robots; arrays (n, ...)."""
+    """The five terms (thesis eqs. 5.1-5.5, exponents negative) and our speed penalty r_v for n
+    robots; arrays (n, ...)."""
     r = spec.reward
+    speed_error = np.sum((commands[:, :2] - v_xy) ** 2, axis=1)
     return {
         "r_o": -r.w_o * (gravity[:, 0] ** 2 + gravity[:, 1] ** 2) + r.c,
         "r_a": r.w_a * np.sum(action**2, axis=1),
         "r_l": r.w_l * np.sum((prev_action - action) ** 2, axis=1),
-        "r_vl": np.exp(-np.sum((commands[:, :2] - v_xy) ** 2, axis=1) / r.sigma_l),
+        "r_vl": np.exp(-speed_error / r.sigma_l),
         "r_va": np.exp(-((commands[:, 2] - yaw_rate) ** 2) / r.sigma_a),
+        "r_v": r.w_v * speed_error,
     }
 
 
