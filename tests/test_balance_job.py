@@ -157,6 +157,11 @@ def test_shipped_sweeps_expand(name):
     if name == "ch5.toml":
         assert budget["planar"] == (2048, 1000) and budget["sphere_rollers"] == (1024, 2000)
         assert next(s for s in specs if s.paradigm == "aniso_capsules").ppo.total_steps == 4_000_000
+    # the quick sweep's policies carry our speed penalty (docs/balance.md, "Balancing in place"); the
+    # LQR rows read no reward field, so theirs is the default and their ids stay those stored before
+    penalty = -1.0 if name == "ch5-quick.toml" else 0.0
+    assert {s.reward.w_v for s in specs if s.controller == "ppo"} == {penalty}
+    assert {s.reward.w_v for s in specs if s.controller == "lqr"} == {0.0}
     assert tomllib.loads((REPO / "sweeps" / name).read_text())["kind"] == "balance"
 
 
