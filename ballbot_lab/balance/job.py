@@ -69,7 +69,8 @@ def eval_starts(task, spec: BalanceSpec) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[BalanceTask], Callable[[np.ndarray], np.ndarray]]:
-    """The deterministic controller of a run, bound to a task (the LQR reads the task's state)."""
+    """The deterministic controller of a run, bound to a task (the LQR reads the task's state); with
+    `eval.symmetry = "c3"` the trained policy averaged over the three-fold symmetry (`balance/symmetry.py`)."""
     if spec.controller == "lqr":
         from ballbot_lab.balance.lqr import lqr_controller
 
@@ -77,6 +78,10 @@ def controller_for(spec: BalanceSpec, run_dir: Path) -> Callable[[BalanceTask], 
     from ballbot_lab.rl.train import load_policy
 
     policy = load_policy(run_dir / "train")
+    if spec.eval.symmetry == "c3":
+        from ballbot_lab.balance.symmetry import symmetrised
+
+        policy = symmetrised(policy)
     return lambda task: policy
 
 

@@ -27,6 +27,10 @@ LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni", "planar_fixed")
 wheel models through the omniwheel kinematics and the thesis' hinge chain (`planar`) as if its
 hinges were the trunk-fixed planes (the roller model's bouncing contacts are left out: the thesis
 shows no controller for it)."""
+C3_PARADIGMS = ("sphere_rollers", "aniso_capsules", "ideal_omni")
+"""The three-wheel models, three-fold symmetric about the trunk's z axis (`balance/symmetry.py`)."""
+SYMMETRIES = ("none", "c3")
+"""`BalanceSpec.symmetry`: the trained policy as it is, or averaged over the three-fold symmetry."""
 MODEL_VERSION = 2
 """The version of the chapter 5 models and defaults a spec means (`BalanceSpec.model_version`):
 1, every spec stored before the field existed: `planar` was the trunk-fixed linear model (now
@@ -148,8 +152,20 @@ class BalanceEvalSpec:
     40 s test cannot show. Specs stored before `MODEL_VERSION` 2 ran 40 s."""
     settle_s: float = 5.0
     """Max and RMS tilt are taken after this transient."""
+    symmetry: str = "none"
+    """Ours: "c3" tests the trained policy averaged over the wheel models' three-fold symmetry
+    (`balance.symmetry.symmetrised`), which removes a steady drive the MLP learns along a
+    trunk-fixed direction (docs/balance.md, "Balancing in place"); "none", as trained. The training
+    is the same either way."""
+    LEGACY: ClassVar[dict[str, Any]] = {"symmetry": "none"}
+    """Fields added after runs were stored, at the value those runs had (`core.spec.LEGACY`)."""
 
     def validate(self, where: str) -> None:
+        if self.symmetry not in SYMMETRIES:
+            raise UserError(
+                f"{where}.symmetry = {self.symmetry!r}: choose one of {', '.join(SYMMETRIES)}"
+                f"{closest(self.symmetry, SYMMETRIES)}"
+            )
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
         check_count(f"{where}.episodes", self.episodes, MAX_EPISODES, "test episodes", "the thesis tests 1")
@@ -204,6 +220,11 @@ class BalanceSpec:
             )
         if self.controller == "lqr" and self.paradigm not in LQR_PARADIGMS:
             raise UserError(f"{where}: the LQR baseline runs on {', '.join(LQR_PARADIGMS)}, not {self.paradigm}")
+        if self.eval.symmetry == "c3" and (self.paradigm not in C3_PARADIGMS or self.controller != "ppo"):
+            raise UserError(
+                f'{where}.eval.symmetry = "c3" averages a trained policy over the three wheels of '
+                f"{', '.join(C3_PARADIGMS)}; {self.paradigm} with controller {self.controller} has no such policy"
+            )
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         if not 0 < self.saturation <= 1:
