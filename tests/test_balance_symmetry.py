@@ -87,3 +87,19 @@ def test_the_symmetrised_test_resumes_the_same_training():
 
     on = spec_from_dict("balance", {"eval": {"symmetry": "c3"}})
     assert _resume_key(on) == _resume_key(BalanceSpec())
+
+
+def test_the_test_controller_of_a_c3_run_is_the_averaged_policy(monkeypatch, tmp_path):
+    from ballbot_lab.balance import job
+    from ballbot_lab.rl import train
+
+    def biased(obs):
+        return np.tile([0.04, -0.01, 0.0], (len(obs), 1)) + 0.1 * obs[:, :3]
+
+    monkeypatch.setattr(train, "load_policy", lambda run_dir: biased)
+    obs = np.random.default_rng(2).normal(size=(4, OBS_DIM))
+    plain = job.controller_for(BalanceSpec(), tmp_path)(None)
+    np.testing.assert_array_equal(plain(obs), biased(obs))
+    c3 = job.controller_for(spec_from_dict("balance", {"eval": {"symmetry": "c3"}}), tmp_path)(None)
+    np.testing.assert_allclose(c3(obs), symmetrised(biased)(obs), atol=1e-12)
+    np.testing.assert_allclose(c3(np.zeros((1, OBS_DIM))), np.full((1, 3), 0.01), atol=1e-12)
