@@ -27,6 +27,10 @@ LQR_PARADIGMS = ("planar", "aniso_capsules", "ideal_omni", "planar_fixed")
 wheel models through the omniwheel kinematics and the thesis' hinge chain (`planar`) as if its
 hinges were the trunk-fixed planes (the roller model's bouncing contacts are left out: the thesis
 shows no controller for it)."""
+C3_PARADIGMS = ("sphere_rollers", "aniso_capsules", "ideal_omni")
+"""The three-wheel models, three-fold symmetric about the trunk's z axis (`balance/symmetry.py`)."""
+SYMMETRIES = ("none", "c3")
+"""`BalanceSpec.symmetry`: the trained policy as it is, or averaged over the three-fold symmetry."""
 MODEL_VERSION = 2
 """The version of the chapter 5 models and defaults a spec means (`BalanceSpec.model_version`):
 1, every spec stored before the field existed: `planar` was the trunk-fixed linear model (now
@@ -80,7 +84,12 @@ class BalanceRewardSpec:
     r_vl = exp(-sum (c_l - v_l)^2 / sigma_l), r_va = exp(-(c_a - v_a)^2 / sigma_a)
     (the thesis prints the exponents without their minus sign; tracking rewards peak at zero error).
     a is the policy action in [-1, 1]; v_l the trunk's horizontal velocity (m/s), v_a its yaw rate
-    (rad/s), both in the world frame; the commands c are zero (balancing in place)."""
+    (rad/s), both in the world frame; the commands c are zero (balancing in place).
+    Ours, beside the thesis' five: r_v = w_v |c_l - v_l|^2, a speed penalty whose slope does not
+    vanish at large speeds as r_vl's does (`w_v`; 0, off, in runs stored before it existed)."""
+
+    LEGACY: ClassVar[dict[str, Any]] = {"w_v": 0.0}
+    """Fields added after runs were stored, at the value those runs had (`core.spec.LEGACY`)."""
 
     w_o: float = 5.0
     c: float = 1.0
@@ -91,12 +100,16 @@ class BalanceRewardSpec:
     """(m/s)^2: 0.2 m/s of drift halves r_vl. With 0.25 a planar policy learnt to balance while
     rolling away (0.5 m/s still paid 0.37), sped up until its action hit the limit, and fell."""
     sigma_a: float = 0.25
+    w_v: float = 0.0
+    """Ours, per (m/s)^2 (<= 0): r_v = w_v |c_l - v_l|^2 (docs/balance.md, "Balancing in place")."""
 
     def validate(self, where: str) -> None:
         if not self.w_o > 0:
             raise UserError(f"{where}.w_o must be > 0 (eq. 5.1), got {self.w_o}")
         if self.w_a > 0 or self.w_l > 0:
             raise UserError(f"{where}: w_a and w_l are penalties (<= 0, eqs. 5.2-5.3), got {self.w_a}, {self.w_l}")
+        if self.w_v > 0:
+            raise UserError(f"{where}.w_v is a speed penalty (<= 0), got {self.w_v}")
         if not (self.sigma_l > 0 and self.sigma_a > 0):
             raise UserError(f"{where}: sigma_l and sigma_a must be > 0, got {self.sigma_l}, {self.sigma_a}")
 
@@ -139,8 +152,20 @@ class BalanceEvalSpec:
     40 s test cannot show. Specs stored before `MODEL_VERSION` 2 ran 40 s."""
     settle_s: float = 5.0
     """Max and RMS tilt are taken after this transient."""
+    symmetry: str = "none"
+    """Ours: "c3" tests the trained policy averaged over the wheel models' three-fold symmetry
+    (`balance.symmetry.symmetrised`), which removes a steady drive the MLP learns along a
+    trunk-fixed direction (docs/balance.md, "Balancing in place"); "none", as trained. The training
+    is the same either way."""
+    LEGACY: ClassVar[dict[str, Any]] = {"symmetry": "none"}
+    """Fields added after runs were stored, at the value those runs had (`core.spec.LEGACY`)."""
 
     def validate(self, where: str) -> None:
+        if self.symmetry not in SYMMETRIES:
+            raise UserError(
+                f"{where}.symmetry = {self.symmetry!r}: choose one of {', '.join(SYMMETRIES)}"
+                f"{closest(self.symmetry, SYMMETRIES)}"
+            )
         if self.episodes < 1:
             raise UserError(f"{where}.episodes must be at least 1, got {self.episodes}")
         check_count(f"{where}.episodes", self.episodes, MAX_EPISODES, "test episodes", "the thesis tests 1")
@@ -195,6 +220,11 @@ class BalanceSpec:
             )
         if self.controller == "lqr" and self.paradigm not in LQR_PARADIGMS:
             raise UserError(f"{where}: the LQR baseline runs on {', '.join(LQR_PARADIGMS)}, not {self.paradigm}")
+        if self.eval.symmetry == "c3" and (self.paradigm not in C3_PARADIGMS or self.controller != "ppo"):
+            raise UserError(
+                f'{where}.eval.symmetry = "c3" averages a trained policy over the three wheels of '
+                f"{', '.join(C3_PARADIGMS)}; {self.paradigm} with controller {self.controller} has no such policy"
+            )
         if self.seed < 0:
             raise UserError(f"{where}.seed must be >= 0, got {self.seed}")
         if not 0 < self.saturation <= 1:
