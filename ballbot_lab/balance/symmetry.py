@@ -62,6 +62,7 @@ def symmetrised(policy: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndar
 
     def averaged(obs: np.ndarray) -> np.ndarray:
         obs = np.atleast_2d(np.asarray(obs, dtype=float))
-        return sum(rotate_action(policy(rotate_observation(obs, k)), -k) for k in range(3)) / 3.0
+        turned = [rotate_action(policy(rotate_observation(obs, k)), -k) for k in range(3)]
+        return np.mean(np.stack(turned), axis=0)
 
     return averaged
