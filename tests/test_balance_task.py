@@ -67,28 +67,19 @@ def test_reward_terms_match_hand_computed_values():
 
 def test_speed_penalty_is_w_v_times_the_squared_speed_error():
     spec = dataclasses.replace(PLANAR, reward=dataclasses.replace(PLANAR.reward, w_v=-2.0))
-    commands = np.array([[0.0, 0.0, 0.0], [0.1, -0.2, 0.0]])
-    terms = reward_terms(
-        spec,
-        gravity=np.tile([0.0, 0.0, -1.0], (2, 1)),
-        action=np.zeros((2, 3)),
-        prev_action=np.zeros((2, 3)),
-        v_xy=np.array([[0.3, 0.4], [0.1, -0.2]]),
-        yaw_rate=np.zeros(2),
-        commands=commands,
-    )
+    state = {
+        "gravity": np.tile([0.0, 0.0, -1.0], (2, 1)),
+        "action": np.zeros((2, 3)),
+        "prev_action": np.zeros((2, 3)),
+        "v_xy": np.array([[0.3, 0.4], [0.1, -0.2]]),
+        "yaw_rate": np.zeros(2),
+        "commands": np.array([[0.0, 0.0, 0.0], [0.1, -0.2, 0.0]]),
+    }
+    terms = reward_terms(spec, **state)
     assert terms["r_v"][0] == pytest.approx(-2.0 * 0.25, rel=1e-12)
     assert terms["r_v"][1] == 0.0  # tracking the command exactly costs nothing
     # the thesis' terms do not depend on w_v
-    plain = reward_terms(
-        PLANAR,
-        gravity=np.tile([0.0, 0.0, -1.0], (2, 1)),
-        action=np.zeros((2, 3)),
-        prev_action=np.zeros((2, 3)),
-        v_xy=np.array([[0.3, 0.4], [0.1, -0.2]]),
-        yaw_rate=np.zeros(2),
-        commands=commands,
-    )
+    plain = reward_terms(PLANAR, **state)
     assert all(np.array_equal(terms[t], plain[t]) for t in TERMS if t != "r_v")
     assert np.all(plain["r_v"] == 0.0)
 
