@@ -154,10 +154,8 @@ class WarpSimulator:
             self.view(f)[others] = values
         self.check_overflow()
         # (steps, n, size) buffers as (len(ids), steps, size): a view for the whole batch
-        return {
-            f: wp.to_torch(records[f]).transpose(0, 1) if everyone else wp.to_torch(records[f])[:, idx].transpose(0, 1)
-            for f in record
-        }
+        buffers = {f: wp.to_torch(records[f]) for f in record}
+        return {f: (buf if everyone else buf[:, idx]).transpose(0, 1) for f, buf in buffers.items()}
 
     def _buffers_for(self, steps: int, record: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
         key = (steps, record)
