@@ -18,12 +18,14 @@ import pytest
 from ballbot_lab.core import thesis
 from ballbot_lab.core.env import DB_ENV
 from ballbot_lab.core.errors import UserError
+from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.core.spec import canonical_json, run_id, spec_to_dict
 from ballbot_lab.dispatch.core import Task
 from ballbot_lab.dispatch.local import run_tasks
 from ballbot_lab.experiments import EXPERIMENTS, spec_from_dict, spec_from_json
 from ballbot_lab.falls.task import OBS_DIM
 from ballbot_lab.poses import kmeans
+from ballbot_lab.poses.curve import PoseCurve
 from ballbot_lab.poses.dataset import build_dataset, dataset_id
 from ballbot_lab.poses.grid import interval_bounds, joint_ranges, pose_of
 from ballbot_lab.poses.job import check_inputs, chosen_clusters, load_clustering, run_ch4, summary_rows
@@ -37,8 +39,10 @@ from ballbot_lab.poses.task import (
 )
 from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch4 import RESULT_COLUMNS, TABLE_IDS, ch4_results, ch4_table, row_of
+from ballbot_lab.report.ch4_learning import ch4_learning_curves, ch4_learning_figure
 from ballbot_lab.report.figures import save_figure
 from ballbot_lab.report.format import FORMATS, render
+from ballbot_lab.rl.train import load_policy
 from ballbot_lab.store import open_store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -111,6 +115,8 @@ def test_spec_defaults_are_table_4_1_and_partial_overrides_keep_them():
         ({"curriculum_threshold": -0.022}, "N\\^2"),
         ({"method": "curriculum", "reward": {"variant": "mean"}}, "baseline and momentum"),
         ({"ppo": {"minibatch_size": 1000}}, "multiple"),
+        ({"curve_every": -1}, "curve_every must be >= 0"),
+        ({"curve_every": 5, "curve_seed": 1_000_000}, "measured on the test falls"),
     ],
 )
 def test_spec_rejects_bad_values_naming_the_key(data, needle):
@@ -129,7 +135,14 @@ def test_the_curriculum_threshold_is_physical_and_follows_the_reward_scale():
 
 def test_a_spec_stored_before_the_grid_and_units_existed_keeps_its_id_and_what_it_ran():
     old = spec_to_dict(Ch4PolicySpec(method="curriculum", clusters=(2,)))
-    for name in ("grid", "curriculum_cap_unit", "curriculum_threshold_unit", "observation"):
+    for name in (
+        "grid",
+        "curriculum_cap_unit",
+        "curriculum_threshold_unit",
+        "observation",
+        "curve_every",
+        "curve_seed",
+    ):
         del old[name]
     del old["ppo"]["bf16"], old["ppo"]["schedule"], old["sim"]["engine"]  # added later too (the LEGACY values)
     old["curriculum_threshold"] = -0.022  # the scaled r_eb it was given in
@@ -153,11 +166,12 @@ def test_sweeps_expand():
         ("multi", "k12", 1),
         ("multi", "k52", 1),
         ("multi", "k12", 0),
-        ("cluster_obs", "k12", 0),
         ("single", "k12", 0),
+        ("cluster_obs", "k12", 0),
         ("curriculum", "k12", 0),
     ]
     assert [row_of("4.3", s.spec) for s in quick[:3]] == ["Large", "Medium", "Small"]
+    assert [s.spec.curve_every for s in quick] == [0, 0, 0, 5, 5, 5, 5]  # Table 4.4's runs draw their curves
     assert [s.spec.ppo.total_steps for s in quick[:3]] == [368640] * 3
     full = load_sweep(SWEEPS / "ch4.toml").runs
     assert [r.spec.clustering for r in full[:3]] == ["k4", "k12", "k52"]
@@ -503,3 +517,57 @@ def test_curriculum_job_records_its_stages(tmp_path: Path):
     windows = [s for s in (1, 2, 3, 4) if values[("curriculum/windows", s)]]
     assert all(values[("curriculum/best_sc", s)] > 1.0 for s in windows)  # a fall's max S_c, N^2
     assert values[("summary/poses", 0)] == 2
+
+
+# --------------------------------------------------------------------------- learning curve
+
+
+def test_the_learning_curve_is_the_members_pose_weighted_mean_on_their_own_starts(tmp_path: Path):
+    labels = {0: 0, 131: 0, 262: 0, 393: 1}  # 3 poses in cluster 0, 1 in cluster 1
+    spec = spec_from_dict(
+        "ch4_policy",
+        {"method": "multi", "eval_episodes": 1, "curve_every": 2, "ppo": {**TINY_PPO, "total_steps": 16 * 8 * 3}},
+    )
+    rows = run_ch4(spec, tmp_path / "run", nthread=1, clustering=record(labels, 2)).metrics
+    values = {(k, step): v for k, step, v in rows}
+    members = {c: {it: values[(f"train/cluster_{c}/validation/t_delta_m", it)] for it in (1, 2)} for c in (0, 1)}
+    for it in (1, 2):  # after iteration 2 (every 2nd) and after the last (3rd)
+        assert values[("curve/t_delta_m", it)] == pytest.approx((3 * members[0][it] + members[1][it]) / 4)
+        assert values[("curve/env_steps", it)] == (it + 1) * 16 * 8 * 2  # both members' steps
+    assert ("curve/t_delta_m", 0) not in values
+    # the last point is the exported policies on the curve's own starts: pose p tilted from (curve_seed, p)
+    for c, poses in ((0, [0, 131, 262]), (1, [393])):
+        member = dataclasses.replace(spec, clusters=(c,))
+        curve = PoseCurve(member, poses, labels, 2, nthread=1)
+        assert curve(load_policy(tmp_path / "run" / f"cluster_{c}")) == pytest.approx(members[c][2], abs=1e-9)
+        assert -100.0 < members[c][2] < 100.0
+        for p, (qpos, _, _) in zip(poses, curve.states, strict=True):  # not a test fall's start
+            test_qpos = curve.task.pose_state(p, np.random.default_rng(episode_seed(spec.eval_seed, 0)))[0]
+            assert np.array_equal(qpos[curve.task.fm.arm_qpos_adr], test_qpos[curve.task.fm.arm_qpos_adr])
+            assert not np.array_equal(qpos, test_qpos)
+
+
+def test_the_ch4_learning_figure_draws_each_rows_stored_curve(tmp_path: Path):
+    with open_store(str(tmp_path / "results.sqlite")) as store:
+        for seed in (0, 1):
+            spec = Ch4PolicySpec(method="single", seed=seed, curve_every=5)
+            rid = _store_summary_run(store, spec, {p: 0.1 for p in range(4)})
+            with store.session() as s:
+                store_results.add_metrics(
+                    s,
+                    rid,
+                    [("curve/t_delta_m", it, 2.0 * it + seed) for it in (4, 9)]
+                    + [("curve/env_steps", it, 100.0 * (it + 1)) for it in (4, 9)],
+                )
+        _store_summary_run(store, Ch4PolicySpec(method="multi"), {p: 0.2 for p in range(4)})  # no curve: not drawn
+        with store.session() as s:
+            curves = ch4_learning_curves(s)
+            fig = ch4_learning_figure(curves)
+    with pytest.raises(UserError, match="no finished chapter 4 run in sweep ch4-quick has a learning curve"):
+        ch4_learning_figure(curves.iloc[0:0], "ch4-quick")
+    assert sorted(set(curves["row"])) == ["Single-policy w/o clustering information"]
+    assert curves["t_delta_m"].tolist() == [8.0, 18.0, 9.0, 19.0]
+    assert curves["env_steps"].tolist() == [500.0, 1000.0] * 2
+    assert curves["test_t_delta_m"].tolist() == pytest.approx([10.0] * 4)
+    assert fig.axes[0].lines[0].get_ydata().tolist() == [8.5, 18.5]  # the mean over the two seeds
+    assert all(p.stat().st_size > 5_000 for p in save_figure(fig, tmp_path / "fig"))

@@ -48,8 +48,7 @@ from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact, JobResult
 from ballbot_lab.core.seeding import episode_seed
 from ballbot_lab.falls.task import ACT_DIM, run_episodes
-from ballbot_lab.humanoid.engine import tilt_state
-from ballbot_lab.poses.grid import get_pose
+from ballbot_lab.poses.curve import KEY, curve_rows, pose_curve
 from ballbot_lab.poses.kmeans import clustering_grid
 from ballbot_lab.poses.spec import Ch4PolicySpec, training_spec
 from ballbot_lab.poses.task import Ch4FallTask, Curriculum, scope_poses
@@ -164,14 +163,18 @@ def run_ch4(
         else [("train", base, None)]
     )
     policies: dict[int | None, Policy] = {}
+    curves: list[tuple[int, dict[int, float]]] = []
     for folder, member, cluster in jobs:
         if train:
-            rows, files = _train_member(member, run_dir, folder, cluster, labels, k, nthread)
+            rows, files, curve = _train_member(member, run_dir, folder, cluster, labels, k, nthread)
             metrics += rows
             artifacts += files
+            curves.append((len(scope_poses(labels, member.clusters)), curve))
         if cluster is not None:
             metrics.append((f"policy/cluster_{cluster}", 0, float(cluster)))
         policies[cluster] = load_policy(run_dir / folder)
+    if spec.curve_every and curves:
+        metrics += curve_rows(curves, spec.ppo.num_envs * spec.ppo.horizon)
 
     start = time.perf_counter()
     metrics += evaluate(spec, scope, labels, k, policies, nthread=nthread)
@@ -187,10 +190,10 @@ def _train_member(
     labels: dict[int, int],
     k: int,
     nthread: int,
-) -> tuple[Rows, list[Artifact]]:
+) -> tuple[Rows, list[Artifact], dict[int, float]]:
     """Train one policy of the method (the only one, or cluster `cluster`'s) in run_dir/folder: its
-    curves and totals under train/ (train/<folder>/ for a cluster's), its files, and the
-    curriculum's stage advances."""
+    curves and totals under train/ (train/<folder>/ for a cluster's), its files, the curriculum's
+    stage advances, and its learning curve ({iteration: percent}, `poses/curve.py`; empty without)."""
     from ballbot_lab.falls.vecenv import fall_env
     from ballbot_lab.rl.train import train as train_ppo
 
@@ -201,7 +204,9 @@ def _train_member(
         run_dir / folder,
         nthread=nthread,
         env_factory=functools.partial(fall_env, task_factory=_factory(labels, k, tasks)),
+        validation=pose_curve(member, scope_poses(labels, member.clusters), labels, k, nthread),
     )
+    curve = {step: value for key, step, value in result.curves if key == KEY}
     rows = [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
     rows += [(f"{prefix}/iterations", 0, float(result.iterations)), (f"{prefix}/wall_s", 0, result.wall_s)]
     art = "" if cluster is None else f"{folder}/"
@@ -216,7 +221,7 @@ def _train_member(
     curriculum = tasks[-1].curriculum if tasks else None
     if curriculum is not None:
         rows += curriculum_rows(member, curriculum)
-    return rows, files
+    return rows, files, curve
 
 
 def curriculum_rows(spec: Ch4PolicySpec, curriculum: Curriculum) -> Rows:
@@ -351,6 +356,4 @@ def _falls(task: Ch4FallTask, states: list, policy: Policy) -> tuple[np.ndarray,
 
 
 def _test_state(task: Ch4FallTask, spec: Ch4PolicySpec, pose: int, episode: int) -> tuple[np.ndarray, np.ndarray, str]:
-    qpos, qvel = tilt_state(task.fm, np.random.default_rng(episode_seed(spec.eval_seed, episode)), spec.init)
-    qpos[task.fm.arm_qpos_adr] = get_pose(pose, spec.grid).qpos14()
-    return qpos, qvel, "ch4"
+    return task.pose_state(pose, np.random.default_rng(episode_seed(spec.eval_seed, episode)))

@@ -157,6 +157,8 @@ class Ch4PolicySpec:
         "curriculum_cap_unit": "robot_episodes",
         "curriculum_threshold_unit": "reward",
         "observation": {"frame": "world"},
+        "curve_every": 0,
+        "curve_seed": 2_000_000,
     }
     """Fields added after runs were stored, at the value those runs had (`core.spec.canonical_json`
     leaves them out there, so an old run keeps its id and is read as what it ran)."""
@@ -194,6 +196,14 @@ class Ch4PolicySpec:
     """Test falls per grid pose (thesis: 20)."""
     eval_seed: int = 1_000_000
     """Seed of the test falls: episode e of every pose draws its tilt from (eval_seed, e)."""
+    curve_every: int = 0
+    """Learning curve (ours; the thesis reports the last policy only): every this many PPO iterations
+    of a training, and after its last, the deterministic policy falls once from every grid pose it
+    trains on (`poses/curve.py`) and the mean Delta-M against the free fall from the same starts is
+    stored (percent; `curve/t_delta_m`, a multi-policy's members weighted by their poses). 0: none."""
+    curve_seed: int = 2_000_000
+    """Seed of the learning curve's falls: pose p draws its tilt from (curve_seed, p); must differ
+    from `eval_seed`, so that the curve is not measured on the test falls."""
     curriculum_threshold: float = 4.4e5
     """A stage ends when the mean damage of a window of `ppo.num_envs` finished episodes is at most
     this (in `curriculum_threshold_unit`). The thesis advances at "r_eb <= 2200", a damage magnitude
@@ -234,6 +244,15 @@ class Ch4PolicySpec:
         if self.eval_episodes < 1:
             raise UserError(f"{where}.eval_episodes must be at least 1, got {self.eval_episodes}")
         check_grid(self.grid, f"{where}.grid")
+        if self.curve_every < 0:
+            raise UserError(f"{where}.curve_every must be >= 0 (0: no learning curve), got {self.curve_every}")
+        if self.curve_seed < 0:
+            raise UserError(f"{where}.curve_seed must be >= 0, got {self.curve_seed}")
+        if self.curve_every and self.curve_seed == self.eval_seed:
+            raise UserError(
+                f"{where}.curve_seed = eval_seed = {self.eval_seed}: the learning curve would be measured on the "
+                "test falls; choose another seed"
+            )
         check_count(
             f"{where}.eval_episodes", self.eval_episodes, MAX_EPISODES, "test falls per pose", "the thesis uses 20"
         )
@@ -263,7 +282,12 @@ class Ch4PolicySpec:
         validate_sections(self, where, "reward", "action", "observation", "ppo")
         training = self.ppo.total_steps * self.physics.steps_per_control(self.sim)
         testing = 2 * N_POSES * self.eval_episodes * self.physics.max_steps(self.sim)
-        check_steps(where, training + testing, "ppo.total_steps x physics steps per control step + test falls")
+        curve = N_POSES * (1 + self.curve_points) * self.physics.max_steps(self.sim) if self.curve_every else 0
+        check_steps(
+            where,
+            training + testing + curve,
+            "ppo.total_steps x physics steps per control step + test falls + learning-curve falls",
+        )
 
     def memory_bytes(self) -> tuple[int, str]:
         """Memory of training (the cluster one-hot can make the observation 52 + 624 wide) or of
@@ -278,6 +302,14 @@ class Ch4PolicySpec:
     def normalized(self) -> Ch4PolicySpec:
         """Clusters in label order, so that the same set gives the same run id."""
         return dataclasses.replace(self, clusters=tuple(sorted(self.clusters)))
+
+    @property
+    def curve_points(self) -> int:
+        """Measurements of the learning curve per training (0 without one)."""
+        if not self.curve_every:
+            return 0
+        iterations = self.ppo.iterations
+        return iterations // self.curve_every + int(iterations % self.curve_every != 0)
 
     @property
     def threshold_sc(self) -> float:

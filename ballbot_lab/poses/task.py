@@ -39,6 +39,7 @@ from ballbot_lab.poses.grid import (
     GRID_VALUES,
     N_POSES,
     both_arms,
+    get_pose,
     interval_bounds,
     joint_ranges,
     pose_of,
@@ -219,6 +220,13 @@ class Ch4FallTask(FallTask):
     def draw_state(self, rng: np.random.Generator, arms: str = "along") -> tuple[np.ndarray, np.ndarray, str]:
         qpos, qvel = tilt_state(self.fm, rng, self.spec.init)
         qpos[self.fm.arm_qpos_adr] = self.draw_arms(rng)
+        return qpos, qvel, "ch4"
+
+    def pose_state(self, pose: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str]:
+        """A fall from exactly grid pose `pose` (no noise), its tilt drawn from `rng`: the start of a
+        test fall (`poses/job.py`) or a learning-curve fall (`poses/curve.py`)."""
+        qpos, qvel = tilt_state(self.fm, rng, self.spec.init)
+        qpos[self.fm.arm_qpos_adr] = get_pose(pose, self.spec.grid).qpos14()
         return qpos, qvel, "ch4"
 
     def reset(self, ids: Any = None, states: list | None = None) -> None:

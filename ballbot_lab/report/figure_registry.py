@@ -2,7 +2,7 @@
 counterpart of `tables.build_table`.
 
 Names: "3.summary", "learning" (validation curves); Appendix A's A.1 ... A.8; chapter 4's
-"silhouette", "clusters-kK" and Appendix B's B.1 ... B.5; chapter 5's 5.5 ... 5.19
+"silhouette", "clusters-kK", "ch4-learning" (learning curves) and Appendix B's B.1 ... B.5; chapter 5's 5.5 ... 5.19
 and `balance-<paradigm>[-lqr]-<panel>`.
 """
 
@@ -17,6 +17,7 @@ from ballbot_lab.report.appendix_b import appendix_b_figure
 from ballbot_lab.report.ch3_data import ch3_results_of_tables, ch3_traces
 from ballbot_lab.report.ch3_figures import SUMMARY_FIGURE, SUMMARY_TABLES, ch3_summary_figure
 from ballbot_lab.report.ch4_figures import ch4_figure
+from ballbot_lab.report.ch4_learning import CH4_LEARNING_FIGURE, ch4_learning_curves, ch4_learning_figure
 from ballbot_lab.report.ch5_figures import FIGURE_NAMES as CH5_FIGURES
 from ballbot_lab.report.ch5_figures import ch5_figure, is_ch5_figure
 from ballbot_lab.report.figures import FIGURE_IDS, appendix_a_figure, figure_train_test
@@ -25,15 +26,19 @@ from ballbot_lab.report.tables import CH3_SWEEP
 from ballbot_lab.store.files import RunFiles
 
 # The valid names as an error lists them ("clusters-kK": any stored clustering's K).
-FIGURES = (SUMMARY_FIGURE, LEARNING_FIGURE, *FIGURE_IDS, "silhouette", "clusters-kK", *APPENDIX_B, *CH5_FIGURES)
+FIGURES = (
+    *(SUMMARY_FIGURE, LEARNING_FIGURE, *FIGURE_IDS),
+    *("silhouette", "clusters-kK", CH4_LEARNING_FIGURE, *APPENDIX_B, *CH5_FIGURES),
+)
 FIGURES_HELP = (
-    f"{SUMMARY_FIGURE}, {LEARNING_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, B.1 ... B.5, "
+    f"{SUMMARY_FIGURE}, {LEARNING_FIGURE}, {', '.join(FIGURE_IDS)}, silhouette, clusters-kK, "
+    f"{CH4_LEARNING_FIGURE}, B.1 ... B.5, "
     "5.5 ... 5.19, balance-<paradigm>[-lqr]-<tilt|motion|actions|tracking|reward>"
 )
 
 
 def _chapter4(name: str) -> bool:
-    return name == "silhouette" or name.startswith("clusters-k") or name in APPENDIX_B
+    return name in ("silhouette", CH4_LEARNING_FIGURE) or name.startswith("clusters-k") or name in APPENDIX_B
 
 
 def check_figure(name: str) -> None:
@@ -56,6 +61,9 @@ def build_figure(
     if name == LEARNING_FIGURE:
         curves = learning_curves(s, sweep)
         return learning_figure(curves, sweep), [f"{curves['run'].nunique()} runs with a validation curve"]
+    if name == CH4_LEARNING_FIGURE:
+        ch4_curves = ch4_learning_curves(s, sweep)
+        return ch4_learning_figure(ch4_curves, sweep), [f"{ch4_curves['run'].nunique()} runs with a learning curve"]
     if is_ch5_figure(name):
         return ch5_figure(s, name, sweep, files), []
     if name in APPENDIX_B:
