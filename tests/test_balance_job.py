@@ -52,6 +52,13 @@ def test_episode_metrics_by_hand():
     assert m["drift_m"] == pytest.approx(5.0)
     assert m["smoothness"] == pytest.approx((1 + 1 + 1) / 3)
     assert m["first_10deg_s"] == pytest.approx(0.06)
+    assert "speed_mps" not in m  # no speed given
+    t = np.arange(7) * 2.5  # 0 .. 15 s; 5 steps recorded up to 12.5 s: those at 10 and 12.5 s count
+    speed = np.array([9.0, 9.0, 9.0, 9.0, 0.1, 0.3, np.nan])
+    late = episode_metrics(t, np.ones(7), np.zeros((7, 2)), np.zeros((7, 3)), 5, 2.5, 5.0, speed)
+    assert late["speed_mps"] == pytest.approx(0.2)
+    early = episode_metrics(t, np.ones(7), np.zeros((7, 2)), np.zeros((7, 3)), 3, 2.5, 5.0, speed)
+    assert "speed_mps" not in early  # ended at 7.5 s
     rows = dict(((k, s), v) for k, s, v in summary_rows([m], ["fell"], duration_s=1.0))
     assert rows[("eval/fell", 0)] == 1.0 and rows[("eval/survived", 0)] == 0.0
     assert rows[("eval/episode_max_tilt_deg", 0)] == 12.0

@@ -55,6 +55,7 @@ RUNS = {
         "max_tilt_deg": 4.0,
         "rms_tilt_deg": 2.0,
         "drift_m": 0.5,
+        "speed_mps": 0.02,
         "smoothness": 0.02,
         "episodes": 2.0,
     },
@@ -66,6 +67,7 @@ RUNS = {
         "max_tilt_deg": 8.0,
         "rms_tilt_deg": 3.0,
         "drift_m": 1.5,
+        "speed_mps": 0.04,
         "smoothness": 0.04,
         "first_10deg_s": 29.0,
         "episodes": 2.0,
@@ -253,6 +255,7 @@ def test_table_rows_equal_the_stored_metrics(stored):
         "Max tilt after 5 s (deg)",
         "RMS tilt (deg)",
         "Drift (m)",
+        "Speed after 10 s (m/s)",
         "Smoothness",
         "Training (min)",
     ]
@@ -277,9 +280,11 @@ def test_table_rows_equal_the_stored_metrics(stored):
     assert planar["Max tilt after 5 s (deg)"] == _pm([4.0, 8.0], ".2f") == "6.00 +- 2.00"
     assert planar["RMS tilt (deg)"] == "2.50 +- 0.50"
     assert planar["Drift (m)"] == "1.000 +- 0.500"
+    assert planar["Speed after 10 s (m/s)"] == "0.030 +- 0.010"
     assert planar["Smoothness"] == _pm([0.02, 0.04], ".3g") == "0.03 +- 0.01"
     assert planar["Training (min)"] == _pm([20.0, 25.0], ".1f") == "22.5 +- 2.5"
     sphere = rows[("sphere_rollers", "PPO")]
+    assert sphere["Speed after 10 s (m/s)"] == "-"  # it fell before 10 s: no speed stored
     assert (
         sphere["Balanced (s)"],
         sphere["Ended by (time-out / fell / saturated)"],

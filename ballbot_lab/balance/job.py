@@ -104,6 +104,7 @@ def evaluate_balance(
             int(traces.length[e]),
             control_dt,
             spec.eval.settle_s,
+            traces.speed_xy[e],
         )
         for e in range(spec.eval.episodes)
     ]

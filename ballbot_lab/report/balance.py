@@ -50,6 +50,7 @@ SCALARS = (
     "max_tilt_deg",
     "rms_tilt_deg",
     "drift_m",
+    "speed_mps",
     "smoothness",
     "first_10deg_s",
     "episodes",
@@ -91,6 +92,7 @@ COLUMNS = (
     "max_tilt",
     "rms_tilt",
     "drift",
+    "speed",
     "smoothness",
     "training",
 )
@@ -104,6 +106,7 @@ HEADERS = {
     "max_tilt": "Max tilt after {settle} s (deg)",
     "rms_tilt": "RMS tilt (deg)",
     "drift": "Drift (m)",
+    "speed": "Speed after 10 s (m/s)",
     "smoothness": "Smoothness",
     "training": "Training (min)",
 }
@@ -371,6 +374,7 @@ def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, st
         "max_tilt": _pm(group["max_tilt_deg"], ".2f"),
         "rms_tilt": _pm(group["rms_tilt_deg"], ".2f"),
         "drift": _pm(group["drift_m"], ".3f"),
+        "speed": _pm(group["speed_mps"], ".3f"),
         "smoothness": _pm(group["smoothness"], ".3g"),
         "training": training,
     }

@@ -78,7 +78,20 @@ METRIC_KEYS: tuple[MetricKey, ...] = (
         "paired reduction of the mean max F_z on the fixed validation falls (docs/training.md)",
         "policy",
     ),
-    MetricKey("train/time/validation_s", "s", _ITER + ", the validated ones", "wall time of that validation", "policy"),
+    MetricKey(
+        "train/validation/t_delta_m",
+        "%",
+        _ITER + ", the measured ones",
+        "learning curve: mean Delta-M of one fall per pose in scope from the curve's starts (docs/ch4.md)",
+        "ch4_policy",
+    ),
+    MetricKey(
+        "train/time/validation_s",
+        "s",
+        _ITER + ", the validated ones",
+        "wall time of that validation",
+        "policy, ch4_policy",
+    ),
     MetricKey("train/iterations", "iterations", "0", "PPO iterations trained, across resumed sessions", _TRAINED),
     MetricKey("train/wall_s", "s", "0", "training wall time, across resumed sessions", _TRAINED),
     MetricKey("train/sim_s", "s", "0", "of it, rollout collection", "policy, balance"),
@@ -127,6 +140,20 @@ METRIC_KEYS: tuple[MetricKey, ...] = (
     MetricKey("pose/<p>/free_mcf", "N", "0", "the same for the free falls from the same starts", "ch4_policy"),
     MetricKey("pose/<p>/delta", "fraction", "0", "Delta-M = (free - policy) / free (eq. 4.7)", "ch4_policy"),
     MetricKey("pose/<p>/success", "1", "0", "1 if the policy's Mcf is below the free fall's", "ch4_policy"),
+    MetricKey(
+        "curve/t_delta_m",
+        "%",
+        _ITER + ", the measured ones",
+        "the method's learning curve: its trainings' train/validation/t_delta_m, weighted by their poses",
+        "ch4_policy",
+    ),
+    MetricKey(
+        "curve/env_steps",
+        "count",
+        _ITER + ", the measured ones",
+        "environment steps of the whole method by then (a multi-policy: all members)",
+        "ch4_policy",
+    ),
     MetricKey("summary/poses", "count", "0", "poses tested", "ch4_policy"),
     MetricKey("summary/successes", "count", "0", "of them, successes", "ch4_policy"),
     MetricKey("summary/t_delta_m", "fraction", "0", "T-Delta-M: mean Delta-M over the poses", "ch4_policy"),
@@ -145,6 +172,12 @@ METRIC_KEYS: tuple[MetricKey, ...] = (
     MetricKey("eval/episode_rms_tilt_deg", "deg", "test episode e", "the same, of episode e", "balance"),
     MetricKey("eval/drift_m", "m", "0", "the ball's horizontal distance from its start at the end, mean", "balance"),
     MetricKey("eval/episode_drift_m", "m", "test episode e", "the same, of episode e", "balance"),
+    MetricKey(
+        "eval/speed_mps", "m/s", "0", "the trunk's mean horizontal speed after 10 s, mean over episodes", "balance"
+    ),
+    MetricKey(
+        "eval/episode_speed_mps", "m/s", "test episode e", "the same, of episode e (absent: ended before)", "balance"
+    ),
     MetricKey("eval/smoothness", "1", "0", "mean over control steps of sum_j (a_j(t) - a_j(t-1))^2, mean", "balance"),
     MetricKey("eval/episode_smoothness", "1", "test episode e", "the same, of episode e", "balance"),
     MetricKey("eval/first_10deg_s", "s", "0", "first time the tilt reached 10 deg, mean", "balance"),
