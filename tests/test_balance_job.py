@@ -145,7 +145,8 @@ def test_render_replays_a_stored_test_episode(tmp_path, monkeypatch):
 def test_shipped_sweeps_expand(name):
     sweep = load_sweep(REPO / "sweeps" / name)
     specs = [r.spec for r in sweep.runs]
-    assert {(s.paradigm, s.controller) for s in specs} == {
+    rows = {(s.paradigm, s.controller) for s in specs}
+    assert rows == {
         ("planar", "ppo"),
         ("sphere_rollers", "ppo"),
         ("aniso_capsules", "ppo"),
@@ -169,6 +170,8 @@ def test_shipped_sweeps_expand(name):
     penalty = -1.0 if name == "ch5-quick.toml" else 0.0
     assert {s.reward.w_v for s in specs if s.controller == "ppo"} == {penalty}
     assert {s.reward.w_v for s in specs if s.controller == "lqr"} == {0.0}
+    if name == "ch5-quick.toml":  # three training seeds per row (issue 15, finding 8)
+        assert all(sorted(s.seed for s in specs if (s.paradigm, s.controller) == row) == [0, 1, 2] for row in rows)
     assert tomllib.loads((REPO / "sweeps" / name).read_text())["kind"] == "balance"
 
 
