@@ -18,17 +18,19 @@ Standard deviations are population ones (ddof = 0; the thesis does not say).
 
 Metric rows: `pose/<id>/mcf`, `pose/<id>/free_mcf`, `pose/<id>/delta`, `pose/<id>/success` (0/1),
 `pose/<id>/cluster`, `pose/<id>/flagged`; `summary/t_delta_m`, `summary/ts`, `summary/s_delta_m`,
-`summary/s_delta_std`, `summary/f_delta_m`, `summary/f_delta_std` (absent when there are no successes
-/ failures), `summary/poses`, `summary/successes`; `policy/cluster_<c>` = c for each member (which
-policy serves which cluster; artifacts `cluster_<c>/policy_torchscript` ...), training curves
-`train/<key>` (multi: `train/cluster_<c>/<key>`); for the curriculum `curriculum/threshold_sc` (the
-threshold as a max S_c, N^2), `curriculum/threshold_reward` (the same in r_eb units), per stage
-(step = stage) `curriculum/iterations` (PPO iterations it ran), `curriculum/episodes` (finished
-episodes, all robots), `curriculum/windows` (threshold tests, windows of `ppo.num_envs` finished
-episodes), `curriculum/threshold_met` (windows that met it), `curriculum/best_sc` (the lowest window
-mean of max S_c, N^2; absent without a window), for each stage left `curriculum/advance` (value =
-finished episodes it ran) and `curriculum/by_threshold` (1: the threshold, 0: the cap ended it),
-and `curriculum/final_stage`.
+`summary/s_delta_std`, `summary/f_delta_m`, `summary/f_delta_std` (absent when there are no
+successes / failures), `summary/poses`, `summary/successes`; `policy/cluster_<c>` = c for each
+member (which policy serves which cluster; artifacts `cluster_<c>/policy_torchscript` ...), training
+curves `train/<key>` (multi: `train/cluster_<c>/<key>`); with `curve_every`, the method's learning
+curve `curve/t_delta_m` and `curve/env_steps` (step = iteration, `poses/curve.py`); for the
+curriculum `curriculum/threshold_sc` (the threshold as a max S_c, N^2),
+`curriculum/threshold_reward` (the same in r_eb units), per stage (step = stage)
+`curriculum/iterations` (PPO iterations it ran), `curriculum/episodes` (finished episodes, all
+robots), `curriculum/windows` (threshold tests, windows of `ppo.num_envs` finished episodes),
+`curriculum/threshold_met` (windows that met it), `curriculum/best_sc` (the lowest window mean of
+max S_c, N^2; absent without a window), for each stage left `curriculum/advance` (value = finished
+episodes it ran) and `curriculum/by_threshold` (1: the threshold, 0: the cap ended it), and
+`curriculum/final_stage`.
 """
 
 from __future__ import annotations
