@@ -316,6 +316,7 @@ def _evaluation_summary(rid: str, metrics: list[tuple[str, int, float]]) -> str:
             ("max_tilt_deg", "deg"),
             ("rms_tilt_deg", "deg"),
             ("drift_m", "m"),
+            ("speed_mps", "m/s"),
             ("smoothness", ""),
         ):
             if f"eval/{name}" in balance:
