@@ -317,7 +317,9 @@ def balance_table(
             "that reached the time-out / tilted past 20 deg / had an action at its limit. First 10 deg: when the "
             'tilt first reached 10 deg ("(k of n runs)" where it did in only some; "never" in none). Max and RMS '
             "tilt: after the first settle_s seconds (over the whole episode when it ended earlier). Drift: the "
-            "ball's horizontal distance from its start at the episode end. Smoothness: mean squared action change "
+            "ball's horizontal distance from its start at the episode end. Speed after 10 s: the trunk's mean "
+            'horizontal speed from 10 s on ("-" for runs that ended before, or stored before it was measured). '
+            "Smoothness: mean squared action change "
             "per control step (actions in [-1, 1]). Training: PPO wall-clock minutes (the LQR is designed, not "
             "trained)."
         )
