@@ -21,6 +21,7 @@ from ballbot_lab.core.errors import UserError
 from ballbot_lab.experiments import stored_spec
 from ballbot_lab.poses.spec import Ch4PolicySpec
 from ballbot_lab.report.ch4 import TABLE_IDS, row_of
+from ballbot_lab.report.learning import plot_band, seed_band, seeds_label
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
@@ -70,19 +71,10 @@ def ch4_learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figur
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     for (table, row), group in curves.groupby(["table", "row"], sort=True):
-        stats = group.groupby("iteration").agg(
-            env_steps=("env_steps", "first"),
-            mean=("t_delta_m", "mean"),
-            low=("t_delta_m", "min"),
-            high=("t_delta_m", "max"),
-        )
-        seeds = group["seed"].nunique()
-        label = f"Table {table}: {row} ({seeds} seed{'s' if seeds != 1 else ''})"
-        (line,) = ax.plot(stats["env_steps"], stats["mean"], marker=".", label=label)
-        if seeds > 1:
-            ax.fill_between(stats["env_steps"], stats["low"], stats["high"], color=line.get_color(), alpha=0.2)
+        stats = seed_band(group, "t_delta_m")
+        color = plot_band(ax, stats["env_steps"], stats, f"Table {table}: {row} ({seeds_label(group)})")
         ends = group.sort_values("iteration").groupby("seed").last()
-        ax.scatter(ends["env_steps"], ends["test_t_delta_m"], s=40, facecolors="none", edgecolors=line.get_color())
+        ax.scatter(ends["env_steps"], ends["test_t_delta_m"], s=40, facecolors="none", edgecolors=color)
     ax.axhline(0.0, color="grey", lw=0.8)
     ax.set(xlabel="environment steps (a multi-policy: all members together)", ylabel="T-Delta-M (%)")
     ax.grid(alpha=0.3)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
@@ -83,6 +84,34 @@ def _settings_labels(specs: dict[str, Any]) -> dict[str, str]:
     return labels
 
 
+def seed_band(group: pd.DataFrame, value: str, **extra: tuple[str, str]) -> pd.DataFrame:
+    """Per iteration of a curve's rows (columns `iteration`, `env_steps`, `seed`, `value`): the
+    environment steps, `value`'s mean over the seeds and their range (`low`, `high`), and the
+    aggregations `extra` (name=(column, function))."""
+    return group.groupby("iteration").agg(
+        env_steps=("env_steps", "first"),
+        **extra,
+        mean=(value, "mean"),
+        low=(value, "min"),
+        high=(value, "max"),
+        seeds=("seed", "nunique"),
+    )
+
+
+def seeds_label(group: pd.DataFrame) -> str:
+    seeds = group["seed"].nunique()
+    return f"{seeds} seed{'s' if seeds != 1 else ''}"
+
+
+def plot_band(ax: Any, x: pd.Series, stats: pd.DataFrame, label: str) -> str:
+    """The mean over seeds against `x`, the seeds' range as a band where there are several; returns
+    the line's colour."""
+    (line,) = ax.plot(x, stats["mean"], marker=".", label=label)
+    if stats["seeds"].max() > 1:
+        ax.fill_between(x, stats["low"], stats["high"], color=line.get_color(), alpha=0.2)
+    return to_hex(line.get_color())
+
+
 def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     """Two panels, reduction vs environment steps and vs wall time: per (method, arms) the mean over
     seeds with the seeds' range as a band; the legend says how many seeds."""
@@ -96,19 +125,10 @@ def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     FigureCanvasAgg(fig)
     by_steps, by_wall = fig.subplots(1, 2, sharey=True)
     for (method, arms, settings), group in curves.groupby(["method", "arms", "settings"], sort=True):
-        stats = group.groupby("iteration").agg(
-            env_steps=("env_steps", "first"),
-            wall_s=("wall_s", "mean"),
-            mean=("reduction", "mean"),
-            low=("reduction", "min"),
-            high=("reduction", "max"),
-        )
-        seeds = group["seed"].nunique()
-        label = f"{method}, {arms}{f', {settings}' if settings else ''} ({seeds} seed{'s' if seeds != 1 else ''})"
+        stats = seed_band(group, "reduction", wall_s=("wall_s", "mean"))
+        label = f"{method}, {arms}{f', {settings}' if settings else ''} ({seeds_label(group)})"
         for ax, x in ((by_steps, stats["env_steps"]), (by_wall, stats["wall_s"] / 60.0)):
-            (line,) = ax.plot(x, stats["mean"], marker=".", label=label)
-            if seeds > 1:
-                ax.fill_between(x, stats["low"], stats["high"], color=line.get_color(), alpha=0.2)
+            plot_band(ax, x, stats, label)
     by_steps.set(xlabel="environment steps", ylabel="validation reduction of mean max $F_z$ (%)")
     by_wall.set(xlabel="training wall time (min)")
     for ax in (by_steps, by_wall):
