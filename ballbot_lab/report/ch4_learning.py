@@ -17,11 +17,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
-from ballbot_lab.core.errors import UserError
 from ballbot_lab.experiments import stored_spec
 from ballbot_lab.poses.spec import Ch4PolicySpec
 from ballbot_lab.report.ch4 import TABLE_IDS, row_of
-from ballbot_lab.report.learning import plot_band, seed_band, seeds_label
+from ballbot_lab.report.learning import plot_band, refuse_empty, seed_band, seeds_label
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
@@ -61,12 +60,12 @@ def ch4_learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
 def ch4_learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     """T-Delta-M against environment steps per table row: the mean over seeds with the seeds' range
     as a band, each seed's test result as an open circle at its last point."""
-    if curves.empty:
-        where = f" in sweep {sweep}" if sweep else ""
-        raise UserError(
-            f"no finished chapter 4 run{where} has a learning curve; train with curve_every > 0, "
-            "e.g. `ballbot-lab sweep sweeps/ch4-quick.toml`"
-        )
+    refuse_empty(
+        curves,
+        sweep,
+        "no finished chapter 4 run{where} has a learning curve; train with curve_every > 0, "
+        "e.g. `ballbot-lab sweep sweeps/ch4-quick.toml`",
+    )
     fig = Figure(figsize=(8.0, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()

@@ -84,6 +84,12 @@ def _settings_labels(specs: dict[str, Any]) -> dict[str, str]:
     return labels
 
 
+def refuse_empty(curves: pd.DataFrame, sweep: str | None, message: str) -> None:
+    """UserError `message` (its `{where}` filled with the sweep, if any) when there is no curve."""
+    if curves.empty:
+        raise UserError(message.format(where=f" in sweep {sweep}" if sweep else ""))
+
+
 def seed_band(group: pd.DataFrame, value: str, **extra: tuple[str, str]) -> pd.DataFrame:
     """Per iteration of a curve's rows (columns `iteration`, `env_steps`, `seed`, `value`): the
     environment steps, `value`'s mean over the seeds and their range (`low`, `high`), and the
@@ -115,12 +121,12 @@ def plot_band(ax: Any, x: pd.Series, stats: pd.DataFrame, label: str) -> str:
 def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     """Two panels, reduction vs environment steps and vs wall time: per (method, arms) the mean over
     seeds with the seeds' range as a band; the legend says how many seeds."""
-    if curves.empty:
-        where = f" in sweep {sweep}" if sweep else ""
-        raise UserError(
-            f"no finished policy run{where} has a validation curve; train with validation.every > 0 "
-            "(the default), e.g. `ballbot-lab sweep sweeps/ch3-quick.toml`"
-        )
+    refuse_empty(
+        curves,
+        sweep,
+        "no finished policy run{where} has a validation curve; train with validation.every > 0 "
+        "(the default), e.g. `ballbot-lab sweep sweeps/ch3-quick.toml`",
+    )
     fig = Figure(figsize=(12.0, 4.5), layout="constrained")
     FigureCanvasAgg(fig)
     by_steps, by_wall = fig.subplots(1, 2, sharey=True)
