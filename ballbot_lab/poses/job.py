@@ -166,12 +166,13 @@ def run_ch4(
     )
     policies: dict[int | None, Policy] = {}
     curves: list[tuple[int, dict[int, float]]] = []
+    """Per training: (its poses, its learning curve)."""
     for folder, member, cluster in jobs:
         if train:
             rows, files, curve = _train_member(member, run_dir, folder, cluster, labels, k, nthread)
             metrics += rows
             artifacts += files
-            curves.append((len(scope_poses(labels, member.clusters)), curve))
+            curves.append(curve)
         if cluster is not None:
             metrics.append((f"policy/cluster_{cluster}", 0, float(cluster)))
         policies[cluster] = load_policy(run_dir / folder)
@@ -192,23 +193,25 @@ def _train_member(
     labels: dict[int, int],
     k: int,
     nthread: int,
-) -> tuple[Rows, list[Artifact], dict[int, float]]:
+) -> tuple[Rows, list[Artifact], tuple[int, dict[int, float]]]:
     """Train one policy of the method (the only one, or cluster `cluster`'s) in run_dir/folder: its
     curves and totals under train/ (train/<folder>/ for a cluster's), its files, the curriculum's
-    stage advances, and its learning curve ({iteration: percent}, `poses/curve.py`; empty without)."""
+    stage advances, and its learning curve: (poses it trains on, {iteration: percent}),
+    `poses/curve.py`, the dict empty without one."""
     from ballbot_lab.falls.vecenv import fall_env
     from ballbot_lab.rl.train import train as train_ppo
 
     prefix = "train" if cluster is None else f"train/{folder}"
+    poses = scope_poses(labels, member.clusters)
     tasks: list[Ch4FallTask] = []
     result = train_ppo(
         member,
         run_dir / folder,
         nthread=nthread,
         env_factory=functools.partial(fall_env, task_factory=_factory(labels, k, tasks)),
-        validation=pose_curve(member, scope_poses(labels, member.clusters), labels, k, nthread),
+        validation=pose_curve(member, poses, labels, k, nthread),
     )
-    curve = {step: value for key, step, value in result.curves if key == KEY}
+    curve = (len(poses), {step: value for key, step, value in result.curves if key == KEY})
     rows = [(f"{prefix}/{key}", step, value) for key, step, value in result.curves]
     rows += [(f"{prefix}/iterations", 0, float(result.iterations)), (f"{prefix}/wall_s", 0, result.wall_s)]
     art = "" if cluster is None else f"{folder}/"
