@@ -21,6 +21,7 @@ import pandas as pd
 from sqlalchemy.orm import Session
 
 from ballbot_lab.balance import trace
+from ballbot_lab.balance.metrics import SPEED_AFTER_S
 from ballbot_lab.balance.spec import (
     LQR_PARADIGMS,
     PARADIGMS,
@@ -106,7 +107,7 @@ HEADERS = {
     "max_tilt": "Max tilt after {settle} s (deg)",
     "rms_tilt": "RMS tilt (deg)",
     "drift": "Drift (m)",
-    "speed": "Speed after 10 s (m/s)",
+    "speed": f"Speed after {SPEED_AFTER_S:g} s (m/s)",
     "smoothness": "Smoothness",
     "training": "Training (min)",
 }
@@ -317,8 +318,9 @@ def balance_table(
             "that reached the time-out / tilted past 20 deg / had an action at its limit. First 10 deg: when the "
             'tilt first reached 10 deg ("(k of n runs)" where it did in only some; "never" in none). Max and RMS '
             "tilt: after the first settle_s seconds (over the whole episode when it ended earlier). Drift: the "
-            "ball's horizontal distance from its start at the episode end. Speed after 10 s: the trunk's mean "
-            'horizontal speed from 10 s on ("-" for runs that ended before, or stored before it was measured). '
+            "ball's horizontal distance from its start at the episode end. "
+            f"Speed after {SPEED_AFTER_S:g} s: the trunk's mean horizontal speed from then on "
+            '("-" for runs that ended before, or stored before it was measured). '
             "Smoothness: mean squared action change "
             "per control step (actions in [-1, 1]). Training: PPO wall-clock minutes (the LQR is designed, not "
             "trained)."
