@@ -346,6 +346,19 @@ def test_a_row_averages_the_seeds_of_one_training_only(tmp_path):
     ]
 
 
+def test_a_speed_from_only_some_runs_says_how_many(tmp_path):
+    """A run whose test episodes all ended before 10 s stores no speed: the cell averages the others
+    and says so, as First 10 deg does."""
+    url = str(tmp_path / "results.sqlite")
+    early = {**RUNS[("sphere_rollers", "ppo", 0)], "balanced_s": 1.0}
+    late = {**RUNS[("planar", "ppo", 0)], "speed_mps": 0.009}
+    _store_runs(url, tmp_path / "runs", {("sphere_rollers", "ppo", 0): early, ("sphere_rollers", "ppo", 1): late})
+    sphere = _rows(_table(url).frame)[("sphere_rollers", "PPO")]
+    assert sphere["Speed after 10 s (m/s)"] == "0.009 (1 of 2 runs)"
+    assert sphere["First 10 deg (s)"] == "0.60 (1 of 2 runs)"
+    assert sphere["Runs (seeds)"] == "2 (0, 1)"
+
+
 def test_paper_rows_carry_the_thesis_outcomes(stored):
     url, _, _ = stored
     report = _table(url, paper=True)

@@ -320,7 +320,7 @@ def balance_table(
             "tilt: after the first settle_s seconds (over the whole episode when it ended earlier). Drift: the "
             "ball's horizontal distance from its start at the episode end. "
             f"Speed after {SPEED_AFTER_S:g} s: the trunk's mean horizontal speed from then on "
-            '("-" for runs that ended before, or stored before it was measured). '
+            '("(k of n runs)" where the others ended before, or were stored before it was measured; "-" for none). '
             "Smoothness: mean squared action change "
             "per control step (actions in [-1, 1]). Training: PPO wall-clock minutes (the LQR is designed, not "
             "trained)."
@@ -363,10 +363,7 @@ def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, st
     episodes = group["episodes"].astype(float)
     counts = [int(np.nansum(np.round(group[k].astype(float) * episodes))) for k in ("survived", "fell", "saturated")]
     reached = group["first_10deg_s"].dropna()
-    if reached.empty:
-        first = "never"
-    else:
-        first = _pm(reached, ".2f") + ("" if len(reached) == len(group) else f" ({len(reached)} of {len(group)} runs)")
+    first = "never" if reached.empty else _pm_of(reached, ".2f", len(group))
     training = "none (designed)" if controller == "lqr" else _pm(group["train_wall_s"].dropna() / 60.0, ".1f")
     return {
         "paradigm": paradigm,
@@ -378,7 +375,7 @@ def _record(paradigm: str, controller: str, group: pd.DataFrame) -> dict[str, st
         "max_tilt": _pm(group["max_tilt_deg"], ".2f"),
         "rms_tilt": _pm(group["rms_tilt_deg"], ".2f"),
         "drift": _pm(group["drift_m"], ".3f"),
-        "speed": _pm(group["speed_mps"], ".3f"),
+        "speed": _pm_of(group["speed_mps"], ".3f", len(group)),
         "smoothness": _pm(group["smoothness"], ".3g"),
         "training": training,
     }
@@ -398,6 +395,12 @@ def _thesis_record(paradigm: str, outcome: ThesisOutcome | None) -> dict[str, st
     record.update(outcome.cells)
     record.update(paradigm=f"{paradigm} (thesis {outcome.section})", controller="PPO", runs="-")
     return record
+
+
+def _pm_of(values: pd.Series, fmt: str, runs: int) -> str:
+    """`_pm` of the runs that have a value, with "(k of n runs)" where only some of the row's n have one."""
+    k = int(pd.to_numeric(values, errors="coerce").notna().sum())
+    return _pm(values, fmt) + ("" if k in (0, runs) else f" ({k} of {runs} runs)")
 
 
 def _pm(values: pd.Series, fmt: str) -> str:
