@@ -170,8 +170,9 @@ def test_shipped_sweeps_expand(name):
     penalty = -1.0 if name == "ch5-quick.toml" else 0.0
     assert {s.reward.w_v for s in specs if s.controller == "ppo"} == {penalty}
     assert {s.reward.w_v for s in specs if s.controller == "lqr"} == {0.0}
-    if name == "ch5-quick.toml":  # three training seeds per row (issue 15, finding 8)
+    if name == "ch5-quick.toml":  # three training seeds per row (issue 15, finding 8), eight test starts each
         assert all(sorted(s.seed for s in specs if (s.paradigm, s.controller) == row) == [0, 1, 2] for row in rows)
+        assert {s.eval.episodes for s in specs} == {8}
     assert tomllib.loads((REPO / "sweeps" / name).read_text())["kind"] == "balance"
 
 
