@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -357,6 +358,14 @@ def test_a_speed_from_only_some_runs_says_how_many(tmp_path):
     assert sphere["Speed after 10 s (m/s)"] == "0.009 (1 of 2 runs)"
     assert sphere["First 10 deg (s)"] == "0.60 (1 of 2 runs)"
     assert sphere["Runs (seeds)"] == "2 (0, 1)"
+
+
+def test_equal_values_print_a_zero_spread():
+    """Three LQR runs repeat one result: their spread is 0, not the 1e-22 of rounding in np.std."""
+    v = pd.Series([9.22e-07] * 3)
+    assert np.std(v.to_numpy()) > 0  # the mean of three equal values is off by one rounding
+    assert balance._pm(v, ".3g") == "9.22e-07 +- 0"
+    assert balance._pm(pd.Series([1.0, 3.0]), ".1f") == "2.0 +- 1.0"
 
 
 def test_paper_rows_carry_the_thesis_outcomes(stored):

@@ -410,4 +410,6 @@ def _pm(values: pd.Series, fmt: str) -> str:
     if v.size == 0:
         return "-"
     mean = format(float(v.mean()), fmt)
-    return mean if v.size == 1 else f"{mean} +- {format(float(v.std()), fmt)}"
+    # equal values give a std of rounding noise (1e-22 next to 7e-7): print it as 0
+    std = float(v.std()) if np.ptp(v) > 0 else 0.0
+    return mean if v.size == 1 else f"{mean} +- {format(std, fmt)}"
