@@ -165,8 +165,7 @@ def run_ch4(
         else [("train", base, None)]
     )
     policies: dict[int | None, Policy] = {}
-    curves: list[tuple[int, dict[int, float]]] = []
-    """Per training: (its poses, its learning curve)."""
+    curves: list[tuple[int, dict[int, float]]] = []  # per training: (its poses, its learning curve)
     for folder, member, cluster in jobs:
         if train:
             rows, files, curve = _train_member(member, run_dir, folder, cluster, labels, k, nthread)
