@@ -363,7 +363,7 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     assert (spec.ppo.num_envs, spec.ppo.horizon, spec.ppo.minibatch_size) == (512, 24, 3072)
     base = next(r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.method == "Baseline")
     assert spec.ppo.iterations == base.ppo.iterations // 2 == 50  # half of ch3-quick's base budget
-    assert quick.ppo.iterations == 216  # the recipe's (recipe-ch3.toml), which the study does not afford
+    assert quick.ppo.iterations == 200  # the recipe's (recipe-ch3.toml), which the study does not afford
 
 
 def test_tune_has_help_with_an_example_and_is_in_the_readme():
