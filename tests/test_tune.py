@@ -366,6 +366,18 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     assert quick.ppo.iterations == 200  # the recipe's (recipe-ch3.toml), which the study does not afford
 
 
+def test_ch3_quick_policy_12_5_hz_along_runs_are_the_recipes_runs():
+    """The recipe's settings live in two files (recipe-ch3.toml, ch3-quick's Policy 12.5 Hz case):
+    the same run ids keep them one recipe (docs/training.md, "The laptop recipe")."""
+    recipe = {r.id for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
+    quick = {
+        r.id
+        for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs
+        if r.spec.arms == "along" and r.spec.method == "Policy 12.5 Hz"
+    }
+    assert len(recipe) == 3 and quick == recipe
+
+
 def test_tune_has_help_with_an_example_and_is_in_the_readme():
     result = cli("tune", "--help")
     assert result.exit_code == 0 and "Example: ballbot-lab tune" in result.output
