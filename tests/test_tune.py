@@ -350,7 +350,7 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     assert [(p.low, p.high, p.log) for p in tune.search] == [
         (1e-4, 3e-3, True),
         (0.0, 0.02, False),
-        (0.3, 1.5, False),
+        (0.15, 1.5, True),
         (1e-6, 1e-4, True),
     ]
     spec = tuning.trial_sweep(tune, [{p.name: p.low for p in tune.search}]).runs[0].spec
@@ -363,6 +363,7 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     assert (spec.ppo.num_envs, spec.ppo.horizon, spec.ppo.minibatch_size) == (512, 24, 3072)
     base = next(r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.method == "Baseline")
     assert spec.ppo.iterations == base.ppo.iterations // 2 == 50  # half of ch3-quick's base budget
+    assert spec.validation.falls == quick.validation.falls == 128
     assert quick.ppo.iterations == 200  # the recipe's (recipe-ch3.toml), which the study does not afford
 
 
