@@ -379,6 +379,17 @@ def test_ch3_quick_policy_12_5_hz_along_runs_are_the_recipes_runs():
     assert len(recipe) == 3 and quick == recipe
 
 
+def test_ch3_quick_lower_rate_policies_train_200_iterations_and_keep_their_std():
+    """Policy 25 Hz measured worse from the 12.5 Hz recipe's std 0.3 (docs/training.md, "Policy 25 Hz"):
+    it takes the recipe's budget and validation, not its std; the 50 Hz methods keep the base's."""
+    runs = [r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.controller == "ppo"]
+    setting = {(s.method, s.ppo.iterations, s.validation.falls, s.ppo.init_noise_std, s.ppo.entropy_coef) for s in runs}
+    assert ("Policy 25 Hz", 200, 128, 0.5, 0.0) in setting and ("Policy 12.5 Hz", 200, 128, 0.3, 0.0) in setting
+    assert {(m, i, f) for m, i, f, *_ in setting if m not in ("Policy 25 Hz", "Policy 12.5 Hz")} == {
+        (m, 100, 32) for m in ("Baseline", "Momentum-Based", "Mean-Based", "Dense")
+    }
+
+
 def test_tune_has_help_with_an_example_and_is_in_the_readme():
     result = cli("tune", "--help")
     assert result.exit_code == 0 and "Example: ballbot-lab tune" in result.output
