@@ -379,7 +379,7 @@ def test_ch3_quick_policy_12_5_hz_along_runs_are_the_recipes_runs():
     assert len(recipe) == 3 and quick == recipe
 
 
-def test_ch3_quick_lower_rate_policies_train_200_iterations_and_keep_their_std():
+def test_ch3_quick_policy_rates_train_200_iterations_each_at_its_measured_std():
     """Policy 25 Hz measured worse from the 12.5 Hz recipe's std 0.3 (docs/training.md, "Policy 25 Hz"):
     it takes the recipe's budget and validation, not its std; the 50 Hz methods keep the base's."""
     runs = [r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.controller == "ppo"]
