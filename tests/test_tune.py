@@ -11,6 +11,7 @@ import sqlite3
 import subprocess
 import sys
 from contextlib import closing
+from dataclasses import replace
 from pathlib import Path
 
 import optuna
@@ -20,6 +21,7 @@ from typer.testing import CliRunner
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.executors import ExecutorChoice
+from ballbot_lab.rl.spec import PPOSpec
 from ballbot_lab.store import open_store
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -377,6 +379,21 @@ def test_ch3_quick_policy_12_5_hz_along_runs_are_the_recipes_runs():
         if r.spec.arms == "along" and r.spec.method == "Policy 12.5 Hz"
     }
     assert len(recipe) == 3 and quick == recipe
+
+
+def test_recipe_comparison_holds_the_recipes_runs_and_the_defaults_at_the_same_budget():
+    """recipe-ch3-defaults.toml draws the recipe beside Table 3.1's open settings at our defaults
+    (`report --figure learning`): the recipe's own runs, and runs that differ from them only in the
+    initial std and entropy bonus, at the recipe's budget, validation and seeds."""
+    recipe = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
+    both = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3-defaults.toml").runs}
+    assert set(recipe) < set(both) and len(both) == 6
+    defaults = {s.seed: s for rid, s in both.items() if rid not in recipe}
+    for spec in recipe.values():
+        other = defaults[spec.seed]
+        assert (other.ppo.init_noise_std, other.ppo.entropy_coef) == (PPOSpec().init_noise_std, PPOSpec().entropy_coef)
+        ppo = replace(other.ppo, init_noise_std=spec.ppo.init_noise_std, entropy_coef=spec.ppo.entropy_coef)
+        assert replace(other, ppo=ppo) == spec
 
 
 def test_ch3_quick_policy_rates_train_200_iterations_each_at_its_measured_std():
