@@ -117,6 +117,20 @@ def test_a_study_stores_its_trials_as_runs_and_writes_the_best_as_a_sweep_of_its
     with open_store(str(db), create=False) as store, store.session() as s:
         score = store_results.get_metrics(s, best.user_attrs["runs"][0], "train/best/score")
     assert best.value == score[0][2]
+    # each run got the study's completed trials before it trained; a pruned trial's run stopped there
+    from ballbot_lab.rl.pruning import read_rule
+
+    for t in trials:
+        rule = read_rule(root / "runs" / t.user_attrs["runs"][0] / "train")
+        earlier = [u for u in trials[: t.number] if u.state == optuna.trial.TrialState.COMPLETE]
+        assert rule is not None and [c for _, c in rule.completed] == [u.intermediate_values for u in earlier]
+        with open_store(str(db), create=False) as store, store.session() as s:
+            stopped = store_results.get_metrics(s, t.user_attrs["runs"][0], "train/pruned_at")
+            iterations = store_results.get_metrics(s, t.user_attrs["runs"][0], "train/iterations")[0][2]
+        if t.state == optuna.trial.TrialState.PRUNED:
+            assert stopped[0][2] == t.user_attrs["pruned_at"] and iterations == t.user_attrs["pruned_at"] + 1
+        else:
+            assert stopped == [] and iterations == 2
     # `sweep` of the best file finds its run done: nothing is trained again
     again = cli("sweep", str(root / "best.toml"), "--db", str(db), "--no-progress")
     assert again.exit_code == 0 and "1 already stored, 0 to run" in again.output
@@ -272,6 +286,43 @@ def test_a_trial_behind_the_median_is_told_pruned_where_it_falls_behind():
     assert study.trials[1].intermediate_values == {0: 12.0, 1: 15.0}  # as if it had been stopped there
     assert study.trials[1].user_attrs["objective"] == 40.0
     assert study.best_trial.number == 0  # a pruned trial is never the best
+
+
+def _two_completed() -> optuna.Study:
+    study = optuna.create_study(
+        direction="maximize", pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=1)
+    )
+    for curve in ([(0, 5.0), (1, 10.0), (2, 20.0)], [(0, 1.0), (1, 12.0), (2, 14.0)]):
+        assert tuning.tell_curve(study, study.ask(), curve, curve[-1][1]) is None
+    return study
+
+
+@pytest.mark.parametrize(
+    ("curve", "where"),
+    [
+        ([(0, -9.0), (1, 11.5), (2, 30.0)], None),  # step 0 is warm-up; above the medians 11 and 17
+        ([(0, 9.0), (1, 10.5), (2, 30.0)], 1),  # below the median 11 at step 1
+        ([(0, -5.0), (1, 11.5), (2, 16.0)], 2),  # its best so far below the median 17 at step 2
+        ([(0, -5.0), (1, 100.0), (2, 16.0)], None),  # Optuna judges the best so far (100), not the last
+    ],
+)
+def test_a_trials_run_stops_where_the_studys_median_pruner_prunes_it(tmp_path, curve, where):
+    from ballbot_lab.rl import pruning
+
+    study = _two_completed()
+    pruning.write_rule(pruning.rule_from(2, 1, study.trials), tmp_path)  # what the batch's runs get
+    worker = pruning.Pruner(pruning.read_rule(tmp_path))
+    assert worker.should_stop(0, math.nan) is False  # a NaN point is left out, as from the trial's curve
+    assert next((step for step, v in curve if worker.should_stop(step, v)), None) == where
+    assert tuning.tell_curve(study, study.ask(), curve, curve[-1][1]) == where
+
+
+def test_a_trial_is_pruned_where_one_of_its_runs_was_stopped():
+    study = _two_completed()
+    curve = [(0, 50.0), (1, 50.0), (2, 50.0)]  # the seeds' mean ahead, one seed stopped at step 1
+    assert tuning.tell_curve(study, study.ask(), curve, 50.0, stopped_at=1) == 1
+    assert study.trials[-1].state == optuna.trial.TrialState.PRUNED
+    assert study.trials[-1].intermediate_values == {0: 50.0, 1: 50.0}
 
 
 def test_the_objective_is_the_validation_score_of_the_policy_the_test_evaluates():

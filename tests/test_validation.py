@@ -95,6 +95,40 @@ def test_a_resumed_training_keeps_its_best_policy(validated, tmp_path):
     assert resumed.best is not None and (tmp_path / "checkpoints" / f"best_{resumed.best[0]}.pt").is_file()
 
 
+def test_a_training_its_study_prunes_stops_at_that_validation_checkpointed_and_exported(validated, tmp_path):
+    from ballbot_lab.rl.pruning import PruneRule, write_rule
+    from ballbot_lab.rl.train import training_rows
+
+    _, result = validated
+    ahead = tmp_path / "ahead"  # one completed trial far above at every validated step: stopped at the first
+    write_rule(PruneRule(1, 0, ((1e3, {1: 1e3, 3: 1e3}),)), ahead)
+    pruned = train(SPEC, ahead, nthread=1, env_factory=fall_env, validation=fall_validation(SPEC, 1))
+    assert pruned.pruned_at == 1 and pruned.iterations == 2
+    assert pruned.checkpoint == ahead / "checkpoints" / "model_2.pt" and pruned.checkpoint.is_file()
+    assert pruned.torchscript.is_file() and pruned.best is not None and pruned.best_torchscript.is_file()
+    assert max(it for _, it, _ in pruned.curves) == 1
+    first = [r for r in result.curves if r[1] <= 1 and not r[0].startswith("time/")]
+    assert [r for r in pruned.curves if not r[0].startswith("time/")] == first  # the same training, cut
+    rows, files = training_rows(pruned)
+    assert ("train/pruned_at", 0, 1.0) in rows and ("train/iterations", 0, 2.0) in rows
+    assert {"policy_best_torchscript", "policy_best_onnx"} <= {f.name for f in files}  # its best policy too
+    behind = tmp_path / "behind"  # far below: trained to the end, as without a rule
+    write_rule(PruneRule(1, 0, ((-1e3, {1: -1e3, 3: -1e3}),)), behind)
+    full = train(SPEC, behind, nthread=1, env_factory=fall_env, validation=fall_validation(SPEC, 1))
+    assert full.pruned_at is None and full.iterations == ITERATIONS
+    rows, files = training_rows(full)
+    assert "train/pruned_at" not in {k for k, _, _ in rows} and "policy_best_onnx" in {f.name for f in files}
+
+
+def test_a_pruning_rule_that_is_not_one_is_refused_before_training(tmp_path):
+    from ballbot_lab.rl.pruning import RULE
+
+    (tmp_path / RULE).write_text('{"format": 1, "startup_trials": 1}')
+    with pytest.raises(UserError, match="is not a pruning rule"):
+        train(SPEC, tmp_path, nthread=1, env_factory=fall_env, validation=fall_validation(SPEC, 1))
+    assert not (tmp_path / "checkpoints").exists()
+
+
 def test_the_test_falls_evaluate_the_checkpoint_the_spec_names(validated):
     run_dir, result = validated
     task = FallTask(SPEC, 3, nthread=1)

@@ -98,6 +98,13 @@ METRIC_KEYS: tuple[MetricKey, ...] = (
     MetricKey("train/learn_s", "s", "0", "of it, PPO updates", "policy, balance"),
     MetricKey("train/best/iterations", "iterations", "0", "iterations done by the best-validated policy", "policy"),
     MetricKey("train/best/score", "%", "0", "its train/validation/reduction", "policy"),
+    MetricKey(
+        "train/pruned_at",
+        "iteration",
+        "0",
+        "a tune trial's run only, when stopped: the curve step (0-based iteration) its pruner stopped it at",
+        "policy",
+    ),
     # chapter 3 policies: test falls and the free falls from the same starts (falls/policy_job.py)
     MetricKey("eval/<test>/episodes", "count", "0", "unflagged test falls of the policy", "policy"),
     MetricKey("eval/<test>/flagged", "count", "0", "flagged test falls of the policy", "policy"),

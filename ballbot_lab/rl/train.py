@@ -11,6 +11,8 @@ Layout of a training directory `run_dir`:
     checkpoints/best_<n>.pt     with a validation: the policy's weights after iteration n, each time the
                                 validation score rose (the resumed history names the best one)
     checkpoints/policy_best.pt, policy_best.onnx   the exports of the best-scoring policy
+    prune.json                  written by `tune` before a trial's run starts (`rl.pruning`): after each
+                                validation the training asks Optuna's median pruner, and stops where told
 
 A checkpoint counts once its `.json` is written (after the `.pt`), so an interruption while saving
 leaves the previous checkpoint as the one to resume from.
@@ -41,6 +43,7 @@ from tensordict import TensorDict
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.core.results import Artifact
 from ballbot_lab.core.spec import spec_to_dict
+from ballbot_lab.rl import pruning
 from ballbot_lab.rl.config import (
     BEST_POLICY_ARTIFACT,
     POLICY_ARTIFACT,
@@ -97,6 +100,10 @@ class TrainResult:
     `best_torchscript` and `best_onnx`."""
     best_torchscript: Path | None = None
     best_onnx: Path | None = None
+    pruned_at: int | None = None
+    """Where the study's median pruner stopped the training (`prune.json`): the curve step (0-based
+    iteration) of the validation it fell behind at; `iterations` is then that step + 1, fewer than
+    the spec's."""
 
 
 @dataclass(frozen=True)
@@ -125,10 +132,18 @@ class _Session:
     progress: bool
     on_iteration: Callable[[int, dict[str, float]], None] | None
     validation: Validation | None = None
+    pruner: pruning.Pruner | None = None
+    pruned_at: int | None = None
+    """The curve step the pruner stopped the training at, once it has."""
 
     @property
     def total(self) -> int:
         return self.spec.ppo.iterations
+
+    @property
+    def end(self) -> int:
+        """Iterations the training has when it ends: the spec's, or fewer where it was pruned."""
+        return self.total if self.pruned_at is None else self.pruned_at + 1
 
     @property
     def sets_rate(self) -> bool:
@@ -182,11 +197,15 @@ def train(
     with a `pop_stats()`): `falls.vecenv.fall_env` for chapter 3, chapter 4's over its curriculum
     task, `balance.job.balance_env` for chapter 5. validation: a score of the deterministic policy
     measured every `validation.every` iterations (a curve); the best-scoring policy is exported as
-    `policy_best.pt` / `.onnx` beside the last one (chapter 3's `falls.validation`).
+    `policy_best.pt` / `.onnx` beside the last one (chapter 3's `falls.validation`). With a
+    validation and a `prune.json` in `run_dir` (a `tune` trial's), the training ends at the first
+    validation the median pruner stops it at, checkpointed and exported there (`pruned_at`).
     """
     run_dir = Path(run_dir)
+    rule = pruning.read_rule(run_dir) if validation is not None else None
     session = _resume(spec, run_dir / CHECKPOINTS, progress=progress, on_iteration=on_iteration)
     session.validation = validation
+    session.pruner = pruning.Pruner(rule) if rule is not None else None
     threads = torch.get_num_threads()
     torch.set_num_threads(_torch_threads())
     try:
@@ -201,10 +220,10 @@ def train(
     finally:
         torch.set_num_threads(threads)
     return TrainResult(
-        checkpoint=session.ckpt_dir / f"model_{session.total}.pt",
+        checkpoint=session.ckpt_dir / f"model_{session.end}.pt",
         torchscript=session.ckpt_dir / TORCHSCRIPT,
         onnx=session.ckpt_dir / ONNX,
-        iterations=session.total,
+        iterations=session.end,
         curves=[tuple(row) for row in session.history["curves"]],
         wall_s=session.wall_s(),
         sim_s=session.history["sim_s"],
@@ -212,6 +231,7 @@ def train(
         best=session.best,
         best_torchscript=session.ckpt_dir / BEST_TORCHSCRIPT if session.best else None,
         best_onnx=session.ckpt_dir / BEST_ONNX if session.best else None,
+        pruned_at=session.pruned_at,
     )
 
 
@@ -275,6 +295,8 @@ def _learn(runner: Any, session: _Session, log_dir: Path) -> None:
             stale.unlink()
     try:
         runner.learn(session.total - session.done, init_at_random_ep_len=getattr(runner.env, "stagger_episodes", False))
+    except _Pruned:
+        pass
     finally:
         if runner.logger.writer is not None:
             runner.logger.writer.close()
@@ -372,6 +394,8 @@ def training_rows(result: TrainResult) -> tuple[list[tuple[str, int, float]], li
     if result.best is not None and result.best_torchscript and result.best_onnx:
         rows += [("train/best/iterations", 0, float(result.best[0])), ("train/best/score", 0, result.best[1])]
         exports += [(BEST_POLICY_ARTIFACT, result.best_torchscript), ("policy_best_onnx", result.best_onnx)]
+    if result.pruned_at is not None:
+        rows.append(("train/pruned_at", 0, float(result.pruned_at)))
     return rows, [Artifact.of(name, path) for name, path in exports]
 
 
@@ -457,15 +481,20 @@ def _train_runner_class() -> type:
             n = it + 1
             if session.validation_due(n):
                 _validate(self, session, n, values)
+                score = values[session.validation.key]  # type: ignore[union-attr]
+                if session.pruner is not None and session.pruner.should_stop(it, score):
+                    session.pruned_at = it
             session.record(it, values)
             self.current_learning_iteration = n  # stored as the checkpoint's "iter": iterations done
             if session.sets_rate:
                 _set_learning_rate(self, learning_rate_at(session.spec, n))
-            if session.checkpoint_due(n):
+            if session.checkpoint_due(n) or session.pruned_at is not None:
                 session.history["wall_s"] = session.wall_s()
                 _write_checkpoint(self, session.ckpt_dir, n, session.key, session.history)
             if session.on_iteration is not None:
                 session.on_iteration(it, values)
+            if session.pruned_at is not None:
+                raise _Pruned  # out of rsl-rl's loop (which closes its writer); `_learn` ends there
 
         def save(self, path: str, infos: dict | None = None) -> None:
             pass
@@ -474,6 +503,10 @@ def _train_runner_class() -> type:
             super().save(path, infos)
 
     return TrainRunner
+
+
+class _Pruned(Exception):
+    """Raised from the iteration hook where the study's pruner stopped the training."""
 
 
 def _new_runner(cls: type, spec: TrainSpec, env: Any, log_dir: Path | None) -> Any:

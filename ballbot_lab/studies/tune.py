@@ -30,9 +30,11 @@ Trials are asked in batches of `jobs`, run through an executor (local or Ray) as
 sweep, and told their results read back from the store: the whole validation curve
 (`train/validation/reduction`, one `report` per validated iteration) and the objective, the
 validation score of the policy the run's test falls evaluate (`train/best/score`, or the last
-validation with `eval.checkpoint = "last"`). Pruning therefore informs the sampler only: a trial the
-median pruner would have stopped at some iteration is told PRUNED there (TPE ranks it below every
-completed trial), but its run has trained to the end and is stored like any other.
+validation with `eval.checkpoint = "last"`). Pruning is live: before the batch starts, each run's
+training directory gets the study's completed trials and the pruner's settings (`rl.pruning`), and
+after each validation the training asks Optuna's median pruner, as the study would, and stops where
+told (`train/pruned_at`), then its test falls evaluate it as any run. The trial is told PRUNED at
+that step (TPE ranks it below every completed trial).
 
 The study lives beside the results database, never in its tables: Optuna's storage has its own
 Alembic `alembic_version` table, which would collide with ours. For a SQLite file `results.sqlite`
@@ -66,6 +68,7 @@ from ballbot_lab.dispatch.executors import ExecutorChoice
 from ballbot_lab.dispatch.plan import tasks_to_run
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.falls.validation import KEY
+from ballbot_lab.rl import pruning
 from ballbot_lab.store import Store, make_engine, mask_url, normalize_url
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
@@ -84,6 +87,7 @@ PG_SCHEMA = "ballbot_optuna"
 """The PostgreSQL schema of the study tables (Optuna's own `alembic_version` among them)."""
 CURVE = f"train/{KEY}"
 BEST = "train/best/score"
+PRUNED_AT = "train/pruned_at"
 _NOT_SEARCHABLE = ("seed", "controller", "ppo.total_steps")
 """Fields a search may not vary: the seeds and the budget are the tune file's own; a reflex has no
 validation."""
@@ -154,7 +158,7 @@ class TrialOutcome:
     params: dict[str, Any]
     run_ids: tuple[str, ...]
     value: float | None = None
-    """The objective (percent), also for a pruned trial (what it reached by the end)."""
+    """The objective (percent), also for a pruned trial (what it reached when it was stopped)."""
     pruned_at: int | None = None
     """The curve step (0-based iteration) at which the median pruner stopped it."""
     error: str | None = None
@@ -687,7 +691,8 @@ def _run_batch(
     choice: ExecutorChoice,
     run_root: Path,
 ) -> list[TrialOutcome]:
-    """Sample the batch, run its runs as part of the study's sweep, tell each trial its results."""
+    """Sample the batch, give its runs the pruning rule, run them as part of the study's sweep, tell
+    each trial its results."""
     params = {t.number: {p.name: p.suggest(t) for p in tune.search} for t in batch}
     runs: dict[int, tuple[PlannedRun, ...]] = {}
     for t in batch:
@@ -697,6 +702,10 @@ def _run_batch(
     everything = trial_sweep(tune, [t.params for t in study.get_trials(deepcopy=False) if t.params])
     ours = {r.id for rs in runs.values() for r in rs}
     tasks = [task for task in tasks_to_run(store, everything, run_root=run_root) if task.run_id in ours]
+    # No trial completes while the batch trains: the completed ones now are those its pruner judges by.
+    rule = pruning.rule_from(tune.pruner_startup, tune.pruner_warmup, study.get_trials(deepcopy=False))
+    for task in tasks:
+        pruning.write_rule(rule, run_root / task.run_id / "train")
     executors.run(choice, store, tasks, run_root, progress=False, label=tune.name)
     return [_tell(study, t, params[t.number], runs[t.number], store) for t in batch]
 
@@ -723,6 +732,7 @@ def _tell(
             error = f"run {i} {record.status if record else 'not stored'}" + (f": {last[0]}" if last else "")
             break
     curve, value = _curve_and_objective([metrics[i] for i in ids], [r.spec for r in runs])
+    stopped = [int(v) for i in ids for key, _, v in metrics[i] if key == PRUNED_AT]
     if error is None and (value is None or not math.isfinite(value)):
         error = "no finite validation score (every validation fall flagged?)"
     if error is not None:
@@ -730,29 +740,39 @@ def _tell(
         study.tell(trial, state=optuna.trial.TrialState.FAIL)
         return TrialOutcome(trial.number, "failed", params, ids, error=error)
     assert value is not None
-    pruned_at = tell_curve(study, trial, curve, value)
+    pruned_at = tell_curve(study, trial, curve, value, stopped_at=min(stopped) if stopped else None)
     state = "complete" if pruned_at is None else "pruned"
     return TrialOutcome(trial.number, state, params, ids, value=value, pruned_at=pruned_at)
 
 
 def tell_curve(
-    study: optuna.Study, trial: optuna.Trial, curve: Sequence[tuple[int, float]], value: float
+    study: optuna.Study,
+    trial: optuna.Trial,
+    curve: Sequence[tuple[int, float]],
+    value: float,
+    *,
+    stopped_at: int | None = None,
 ) -> int | None:
-    """Report a finished training's validation curve to its trial step by step, as if it were
-    training now: where the study's pruner would stop it, the trial is told PRUNED (its later
-    points unreported, the step returned); else COMPLETE with `value`. The objective is kept as
-    the trial's user attribute "objective" either way."""
+    """Report a trial's validation curve to it step by step: at `stopped_at` (the step its pruner
+    stopped one of its runs at), or where the study's pruner says so, the trial is told PRUNED (later
+    points unreported, the step returned); else COMPLETE with `value`. The objective is kept as the
+    trial's user attribute "objective" either way."""
     import optuna
 
     trial.set_user_attr("objective", value)
     for step, v in curve:
+        if stopped_at is not None and step > stopped_at:
+            break
         trial.report(v, step)
-        if trial.should_prune():
-            trial.set_user_attr("pruned_at", step)
-            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
-            return step
-    study.tell(trial, value)
-    return None
+        if step == stopped_at or trial.should_prune():
+            stopped_at = step
+            break
+    if stopped_at is None:
+        study.tell(trial, value)
+        return None
+    trial.set_user_attr("pruned_at", stopped_at)
+    study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+    return stopped_at
 
 
 def _curve_and_objective(
