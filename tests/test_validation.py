@@ -120,6 +120,18 @@ def test_a_training_its_study_prunes_stops_at_that_validation_checkpointed_and_e
     assert "train/pruned_at" not in {k for k, _, _ in rows} and "policy_best_onnx" in {f.name for f in files}
 
 
+def test_a_resumed_training_is_judged_on_the_validations_it_had_done(tmp_path):
+    from ballbot_lab.rl.pruning import PruneRule, write_rule
+
+    half = dataclasses.replace(SPEC, ppo=dataclasses.replace(TINY, total_steps=16 * 8 * 2, save_interval=1))
+    train(half, tmp_path, nthread=1, env_factory=fall_env, validation=fall_validation(half, 1))
+    write_rule(PruneRule(1, 0, ((1e3, {1: 1e3, 3: 1e3}),)), tmp_path)  # step 1, already done, is behind
+    resumed = train(SPEC, tmp_path, nthread=1, env_factory=fall_env, validation=fall_validation(SPEC, 1))
+    assert (resumed.pruned_at, resumed.iterations) == (1, 2)  # stopped where it was, nothing trained
+    assert resumed.checkpoint.name == "model_2.pt" and not (tmp_path / "checkpoints" / "model_3.pt").exists()
+    assert resumed.torchscript.is_file() and resumed.best_torchscript is not None
+
+
 def test_a_pruning_rule_that_is_not_one_is_refused_before_training(tmp_path):
     from ballbot_lab.rl.pruning import RULE
 

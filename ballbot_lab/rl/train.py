@@ -102,8 +102,8 @@ class TrainResult:
     best_onnx: Path | None = None
     pruned_at: int | None = None
     """Where the study's median pruner stopped the training (`prune.json`): the curve step (0-based
-    iteration) of the validation it fell behind at; `iterations` is then that step + 1, fewer than
-    the spec's."""
+    iteration) of the validation it fell behind at; `iterations` is then the iterations done when it
+    stopped (that step + 1, fewer than the spec's)."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +135,8 @@ class _Session:
     pruner: pruning.Pruner | None = None
     pruned_at: int | None = None
     """The curve step the pruner stopped the training at, once it has."""
+    stopped: int | None = None
+    """The iterations done when it stopped."""
 
     @property
     def total(self) -> int:
@@ -143,7 +145,12 @@ class _Session:
     @property
     def end(self) -> int:
         """Iterations the training has when it ends: the spec's, or fewer where it was pruned."""
-        return self.total if self.pruned_at is None else self.pruned_at + 1
+        return self.total if self.stopped is None else self.stopped
+
+    def prune_check(self, it: int, score: float) -> None:
+        """Ask the pruner about a validation at curve step `it`; where it says stop, stop there."""
+        if self.pruner is not None and self.stopped is None and self.pruner.should_stop(it, score):
+            self.pruned_at, self.stopped = it, max(it + 1, self.done)
 
     @property
     def sets_rate(self) -> bool:
@@ -205,14 +212,20 @@ def train(
     rule = pruning.read_rule(run_dir) if validation is not None else None
     session = _resume(spec, run_dir / CHECKPOINTS, progress=progress, on_iteration=on_iteration)
     session.validation = validation
-    session.pruner = pruning.Pruner(rule) if rule is not None else None
+    if rule is not None:
+        session.pruner = pruning.Pruner(rule)
+        # a resumed training's validations first: the pruner judges a trial by its best score so far
+        assert validation is not None
+        for key, it, value in session.history["curves"]:
+            if key == validation.key:
+                session.prune_check(int(it), float(value))
     threads = torch.get_num_threads()
     torch.set_num_threads(_torch_threads())
     try:
         seed = _seed_everything(spec.seed, session.done)
         env = env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
         runner = _train_runner(session, env, run_dir / TENSORBOARD)
-        if session.done < session.total:
+        if session.done < session.end:
             _learn(runner, session, run_dir / TENSORBOARD)
         _export(runner, session.ckpt_dir, progress)
         if session.best is not None:
@@ -481,19 +494,17 @@ def _train_runner_class() -> type:
             n = it + 1
             if session.validation_due(n):
                 _validate(self, session, n, values)
-                score = values[session.validation.key]  # type: ignore[union-attr]
-                if session.pruner is not None and session.pruner.should_stop(it, score):
-                    session.pruned_at = it
+                session.prune_check(it, values[session.validation.key])  # type: ignore[union-attr]
             session.record(it, values)
             self.current_learning_iteration = n  # stored as the checkpoint's "iter": iterations done
             if session.sets_rate:
                 _set_learning_rate(self, learning_rate_at(session.spec, n))
-            if session.checkpoint_due(n) or session.pruned_at is not None:
+            if session.checkpoint_due(n) or session.stopped is not None:
                 session.history["wall_s"] = session.wall_s()
                 _write_checkpoint(self, session.ckpt_dir, n, session.key, session.history)
             if session.on_iteration is not None:
                 session.on_iteration(it, values)
-            if session.pruned_at is not None:
+            if session.stopped is not None:
                 raise _Pruned  # out of rsl-rl's loop (which closes its writer); `_learn` ends there
 
         def save(self, path: str, infos: dict | None = None) -> None:
