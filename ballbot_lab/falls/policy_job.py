@@ -68,6 +68,11 @@ class Rollouts:
         return float(per_joint.mean()), per_joint
 
 
+TRAIN_DIR = "train"
+"""A run's training directory, under its run directory (`rl.train`'s layout; `tune` writes its
+pruning rule there)."""
+
+
 def run_policy(
     spec: PolicySpec, run_dir: Path, nthread: int = 0, *, train: bool = True, evaluate: bool = True
 ) -> JobResult:
@@ -82,7 +87,7 @@ def run_policy(
 
         validation = fall_validation(spec, nthread)
         return training_rows(
-            train_ppo(spec, run_dir / "train", nthread=nthread, env_factory=fall_env, validation=validation)
+            train_ppo(spec, run_dir / TRAIN_DIR, nthread=nthread, env_factory=fall_env, validation=validation)
         )
 
     return job_result(
@@ -97,7 +102,7 @@ def controller_for(spec: PolicySpec, run_dir: Path) -> Callable[[FallTask], Poli
         return lambda task: lambda obs: scripted_reflex(task, obs, spec.reflex_shoulder)
     from ballbot_lab.rl.train import load_policy
 
-    policy = load_policy(run_dir / "train", spec.eval.checkpoint)
+    policy = load_policy(run_dir / TRAIN_DIR, spec.eval.checkpoint)
     return lambda task: policy
 
 

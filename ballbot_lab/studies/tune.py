@@ -66,6 +66,7 @@ from ballbot_lab.dispatch import executors
 from ballbot_lab.dispatch.core import process_alive
 from ballbot_lab.dispatch.executors import ExecutorChoice
 from ballbot_lab.dispatch.plan import tasks_to_run
+from ballbot_lab.falls.policy_job import TRAIN_DIR
 from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.falls.validation import KEY
 from ballbot_lab.rl import pruning
@@ -705,7 +706,7 @@ def _run_batch(
     # No trial completes while the batch trains: the completed ones now are those its pruner judges by.
     rule = pruning.rule_from(tune.pruner_startup, tune.pruner_warmup, study.get_trials(deepcopy=False))
     for task in tasks:
-        pruning.write_rule(rule, run_root / task.run_id / "train")
+        pruning.write_rule(rule, run_root / task.run_id / TRAIN_DIR)
     executors.run(choice, store, tasks, run_root, progress=False, label=tune.name)
     return [_tell(study, t, params[t.number], runs[t.number], store) for t in batch]
 
