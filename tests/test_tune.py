@@ -447,6 +447,35 @@ def test_recipe_comparison_holds_the_recipes_runs_and_the_defaults_at_the_same_b
         assert replace(other, ppo=ppo) == spec
 
 
+def test_the_tuned_comparison_differs_from_the_recipe_only_in_the_studys_searched_fields():
+    """recipe-ch3-tuned.toml trains the study's best trial at the recipe's budget beside the recipe's
+    own runs: per seed, the two specs are equal once the searched fields are set alike, and the
+    trial's values lie in the study's ranges."""
+    tune = tuning.load_tune(REPO / "sweeps" / "tune-ch3.toml")
+    recipe = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
+    both = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3-tuned.toml").runs}
+    assert set(recipe) < set(both) and len(both) == 6
+    tuned = {s.seed: s for rid, s in both.items() if rid not in recipe}
+    for spec in recipe.values():
+        other = tuned[spec.seed]
+        drawn = {
+            "ppo.learning_rate": other.ppo.learning_rate,
+            "ppo.entropy_coef": other.ppo.entropy_coef,
+            "ppo.init_noise_std": other.ppo.init_noise_std,
+            "reward.scale": other.reward.scale,
+        }
+        assert set(drawn) == {p.name for p in tune.search}
+        assert all(p.low <= drawn[p.name] <= p.high for p in tune.search)
+        ppo = replace(
+            other.ppo,
+            learning_rate=spec.ppo.learning_rate,
+            entropy_coef=spec.ppo.entropy_coef,
+            init_noise_std=spec.ppo.init_noise_std,
+        )
+        assert replace(other, ppo=ppo, reward=replace(other.reward, scale=spec.reward.scale)) == spec
+        assert other.ppo.iterations == spec.ppo.iterations == 200
+
+
 def test_ch3_quick_policy_rates_train_200_iterations_each_at_its_measured_std():
     """Policy 25 Hz measured worse from the 12.5 Hz recipe's std 0.3 (docs/training.md, "Policy 25 Hz"):
     it takes the recipe's budget and validation, not its std; the 50 Hz methods keep the base's."""
