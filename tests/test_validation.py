@@ -244,6 +244,23 @@ def test_the_learning_figure_tells_apart_runs_of_one_method_trained_with_other_s
     }
 
 
+def test_the_learning_figure_writes_tuned_values_short_and_keeps_its_panels_wide(tmp_path):
+    """A tuned training's exact floats (Optuna's draws) would make a legend wider than the figure and
+    squeeze the panels to nothing: the legend writes them to 4 significant digits, below the panels."""
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    tuned = (("learning_rate", 0.0008017462433018334), ("init_noise_std", 0.30326369610668646))
+    _store_curves(url, tmp_path / "runs", {("baseline", 0): [10.0, 30.0], ("baseline", 0, tuned): [20.0, 40.0]})
+    with open_store(url) as store, store.session() as s:
+        fig, _ = build_figure(s, "learning", sweep="learn")
+    labels = {line.get_label() for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
+    assert labels == {
+        "Baseline, along, ppo.init_noise_std=0.3033, ppo.learning_rate=0.0008017 (1 seed)",
+        "Baseline, along, ppo.init_noise_std=1.0, ppo.learning_rate=0.001 (1 seed)",
+    }
+    fig.canvas.draw()
+    assert len(fig.legends) == 1 and all(ax.get_position().width > 0.3 for ax in fig.axes)
+
+
 def test_the_learning_figure_without_curves_names_what_fills_it(tmp_path):
     url = f"sqlite:///{tmp_path / 'r.sqlite'}"
     with open_store(url) as store, store.session() as s, pytest.raises(UserError, match="validation.every > 0"):

@@ -3,7 +3,8 @@ against wall time, one line per (method, training configuration, settings), its 
 
 "Settings" tells apart runs of one method and configuration that were trained differently (a
 tuned recipe beside Table 3.1's values, say): the spec fields, other than the seed and the budget,
-whose values differ among them, as `field=value` (empty where they agree).
+whose values differ among them, as `field=value` (empty where they agree); the legend writes
+their floats to 4 significant digits (`label`), the lines stay apart by the exact values.
 
 Store rows -> DataFrame (`learning_curves`) -> Figure (`learning_figure`). A run's curve is its
 `train/validation/reduction` rows (percent, step = 0-based iteration); environment steps after
@@ -13,6 +14,7 @@ learning and validation times.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -24,14 +26,14 @@ from sqlalchemy.orm import Session
 
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.experiments import stored_spec
-from ballbot_lab.report.settings import flat_specs, settings_labels
+from ballbot_lab.report.settings import flat_specs, settings_labels, short_value
 from ballbot_lab.store import results as store_results
 from ballbot_lab.store import runs as store_runs
 
 LEARNING_FIGURE = "learning"
 VALIDATION_KEY = "train/validation/reduction"
 _TIME_KEYS = ("train/time/collection_s", "train/time/learning_s", "train/time/validation_s")
-COLUMNS = ("run", "method", "arms", "settings", "seed", "iteration", "env_steps", "wall_s", "reduction")
+COLUMNS = ("run", "method", "arms", "settings", "label", "seed", "iteration", "env_steps", "wall_s", "reduction")
 _NOT_SETTINGS = ("seed", "ppo.total_steps", "ppo.save_interval")
 """Fields that do not make a different training: the seed (the band) and the budget (the x axis)."""
 
@@ -43,7 +45,7 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
     rows = []
     with_curves = [r for r in runs if any(key == VALIDATION_KEY for key, _, _ in stored[r.id])]
     specs = {r.id: stored_spec("policy", r.spec["spec"]) for r in with_curves}
-    labels = _settings_labels(specs)
+    labels, shown = _settings_labels(specs), _settings_labels(specs, short_value)
     for r in with_curves:
         metrics = stored[r.id]
         curve = {step: value for key, step, value in metrics if key == VALIDATION_KEY}
@@ -61,6 +63,7 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
                 spec.method,
                 spec.arms,
                 labels[r.id],
+                shown[r.id],
                 spec.seed,
                 it,
                 (it + 1) * batch,
@@ -72,15 +75,16 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
-def _settings_labels(specs: dict[str, Any]) -> dict[str, str]:
-    """Per run, the fields (but seed and budget) that differ among the runs of its method and arms."""
+def _settings_labels(specs: dict[str, Any], text: Callable[[Any], str] = str) -> dict[str, str]:
+    """Per run, the fields (but seed and budget) that differ among the runs of its method and arms,
+    each value written by `text`."""
     flat = flat_specs(specs)
     groups: dict[tuple[str, str], list[str]] = {}
     for rid, spec in specs.items():
         groups.setdefault((spec.method, spec.arms), []).append(rid)
     labels = {}
     for rids in groups.values():
-        labels.update(settings_labels({rid: flat[rid] for rid in rids}, _NOT_SETTINGS))
+        labels.update(settings_labels({rid: flat[rid] for rid in rids}, _NOT_SETTINGS, text))
     return labels
 
 
@@ -130,8 +134,9 @@ def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     fig = Figure(figsize=(12.0, 4.5), layout="constrained")
     FigureCanvasAgg(fig)
     by_steps, by_wall = fig.subplots(1, 2, sharey=True)
-    for (method, arms, settings), group in curves.groupby(["method", "arms", "settings"], sort=True):
+    for (method, arms, _), group in curves.groupby(["method", "arms", "settings"], sort=True):
         stats = seed_band(group, "reduction", wall_s=("wall_s", "mean"))
+        settings = group["label"].iloc[0]
         label = f"{method}, {arms}{f', {settings}' if settings else ''} ({seeds_label(group)})"
         for ax, x in ((by_steps, stats["env_steps"]), (by_wall, stats["wall_s"] / 60.0)):
             plot_band(ax, x, stats, label)
@@ -140,6 +145,7 @@ def learning_figure(curves: pd.DataFrame, sweep: str | None = None) -> Figure:
     for ax in (by_steps, by_wall):
         ax.axhline(0.0, color="grey", lw=0.8)
         ax.grid(alpha=0.3)
-    by_steps.legend(fontsize=8)
+    # below both panels: a legend of long settings inside the figure's width squeezed the axes away
+    fig.legend(*by_steps.get_legend_handles_labels(), loc="outside lower center", fontsize=8)
     fig.suptitle("Validation during training: deterministic policy on fixed validation falls (band: seeds' range)")
     return fig

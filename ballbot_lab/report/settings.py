@@ -10,7 +10,7 @@ counts one training's runs (`one_training`).
 from __future__ import annotations
 
 import json
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
 from ballbot_lab.core.spec import flat_fields, spec_to_dict
@@ -21,13 +21,21 @@ def flat_specs(specs: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     return {rid: flat_fields(spec_to_dict(spec)) for rid, spec in specs.items()}
 
 
-def settings_labels(flat: Mapping[str, Mapping[str, Any]], ignore: Collection[str]) -> dict[str, str]:
+def settings_labels(
+    flat: Mapping[str, Mapping[str, Any]], ignore: Collection[str], text: Callable[[Any], str] = str
+) -> dict[str, str]:
     """Run id -> `field=value, ...` of the fields (sorted, `ignore` left out) whose values are not
     the same in all of `flat`'s runs (run id -> dotted spec); empty where they all agree. A field
-    one run lacks differs from one the others have."""
+    one run lacks differs from one the others have. `text` writes a value (default: exactly)."""
     keys = sorted({k for spec in flat.values() for k in spec} - set(ignore))
     differ = [k for k in keys if len({json.dumps(spec.get(k), default=str) for spec in flat.values()}) > 1]
-    return {rid: ", ".join(f"{k}={spec.get(k)}" for k in differ) for rid, spec in flat.items()}
+    return {rid: ", ".join(f"{k}={text(spec.get(k))}" for k in differ) for rid, spec in flat.items()}
+
+
+def short_value(value: Any) -> str:
+    """A value as a legend shows it: a float to 4 significant digits (a tuned learning rate of
+    0.0008017462433018334 reads 0.0008017), anything else as it is."""
+    return repr(float(f"{value:.4g}")) if isinstance(value, float) else str(value)
 
 
 def one_training(
