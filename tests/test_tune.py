@@ -13,6 +13,7 @@ import sys
 from contextlib import closing
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import optuna
 import pytest
@@ -432,15 +433,21 @@ def test_ch3_quick_policy_12_5_hz_along_runs_are_the_recipes_runs():
     assert len(recipe) == 3 and quick == recipe
 
 
+def _beside_the_recipe(name: str) -> tuple[list[Any], dict[int, Any]]:
+    """A comparison sweep's runs: the recipe's own (recipe-ch3.toml, same ids) and, by seed, the
+    three others."""
+    recipe = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
+    both = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / name).runs}
+    assert set(recipe) < set(both) and len(both) == 6
+    return list(recipe.values()), {s.seed: s for rid, s in both.items() if rid not in recipe}
+
+
 def test_recipe_comparison_holds_the_recipes_runs_and_the_defaults_at_the_same_budget():
     """recipe-ch3-defaults.toml draws the recipe beside Table 3.1's open settings at our defaults
     (`report --figure learning`): the recipe's own runs, and runs that differ from them only in the
     initial std and entropy bonus, at the recipe's budget, validation and seeds."""
-    recipe = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
-    both = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3-defaults.toml").runs}
-    assert set(recipe) < set(both) and len(both) == 6
-    defaults = {s.seed: s for rid, s in both.items() if rid not in recipe}
-    for spec in recipe.values():
+    recipe, defaults = _beside_the_recipe("recipe-ch3-defaults.toml")
+    for spec in recipe:
         other = defaults[spec.seed]
         assert (other.ppo.init_noise_std, other.ppo.entropy_coef) == (PPOSpec().init_noise_std, PPOSpec().entropy_coef)
         ppo = replace(other.ppo, init_noise_std=spec.ppo.init_noise_std, entropy_coef=spec.ppo.entropy_coef)
@@ -452,11 +459,8 @@ def test_the_tuned_comparison_differs_from_the_recipe_only_in_the_studys_searche
     own runs: per seed, the two specs are equal once the searched fields are set alike, and the
     trial's values lie in the study's ranges."""
     tune = tuning.load_tune(REPO / "sweeps" / "tune-ch3.toml")
-    recipe = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
-    both = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3-tuned.toml").runs}
-    assert set(recipe) < set(both) and len(both) == 6
-    tuned = {s.seed: s for rid, s in both.items() if rid not in recipe}
-    for spec in recipe.values():
+    recipe, tuned = _beside_the_recipe("recipe-ch3-tuned.toml")
+    for spec in recipe:
         other = tuned[spec.seed]
         drawn = {
             "ppo.learning_rate": other.ppo.learning_rate,

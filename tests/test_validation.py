@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -221,6 +222,13 @@ def test_the_learning_figure_draws_each_method_with_its_seeds_as_a_band(tmp_path
     assert notes == ["3 runs with a validation curve"]
 
 
+def _learning_figure(url: str) -> tuple[Any, set[str]]:
+    """The learning figure of sweep "learn" and its lines' legend labels."""
+    with open_store(url) as store, store.session() as s:
+        fig, _ = build_figure(s, "learning", sweep="learn")
+    return fig, {line.get_label() for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
+
+
 def test_the_learning_figure_tells_apart_runs_of_one_method_trained_with_other_settings(tmp_path):
     url = f"sqlite:///{tmp_path / 'r.sqlite'}"
     recipe = (("init_noise_std", 0.5), ("entropy_coef", 0.0))
@@ -234,9 +242,7 @@ def test_the_learning_figure_tells_apart_runs_of_one_method_trained_with_other_s
             ("dense", 0): [5.0, 6.0],
         },
     )
-    with open_store(url) as store, store.session() as s:
-        fig, _ = build_figure(s, "learning", sweep="learn")
-    labels = {line.get_label() for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
+    fig, labels = _learning_figure(url)
     assert labels == {
         "Baseline, along, ppo.entropy_coef=0.0, ppo.init_noise_std=0.5 (2 seeds)",
         "Baseline, along, ppo.entropy_coef=0.005, ppo.init_noise_std=1.0 (1 seed)",
@@ -250,9 +256,7 @@ def test_the_learning_figure_writes_tuned_values_short_and_keeps_its_panels_wide
     url = f"sqlite:///{tmp_path / 'r.sqlite'}"
     tuned = (("learning_rate", 0.0008017462433018334), ("init_noise_std", 0.30326369610668646))
     _store_curves(url, tmp_path / "runs", {("baseline", 0): [10.0, 30.0], ("baseline", 0, tuned): [20.0, 40.0]})
-    with open_store(url) as store, store.session() as s:
-        fig, _ = build_figure(s, "learning", sweep="learn")
-    labels = {line.get_label() for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
+    fig, labels = _learning_figure(url)
     assert labels == {
         "Baseline, along, ppo.init_noise_std=0.3033, ppo.learning_rate=0.0008017 (1 seed)",
         "Baseline, along, ppo.init_noise_std=1.0, ppo.learning_rate=0.001 (1 seed)",
