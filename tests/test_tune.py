@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 from ballbot_lab.cli.main import app
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.executors import ExecutorChoice
+from ballbot_lab.report.settings import short_value
 from ballbot_lab.rl.spec import PPOSpec
 from ballbot_lab.store import open_store
 from ballbot_lab.store import results as store_results
@@ -103,6 +104,7 @@ def test_a_study_stores_its_trials_as_runs_and_writes_the_best_as_a_sweep_of_its
     assert all(r.status == "done" and r.kind == "policy" for r in runs)
     for t in trials:
         assert f"trial {t.number:>3}  run {t.user_attrs['runs'][0]}" in result.output
+        assert f"ppo.learning_rate={short_value(t.params['ppo.learning_rate'])} " in result.output  # as legends
         stored = next(r for r in runs if r.id == t.user_attrs["runs"][0]).spec["spec"]["ppo"]
         assert (stored["learning_rate"], stored["entropy_coef"]) == (
             t.params["ppo.learning_rate"],

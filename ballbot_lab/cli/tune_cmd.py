@@ -12,6 +12,7 @@ from ballbot_lab.cli.common import Db, RunRoot, exit_interrupted, open_db, run_r
 from ballbot_lab.core.errors import UserError
 from ballbot_lab.dispatch.executors import ExecutorChoice, prepare
 from ballbot_lab.dispatch.ray_exec import RayOptions
+from ballbot_lab.report.settings import short_value
 from ballbot_lab.store import DEFAULT_URL
 from ballbot_lab.studies import tune as tuning
 
@@ -92,7 +93,7 @@ def tune(
     )
 
     def show(t: tuning.TrialOutcome) -> None:
-        values = " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.params.items())
+        values = " ".join(f"{k}={short_value(v)}" for k, v in t.params.items())
         if t.state == "failed":
             verdict = f"failed: {t.error}"
         else:

@@ -14,7 +14,6 @@ learning and validation times.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -45,7 +44,7 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
     rows = []
     with_curves = [r for r in runs if any(key == VALIDATION_KEY for key, _, _ in stored[r.id])]
     specs = {r.id: stored_spec("policy", r.spec["spec"]) for r in with_curves}
-    labels, shown = _settings_labels(specs), _settings_labels(specs, short_value)
+    labels, shown = _settings_labels(specs)
     for r in with_curves:
         metrics = stored[r.id]
         curve = {step: value for key, step, value in metrics if key == VALIDATION_KEY}
@@ -75,17 +74,20 @@ def learning_curves(s: Session, sweep: str | None = None) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
-def _settings_labels(specs: dict[str, Any], text: Callable[[Any], str] = str) -> dict[str, str]:
-    """Per run, the fields (but seed and budget) that differ among the runs of its method and arms,
-    each value written by `text`."""
+def _settings_labels(specs: dict[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
+    """Per run, the fields (but seed and budget) that differ among the runs of its method and arms:
+    written exactly (what groups a curve's seeds) and as the legend shows them (`short_value`)."""
     flat = flat_specs(specs)
     groups: dict[tuple[str, str], list[str]] = {}
     for rid, spec in specs.items():
         groups.setdefault((spec.method, spec.arms), []).append(rid)
-    labels = {}
+    exact: dict[str, str] = {}
+    shown: dict[str, str] = {}
     for rids in groups.values():
-        labels.update(settings_labels({rid: flat[rid] for rid in rids}, _NOT_SETTINGS, text))
-    return labels
+        among = {rid: flat[rid] for rid in rids}
+        exact.update(settings_labels(among, _NOT_SETTINGS))
+        shown.update(settings_labels(among, _NOT_SETTINGS, short_value))
+    return exact, shown
 
 
 def refuse_empty(curves: pd.DataFrame, sweep: str | None, message: str) -> None:
