@@ -418,7 +418,7 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     assert spec.method == quick.method and spec.sim == quick.sim and spec.reward.variant == quick.reward.variant
     assert (spec.ppo.num_envs, spec.ppo.horizon, spec.ppo.minibatch_size) == (512, 24, 3072)
     base = next(r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.method == "Baseline")
-    assert spec.ppo.iterations == base.ppo.iterations // 2 == 50  # half of ch3-quick's base budget
+    assert spec.ppo.iterations == base.ppo.iterations // 4 == 50  # a quarter of ch3-quick's budget
     assert spec.validation.falls == quick.validation.falls == 128
     assert quick.ppo.iterations == 200  # the recipe's (recipe-ch3.toml), which the study does not afford
 
@@ -482,15 +482,25 @@ def test_the_tuned_comparison_differs_from_the_recipe_only_in_the_studys_searche
         assert other.ppo.iterations == spec.ppo.iterations == 200
 
 
-def test_ch3_quick_policy_rates_train_200_iterations_each_at_its_measured_std():
-    """Policy 25 Hz measured worse from the 12.5 Hz recipe's std 0.3 (docs/training.md, "Policy 25 Hz"):
-    it takes the recipe's budget and validation, not its std; the 50 Hz methods keep the base's."""
+def test_ch3_quick_trains_every_method_200_iterations_each_at_its_measured_std():
+    """Every ch3-quick policy trains the recipe's budget and validation (docs/training.md, "The along
+    table on the laptop": no method's best checkpoint got worse from 100 to 200 iterations); the
+    12.5 Hz recipe's std 0.3 is its own (Policy 25 Hz measured worse from it)."""
     runs = [r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.controller == "ppo"]
     setting = {(s.method, s.ppo.iterations, s.validation.falls, s.ppo.init_noise_std, s.ppo.entropy_coef) for s in runs}
-    assert ("Policy 25 Hz", 200, 128, 0.5, 0.0) in setting and ("Policy 12.5 Hz", 200, 128, 0.3, 0.0) in setting
-    assert {(m, i, f) for m, i, f, *_ in setting if m not in ("Policy 25 Hz", "Policy 12.5 Hz")} == {
-        (m, 100, 32) for m in ("Baseline", "Momentum-Based", "Mean-Based", "Dense")
+    std_05 = ("Baseline", "Momentum-Based", "Mean-Based", "Dense", "Policy 25 Hz")
+    assert setting == {(m, 200, 128, 0.5, 0.0) for m in std_05} | {("Policy 12.5 Hz", 200, 128, 0.3, 0.0)}
+
+
+def test_ch3_quick_50_hz_along_runs_are_the_200_iteration_probes_runs():
+    """ch3-50hz-200.toml is the evidence for the 50 Hz methods' budget: its runs are ch3-quick's."""
+    probe = {r.id for r in load_sweep(REPO / "sweeps" / "ch3-50hz-200.toml").runs}
+    quick = {
+        r.id
+        for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs
+        if r.spec.arms == "along" and r.spec.sim.control_hz == 50.0 and r.spec.controller == "ppo"
     }
+    assert len(probe) == 12 and quick == probe
 
 
 def test_tune_has_help_with_an_example_and_is_in_the_readme():
