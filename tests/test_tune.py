@@ -394,6 +394,11 @@ def test_on_postgresql_the_study_has_a_schema_of_its_own(pg_url, tmp_path):
     assert again.exit_code == 2 and "--resume" in again.output
 
 
+def _shipped(name: str) -> list[Any]:
+    """The runs of a sweep file the repository ships (sweeps/NAME)."""
+    return load_sweep(REPO / "sweeps" / name).runs
+
+
 def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     tune = tuning.load_tune(REPO / "sweeps" / "tune-ch3.toml")
     assert tune.name == "tune-ch3" and tune.objective == "validation/reduction"
@@ -412,12 +417,12 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
     spec = tuning.trial_sweep(tune, [{p.name: p.low for p in tune.search}]).runs[0].spec
     quick = next(
         r.spec
-        for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs
+        for r in _shipped("ch3-quick.toml")
         if r.spec.arms == "along" and r.spec.method == "Policy 12.5 Hz" and r.spec.seed == 0
     )
     assert spec.method == quick.method and spec.sim == quick.sim and spec.reward.variant == quick.reward.variant
     assert (spec.ppo.num_envs, spec.ppo.horizon, spec.ppo.minibatch_size) == (512, 24, 3072)
-    base = next(r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.method == "Baseline")
+    base = next(r.spec for r in _shipped("ch3-quick.toml") if r.spec.method == "Baseline")
     assert spec.ppo.iterations == base.ppo.iterations // 4 == 50  # a quarter of ch3-quick's budget
     assert spec.validation.falls == quick.validation.falls == 128
     assert quick.ppo.iterations == 200  # the recipe's (recipe-ch3.toml), which the study does not afford
@@ -426,20 +431,16 @@ def test_the_shipped_study_searches_the_ch3_quick_policy_12_5_hz_along():
 def test_ch3_quick_policy_12_5_hz_along_runs_are_the_recipes_runs():
     """The recipe's settings live in two files (recipe-ch3.toml, ch3-quick's Policy 12.5 Hz case):
     the same run ids keep them one recipe (docs/training.md, "The laptop recipe")."""
-    recipe = {r.id for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
-    quick = {
-        r.id
-        for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs
-        if r.spec.arms == "along" and r.spec.method == "Policy 12.5 Hz"
-    }
+    recipe = {r.id for r in _shipped("recipe-ch3.toml")}
+    quick = {r.id for r in _shipped("ch3-quick.toml") if r.spec.arms == "along" and r.spec.method == "Policy 12.5 Hz"}
     assert len(recipe) == 3 and quick == recipe
 
 
 def _beside_the_recipe(name: str) -> tuple[list[Any], dict[int, Any]]:
     """A comparison sweep's runs: the recipe's own (recipe-ch3.toml, same ids) and, by seed, the
     three others."""
-    recipe = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / "recipe-ch3.toml").runs}
-    both = {r.id: r.spec for r in load_sweep(REPO / "sweeps" / name).runs}
+    recipe = {r.id: r.spec for r in _shipped("recipe-ch3.toml")}
+    both = {r.id: r.spec for r in _shipped(name)}
     assert set(recipe) < set(both) and len(both) == 6
     return list(recipe.values()), {s.seed: s for rid, s in both.items() if rid not in recipe}
 
@@ -486,7 +487,7 @@ def test_ch3_quick_trains_every_method_200_iterations_each_at_its_measured_std()
     """Every ch3-quick policy trains the recipe's budget and validation (docs/training.md, "The along
     table on the laptop": no method's best checkpoint got worse from 100 to 200 iterations); the
     12.5 Hz recipe's std 0.3 is its own (Policy 25 Hz measured worse from it)."""
-    runs = [r.spec for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs if r.spec.controller == "ppo"]
+    runs = [r.spec for r in _shipped("ch3-quick.toml") if r.spec.controller == "ppo"]
     setting = {(s.method, s.ppo.iterations, s.validation.falls, s.ppo.init_noise_std, s.ppo.entropy_coef) for s in runs}
     std_05 = ("Baseline", "Momentum-Based", "Mean-Based", "Dense", "Policy 25 Hz")
     assert setting == {(m, 200, 128, 0.5, 0.0) for m in std_05} | {("Policy 12.5 Hz", 200, 128, 0.3, 0.0)}
@@ -494,10 +495,10 @@ def test_ch3_quick_trains_every_method_200_iterations_each_at_its_measured_std()
 
 def test_ch3_quick_50_hz_along_runs_are_the_200_iteration_probes_runs():
     """ch3-50hz-200.toml is the evidence for the 50 Hz methods' budget: its runs are ch3-quick's."""
-    probe = {r.id for r in load_sweep(REPO / "sweeps" / "ch3-50hz-200.toml").runs}
+    probe = {r.id for r in _shipped("ch3-50hz-200.toml")}
     quick = {
         r.id
-        for r in load_sweep(REPO / "sweeps" / "ch3-quick.toml").runs
+        for r in _shipped("ch3-quick.toml")
         if r.spec.arms == "along" and r.spec.sim.control_hz == 50.0 and r.spec.controller == "ppo"
     }
     assert len(probe) == 12 and quick == probe
