@@ -493,18 +493,22 @@ def test_ch3_quick_trains_every_method_200_iterations_each_at_its_measured_std()
     assert setting == {(m, 200, 128, 0.5, 0.0) for m in std_05} | {("Policy 12.5 Hz", 200, 128, 0.3, 0.0)}
 
 
-@pytest.mark.parametrize(
-    ("name", "arms"), [("ch3-50hz-200.toml", "along"), ("ch3-50hz-200-both-bent.toml", "both_bent")]
-)
-def test_ch3_quick_50_hz_runs_are_the_200_iteration_probes_runs(name: str, arms: str):
-    """The 50 Hz probes (the budget's evidence on along, its check on both_bent) are ch3-quick's runs."""
-    probe = {r.id for r in _shipped(name)}
+def test_ch3_quick_50_hz_along_runs_are_the_200_iteration_probes_runs():
+    """The 50 Hz probe (the budget's evidence on along) is ch3-quick's along 50 Hz policies."""
+    probe = {r.id for r in _shipped("ch3-50hz-200.toml")}
     quick = {
         r.id
         for r in _shipped("ch3-quick.toml")
-        if r.spec.arms == arms and r.spec.sim.control_hz == 50.0 and r.spec.controller == "ppo"
+        if r.spec.arms == "along" and r.spec.sim.control_hz == 50.0 and r.spec.controller == "ppo"
     }
     assert len(probe) == 12 and quick == probe
+
+
+def test_ch3_quick_both_bent_is_ch3_quick_s_both_bent_column():
+    """sweeps/ch3-quick-both-bent.toml trains ch3-quick's both_bent runs, every method and seed."""
+    column = {r.id for r in _shipped("ch3-quick-both-bent.toml")}
+    quick = {r.id for r in _shipped("ch3-quick.toml") if r.spec.arms == "both_bent"}
+    assert len(column) == 7 * 3 and quick == column
 
 
 def test_tune_has_help_with_an_example_and_is_in_the_readme():
