@@ -157,7 +157,8 @@ def _expand(
     notes = (
         (
             f"{merged} of the {total} combinations resolve to a run listed already (they differ only in "
-            f"settings that change nothing for {kind} runs, such as a free fall's nominal sim rates): kept once",
+            "settings that change nothing for that run, such as a free fall's nominal sim rates or a "
+            "scripted reflex's training seed): kept once",
         )
         if merged
         else ()

@@ -6,6 +6,7 @@ file: falls paired per seed, the mean over seeds, the choice of physics."""
 from __future__ import annotations
 
 import io
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -22,6 +23,7 @@ from ballbot_lab.core.results import JobResult
 from ballbot_lab.core.spec import canonical_json, run_id, spec_to_dict
 from ballbot_lab.dispatch.core import store_result
 from ballbot_lab.experiments import physics_id, spec_from_dict
+from ballbot_lab.falls.spec import PolicySpec
 from ballbot_lab.humanoid.metrics import HEADERS, METRICS
 from ballbot_lab.report.ch3 import (
     EXTRA_METHODS,
@@ -378,13 +380,17 @@ FALLS = 5
 FREE_FZ = np.array([6000.0, 7000.0, 8000.0, 9000.0, 10000.0])
 
 
-def _store(url: str, root: Path, runs: list[tuple[dict, np.ndarray, set[int]]]) -> list[str]:
-    """Store policy runs, one after the other, as the coordinator does: each (spec overrides, the
-    policy's max F_z per fall, falls flagged for the policy); the free fall is FREE_FZ."""
+def _store(url: str, root: Path, runs: list[tuple[dict | PolicySpec, np.ndarray, set[int]]]) -> list[str]:
+    """Store policy runs, one after the other, as the coordinator does: each (spec overrides or the
+    spec itself, the policy's max F_z per fall, falls flagged for the policy); the free fall is FREE_FZ."""
     ids = []
     with open_store(url) as store:
         for overrides, policy_fz, flagged in runs:
-            spec = spec_from_dict("policy", {"arms": "along", "eval": {"episodes": FALLS}, **overrides})
+            spec = (
+                overrides
+                if isinstance(overrides, PolicySpec)  # as stored, not normalised again
+                else spec_from_dict("policy", {"arms": "along", "eval": {"episodes": FALLS}, **overrides})
+            )
             rid = run_id(spec)
             with store.session() as s:
                 store_runs.register_runs(
@@ -468,18 +474,32 @@ def test_two_trainings_of_one_method_are_never_averaged_as_seeds(tmp_path):
         [
             ({"seed": 0, "ppo": {"init_noise_std": 0.5}}, 0.5 * FREE_FZ, set()),
             ({"seed": 1, "ppo": {"init_noise_std": 1.0}}, 0.9 * FREE_FZ, set()),  # one seed each: the latest counts
-            ({"seed": 0, "controller": "reflex", "ppo": {"init_noise_std": 0.5}}, 0.8 * FREE_FZ, set()),
-            ({"seed": 1, "controller": "reflex"}, 0.8 * FREE_FZ, set()),  # the reflex reads no ppo field
         ],
     )
     results, notes = _results_of(url)
     rows = {r["method"]: r for r in results.to_dict("records")}
     assert rows["Baseline"]["seeds"] == 1 and rows["Baseline"]["red_mean_max_fz"] == pytest.approx(10.0)
-    assert rows["Scripted reflex"]["seeds"] == 2
     assert [n for n in notes if "different trainings" in n] == [
         "Baseline (along -> along): runs of 2 different trainings; counted those with ppo.init_noise_std=1.0 "
         "(1 seeds), left out 1 trained with ppo.init_noise_std=0.5; pick one with --sweep."
     ]
+
+
+def test_a_reflex_stored_under_several_seeds_counts_once(tmp_path):
+    """Reflex runs stored before its seed left the run id (one per seed, the same controller on the
+    same falls) are one sample, not three seeds; whatever their ppo fields said."""
+    url = str(tmp_path / "results.sqlite")
+    reflex = spec_from_dict("policy", {"arms": "along", "controller": "reflex", "eval": {"episodes": FALLS}})
+    legacy = [replace(reflex, seed=seed) for seed in (2, 0, 1)]
+    ppo = replace(reflex, seed=1, ppo=replace(reflex.ppo, init_noise_std=0.5))
+    _store(url, tmp_path / "runs", [(spec, 0.8 * FREE_FZ, set()) for spec in [*legacy, ppo]])
+    results, notes = _results_of(url)
+    (row,) = results.to_dict("records")
+    assert (row["method"], row["seeds"], row["falls"]) == ("Scripted reflex", 1, FALLS)
+    assert row["red_mean_max_fz"] == pytest.approx(20.0)
+    assert "Scripted reflex (along -> along): does not learn, so its runs of seeds 1, 2 repeat seed 0's " in " ".join(
+        notes
+    )
 
 
 def test_results_default_to_the_default_specs_physics(stored):

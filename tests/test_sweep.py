@@ -150,6 +150,12 @@ def test_equal_cases_are_refused_and_runs_resolving_to_one_spec_are_noted(tmp_pa
     # a free fall moves no target: its nominal rates change nothing, so both grid values are one run
     merged = load_sweep(write(tmp_path, "[grid]\nsim.sim_hz = [50.0, 100.0]\n"))
     assert len(merged.runs) == 1 and "1 of the 2 combinations" in merged.notes[0]
+    # the scripted reflex learns nothing: a sweep's seeds give one reflex run beside each seed's policy
+    text = 'kind = "policy"\nseeds = [0, 1, 2]\n[[cases]]\ncontroller = "reflex"\n[[cases]]\ncontroller = "ppo"\n'
+    both = load_sweep(write(tmp_path, text))
+    runs = sorted((r.spec.controller, r.spec.seed) for r in both.runs)
+    assert runs == [("ppo", 0), ("ppo", 1), ("ppo", 2), ("reflex", 0)]
+    assert "2 of the 6 combinations" in both.notes[0]
 
 
 @pytest.mark.parametrize(

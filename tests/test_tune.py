@@ -508,7 +508,7 @@ def test_ch3_quick_both_bent_is_ch3_quick_s_both_bent_column():
     """sweeps/ch3-quick-both-bent.toml trains ch3-quick's both_bent runs, every method and seed."""
     column = {r.id for r in _shipped("ch3-quick-both-bent.toml")}
     quick = {r.id for r in _shipped("ch3-quick.toml") if r.spec.arms == "both_bent"}
-    assert len(column) == 7 * 3 and quick == column
+    assert len(column) == 6 * 3 + 1 and quick == column  # the reflex learns nothing: one run, not one per seed
 
 
 def test_tune_has_help_with_an_example_and_is_in_the_readme():

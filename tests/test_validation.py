@@ -171,6 +171,10 @@ def test_best_needs_a_validation_and_old_specs_read_as_last():
     # the reflex trains nothing: its validation and checkpoint settings do not enter its run id
     reflex = spec_from_dict("policy", {"controller": "reflex", "validation": {"every": 3}})
     assert reflex.validation == ValidationSpec() and reflex.eval.checkpoint == EvalSpec().checkpoint
+    # nor its training seed (its test falls draw from eval.seed); a learnt policy's seed does
+    seeded = spec_from_dict("policy", {"controller": "reflex", "seed": 4})
+    assert seeded.seed == 0 and run_id(seeded) == run_id(spec_from_dict("policy", {"controller": "reflex"}))
+    assert spec_from_dict("policy", {"seed": 4}).seed == 4
 
 
 def _store_curves(url: str, root, curves: dict[tuple[str, int], list[float]]) -> None:

@@ -281,12 +281,14 @@ class PolicySpec:
         return testing, f"{self.eval.episodes} test falls (and their free falls) with {steps}-step force traces"
 
     def normalized(self) -> PolicySpec:
-        """The scripted reflex neither trains nor uses a reward: its ppo, reward and validation
-        sections and its checkpoint choice are reset to their defaults, so that its run id depends
-        only on what changes its results."""
+        """The scripted reflex neither trains nor uses a reward: its training seed, its ppo, reward
+        and validation sections and its checkpoint choice are reset to their defaults, so that its
+        run id depends only on what changes its results (its test falls draw from `eval.seed`: a
+        sweep's `seeds` give one reflex run, not copies of it)."""
         if self.controller == "reflex":
             return dataclasses.replace(
                 self,
+                seed=0,
                 ppo=PPOSpec(),
                 reward=RewardSpec(),
                 validation=ValidationSpec(),

@@ -147,6 +147,14 @@ def _method_rows(
             "left out; the latest run of each counts."
         )
     for method, by_seed in latest.items():
+        if len(by_seed) > 1 and not _learns(next(iter(by_seed.values()))):
+            first = min(by_seed)
+            notes.append(
+                f"{method} ({train} -> {test}): does not learn, so its runs of seeds "
+                f"{', '.join(str(k) for k in sorted(by_seed) if k != first)} repeat seed {first}'s "
+                "controller on the same test falls; counted once."
+            )
+            by_seed = {first: by_seed[first]}
         falls = {seed: f for seed, r in sorted(by_seed.items()) if (f := _paired_falls(metrics[r.id], test))}
         if not falls:
             continue
@@ -160,6 +168,12 @@ def _method_rows(
         if common:
             rows.append(_row(method, train, test, physics, np.array([[f[i] for i in common] for f in falls.values()])))
     return rows, notes
+
+
+def _learns(record: store_runs.RunRecord) -> bool:
+    """Whether the run trained its controller (the scripted reflex does not: its training seed
+    changes nothing it measures, `PolicySpec.normalized`)."""
+    return stored_spec("policy", record.spec["spec"]).controller == "ppo"
 
 
 def _trainings_by_method(
