@@ -69,9 +69,10 @@ class PPOSpec:
     """Iterations between checkpoints (an interrupted training resumes from the last)."""
     bf16: bool = False
     """Ours: run the PPO update's forward passes under bfloat16 autocast (CPU or CUDA; the weights,
-    the optimizer and the rollouts stay float32). Off by default: on the 2-core development CPU
-    (no bf16 instructions) it made the update 2.5x slower (docs/training.md); `bench train` measures
-    both on the machine at hand."""
+    the optimizer and the rollouts stay float32). Off by default: on the first 2-core development
+    CPU (no bf16 instructions) it made the update 2.5x slower, on its newer one (AVX-512 bf16) 1.33x
+    faster, and the stored runs are float32 (docs/training.md); `bench train` measures both on the
+    machine at hand."""
 
     @property
     def iterations(self) -> int:
