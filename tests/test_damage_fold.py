@@ -10,6 +10,8 @@ results, is tested by hand here and in test_rewards.py.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -18,6 +20,8 @@ from array_api_compat import torch as torch_xp
 from ballbot_lab.core.arrays import host, numpy_xp
 from ballbot_lab.humanoid import _fold  # type: ignore[attr-defined]
 from ballbot_lab.humanoid.damage import _STATS, DamageAccumulator, body_sums
+from ballbot_lab.humanoid.engine import Chunk, fold_chunk, run_length
+from ballbot_lab.humanoid.spec import GroundRule
 
 NBODY, NJOINT, GRAVITY = 7, 4, np.array([0.0, 0.0, -9.81])
 
@@ -136,3 +140,100 @@ def test_wrong_shapes_and_types_are_refused():
         _fold.body_sums(*args[:5], np.ones((1, 2)), *outs)
     with pytest.raises(ValueError, match="mask"):
         DamageAccumulator(2, np.zeros(3, bool), np.ones(3), dt=0.01)
+
+
+def _fold_by_definition(fm, acc, ids, step0, rec, settled, settle_needed, ground, max_steps):
+    """`engine.fold_chunk` as first written: every record's finiteness in a numpy pass of its own,
+    the finite prefix cut before the ground rule is applied to it."""
+    n, k = rec["sensordata"].shape[:2]
+    sens = rec["sensordata"]
+    joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
+    finite = np.isfinite(sens).all(axis=2) & np.isfinite(joint_force).all(axis=2)
+    cols = np.arange(k)[None, :]
+    valid = np.logical_and.accumulate(finite, axis=1) & (step0[:, None] + cols < max_steps)
+    speed2 = np.sum(sens[:, :, fm.trunk_vel_slice] ** 2, axis=2)
+    still = (sens[:, :, fm.trunk_pos_slice.start + 2] < ground.trunk_height_m) & (speed2 < ground.max_speed_mps**2)
+    run = run_length(still, settled[ids])
+    settled[ids] = run[:, -1]
+    reached = (run >= settle_needed) & valid
+    landed = reached.any(axis=1)
+    valid &= ~landed[:, None] | (cols <= reached.argmax(axis=1)[:, None])
+    force = sens[:, :, fm.force_slice].reshape(n, k, fm.nbody, 3)
+    sensed_acc = sens[:, :, fm.acc_slice].reshape(n, k, fm.nbody, 3)
+    sums = acc.update(ids, step0, force, joint_force, sensed_acc, valid, gravity=fm.gravity)
+    return valid, landed, finite.all(axis=1), sums
+
+
+def test_the_fold_checks_finiteness_in_its_pass_as_the_numpy_definition_did():
+    """NaN and infinity before, at and after a landing, in a force, in a column the sums never read
+    and in a joint torque, steps past `max_steps`, runs of 'lying still' carried in: the C pass's
+    own finiteness check (numpy, split over threads, and torch's whole-array code) gives the steps,
+    landings, flags, sums and statistics of the separate numpy pass."""
+    n, k, need = 16, 12, 3
+    nb = NBODY
+    fm = SimpleNamespace(
+        nbody=nb,
+        force_slice=slice(1, 1 + 3 * nb),
+        acc_slice=slice(1 + 3 * nb, 1 + 6 * nb),
+        trunk_pos_slice=slice(1 + 6 * nb, 4 + 6 * nb),
+        trunk_vel_slice=slice(4 + 6 * nb, 7 + 6 * nb),
+        arm_actuator_ids=np.array([0, 2, 3, 5]),
+        gravity=GRAVITY,
+    )
+    ground = GroundRule(trunk_height_m=0.45, max_speed_mps=0.15)
+    rng = np.random.default_rng(11)
+    mask = np.array([True, True, False, True, True, True, False])
+    mass = rng.uniform(0.5, 5.0, nb)
+    sens = rng.normal(size=(n, k, 8 + 6 * nb)) * 300.0
+    sens[:, :, fm.trunk_pos_slice.start + 2] = np.where(rng.random((n, k)) < 0.7, 0.2, 0.8)
+    sens[:, :, fm.trunk_vel_slice] = rng.normal(size=(n, k, 3)) * 0.03
+    torques = rng.normal(size=(n, k, 6)) * 50.0
+    bad = {0: (3, 1), 1: (0, 1), 2: (k - 1, 1), 3: (5, 2 + 6 * nb), 4: (6, None), 5: (2, 1), 6: (9, 5)}
+    for i, (t, col) in bad.items():
+        if col is None:
+            torques[i, t, 2] = np.inf  # an arm joint's torque
+        else:
+            sens[i, t, col] = np.nan if i % 2 else -np.inf
+    sens[7, 0, fm.trunk_pos_slice.start + 2] = np.nan  # the ground rule's own input
+    torques[8, 4, 1] = np.nan  # an actuator the accounting does not read
+    rec = {"sensordata": sens, "actuator_force": torques}
+    ids = np.arange(n)
+    step0 = np.where(np.arange(n) % 5 == 4, 95, 0)
+    carry = rng.integers(0, need, n)
+
+    def accumulator(threads=1, xp=numpy_xp):
+        return DamageAccumulator(n, mask, mass, 0.0025, xp=xp, device="cpu" if xp is torch_xp else None,
+                                 dtype=torch.float64 if xp is torch_xp else None, threads=threads)  # fmt: skip
+
+    want_acc = accumulator()
+    want_settled = carry.copy()
+    want = _fold_by_definition(fm, want_acc, ids, step0, rec, want_settled, need, ground, 100)
+    valid, landed, finite, sums = want
+    assert landed.any() and (~landed).any() and (~finite).sum() == len(bad) + 1
+    assert valid[~finite].any() and (~valid[finite]).any()  # a finite prefix counts; landings cut
+    for threads in (1, 3):
+        got_acc, got_settled = accumulator(threads), carry.copy()
+        with pytest.MonkeyPatch.context() as mp:  # split even these 16 simulations over the threads
+            mp.setattr("ballbot_lab.humanoid.damage._ROWS_PER_THREAD", 4)
+            got = fold_chunk(fm, got_acc, ids, step0, rec, got_settled, need, ground, 100)
+        _same_fold(got, want, got_acc, want_acc)
+        np.testing.assert_array_equal(got_settled, want_settled)
+    t = lambda x: torch.as_tensor(np.ascontiguousarray(x))  # noqa: E731
+    torch_acc, torch_settled = accumulator(xp=torch_xp), t(carry)
+    got = fold_chunk(fm, torch_acc, t(ids), t(step0), {f: t(a) for f, a in rec.items()}, torch_settled, need,
+                     ground, 100)  # fmt: skip
+    got = Chunk(*(host(x) for x in (got.valid, got.landed, got.finite)), {f: host(v) for f, v in got.sums.items()})
+    _same_fold(got, want, torch_acc.on_host(), want_acc)
+    np.testing.assert_array_equal(host(torch_settled), want_settled)
+
+
+def _same_fold(got, want, got_acc, want_acc):
+    valid, landed, finite, sums = want
+    np.testing.assert_array_equal(got.valid, valid)
+    np.testing.assert_array_equal(got.landed, landed)
+    np.testing.assert_array_equal(got.finite, finite)
+    assert set(got.sums) == {"sc", "sy", "sm"}
+    for name in got.sums:
+        np.testing.assert_allclose(got.sums[name], sums[name], rtol=1e-12, atol=0.0, err_msg=name)
+    for name in (*_STATS, "impact_step"):
+        np.testing.assert_allclose(getattr(got_acc, name), getattr(want_acc, name), rtol=1e-12, err_msg=name)

@@ -25,6 +25,7 @@ the new states to the device. `run_episodes` hands the policy numpy observations
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -106,7 +107,15 @@ class FallTask:
         mask = np.ones(fm.nbody, bool)
         mask[fm.ball_index] = spec.count_ball
         self.acc = DamageAccumulator(
-            num_envs, mask, fm.body_mass, fm.model.opt.timestep, trace_steps, xp=xp, device=dev, dtype=self.sim.dtype
+            num_envs,
+            mask,
+            fm.body_mass,
+            fm.model.opt.timestep,
+            trace_steps,
+            xp=xp,
+            device=dev,
+            dtype=self.sim.dtype,
+            threads=nthread or os.cpu_count() or 1,  # the simulator's threads wait while a step folds
         )
         ranges = np.array([fm.model.joint(int(j)).range for j in fm.model.actuator_trnid[fm.arm_actuator_ids, 0]])
         self.lo, self.hi = (self._array(ranges[:, i]) for i in (0, 1))

@@ -13,11 +13,19 @@
      sm[i, t] = sum_b mass2[b] |a + g|^2   (mass2 is zero off the mask),
      body_max[i, b] = max over valid t of F_z, for every body (-inf where no step is valid),
    with F = -force (the sensor reports minus the floor's force on the body) and a = acc, g = gravity.
-   An invalid step gives what the zeroed record gives: 0, 0, 0, the first masked body, 0. */
+   An invalid step gives what the zeroed record gives: 0, 0, 0, the first masked body, 0.
+
+   Optionally (records, joint, finite: the whole (n, K, columns) record force and acc are views of,
+   the (n, K, njoint) joint torques, and an (n, K) output) the same pass checks the records, which
+   it reads anyway, instead of a numpy pass of its own over them:
+     finite[i, t] = every value of records[i, t] and joint[i, t] is finite (valid or not),
+   and a step then counts only if it is valid and it and every earlier step of the chunk are finite
+   (after a NaN or an infinity a simulation's records are not to be trusted). */
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -53,16 +61,38 @@ static void release(Buffer* bufs, int count) {
 
 #define AT(array, type, offset) (*(type*)((char*)(array).view.buf + (offset)))
 
+/* Whether every value of row (i, t) of a 3-d float64 buffer is finite: |x| <= DBL_MAX is false for
+   infinities and NaN; an AND over the row, branch-free, which the compiler may vectorise where the
+   row is contiguous (a simulator record's always is). */
+static int all_values_finite(const Buffer* array, Py_ssize_t i, Py_ssize_t t) {
+  const Py_ssize_t* st = array->view.strides;
+  const Py_ssize_t m = array->view.shape[2];
+  const char* row = (const char*)array->view.buf + i * st[0] + t * st[1];
+  int ok = 1;
+  if (st[2] == (Py_ssize_t)sizeof(double)) {
+    const double* x = (const double*)row;
+    for (Py_ssize_t c = 0; c < m; c++) {
+      ok &= fabs(x[c]) <= DBL_MAX;
+    }
+  } else {
+    for (Py_ssize_t c = 0; c < m; c++) {
+      ok &= fabs(*(const double*)(row + c * st[2])) <= DBL_MAX;
+    }
+  }
+  return ok;
+}
+
 static PyObject* body_sums(PyObject* self, PyObject* args) {
   PyObject *o_force, *o_acc, *o_gravity, *o_mask, *o_mass2, *o_valid;
   PyObject *o_norm2, *o_sc, *o_fz, *o_body, *o_sm, *o_body_max;
-  if (!PyArg_ParseTuple(args, "OOOOOOOOOOOO", &o_force, &o_acc, &o_gravity, &o_mask, &o_mass2, &o_valid,
-                        &o_norm2, &o_sc, &o_fz, &o_body, &o_sm, &o_body_max)) {
+  PyObject *o_records = Py_None, *o_joint = Py_None, *o_finite = Py_None;
+  if (!PyArg_ParseTuple(args, "OOOOOOOOOOOO|OOO", &o_force, &o_acc, &o_gravity, &o_mask, &o_mass2, &o_valid,
+                        &o_norm2, &o_sc, &o_fz, &o_body, &o_sm, &o_body_max, &o_records, &o_joint, &o_finite)) {
     return NULL;
   }
-  Buffer b[12];
+  Buffer b[15];
   memset(b, 0, sizeof(b));
-  enum { FORCE, ACC, GRAVITY, MASK, MASS2, VALID, NORM2, SC, FZ, BODY, SM, BODY_MAX };
+  enum { FORCE, ACC, GRAVITY, MASK, MASS2, VALID, NORM2, SC, FZ, BODY, SM, BODY_MAX, RECORDS, JOINT, FINITE };
   const int in = PyBUF_RECORDS_RO, out = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE;
   if (get(o_force, &b[FORCE], in, 4, "d", "force") || get(o_acc, &b[ACC], in, 4, "d", "acc") ||
       get(o_gravity, &b[GRAVITY], in, 1, "d", "gravity") || get(o_mask, &b[MASK], in, 1, "?", "mask") ||
@@ -70,7 +100,13 @@ static PyObject* body_sums(PyObject* self, PyObject* args) {
       get(o_norm2, &b[NORM2], out, 2, "d", "norm2") || get(o_sc, &b[SC], out, 2, "d", "sc") ||
       get(o_fz, &b[FZ], out, 2, "d", "fz") || get(o_body, &b[BODY], out, 2, "q", "body") ||
       get(o_sm, &b[SM], out, 2, "d", "sm") || get(o_body_max, &b[BODY_MAX], out, 2, "d", "body_max")) {
-    release(b, 12);
+    release(b, 15);
+    return NULL;
+  }
+  const int check = o_records != Py_None || o_joint != Py_None || o_finite != Py_None;
+  if (check && (get(o_records, &b[RECORDS], in, 3, "d", "records") || get(o_joint, &b[JOINT], in, 3, "d", "joint") ||
+                get(o_finite, &b[FINITE], out, 2, "?", "finite"))) {
+    release(b, 15);
     return NULL;
   }
   const Py_ssize_t* shape = b[FORCE].view.shape;
@@ -85,11 +121,17 @@ static PyObject* body_sums(PyObject* self, PyObject* args) {
     ok = ok && b[o].view.shape[0] == n && b[o].view.shape[1] == k;
   }
   ok = ok && b[BODY_MAX].view.shape[0] == n && b[BODY_MAX].view.shape[1] == nbody;
+  if (check) {
+    for (int o = RECORDS; o <= FINITE; o++) {
+      ok = ok && b[o].view.shape[0] == n && b[o].view.shape[1] == k;
+    }
+  }
   if (!ok) {
     PyErr_SetString(PyExc_ValueError,
                     "shapes: force and acc (n, K, nbody, 3), gravity (3,), mask and mass2 (nbody,), "
-                    "valid and the step outputs (n, K), body_max (n, nbody)");
-    release(b, 12);
+                    "valid and the step outputs (n, K), body_max (n, nbody); records, joint (n, K, ...), "
+                    "finite (n, K)");
+    release(b, 15);
     return NULL;
   }
 
@@ -107,16 +149,23 @@ static PyObject* body_sums(PyObject* self, PyObject* args) {
     first++;
   }
 
+  char* finite = check ? (char*)b[FINITE].view.buf : NULL;
+
   Py_BEGIN_ALLOW_THREADS;
   for (Py_ssize_t i = 0; i < n; i++) {
     double* bmax = body_max + i * nbody;
     for (Py_ssize_t j = 0; j < nbody; j++) {
       bmax[j] = -INFINITY;
     }
+    int all_finite = 1; /* every step so far of simulation i */
     for (Py_ssize_t t = 0; t < k; t++) {
       const Py_ssize_t s = i * k + t;
       norm2[s] = 0.0, sc[s] = 0.0, fz[s] = 0.0, body[s] = first, sm[s] = 0.0;
-      if (!AT(b[VALID], char, i * vs[0] + t * vs[1])) {
+      if (check) {
+        finite[s] = (char)(all_values_finite(&b[RECORDS], i, t) && all_values_finite(&b[JOINT], i, t));
+        all_finite = all_finite && finite[s];
+      }
+      if (!all_finite || !AT(b[VALID], char, i * vs[0] + t * vs[1])) {
         continue;
       }
       double best_norm2 = 0.0, sum_norm2 = 0.0, best_fz = -INFINITY, sum_m = 0.0;
@@ -149,14 +198,15 @@ static PyObject* body_sums(PyObject* self, PyObject* args) {
   }
   Py_END_ALLOW_THREADS;
 
-  release(b, 12);
+  release(b, 15);
   Py_RETURN_NONE;
 }
 
 static PyMethodDef methods[] = {
     {"body_sums", body_sums, METH_VARARGS,
-     "body_sums(force, acc, gravity, mask, mass2, valid, norm2, sc, fz, body, sm, body_max): the per-step "
-     "reductions over bodies of one chunk (see ballbot_lab/humanoid/_fold.c), written into the outputs."},
+     "body_sums(force, acc, gravity, mask, mass2, valid, norm2, sc, fz, body, sm, body_max[, records, joint, "
+     "finite]): the per-step reductions over bodies of one chunk (see ballbot_lab/humanoid/_fold.c), written "
+     "into the outputs; with records, joint and finite, also the records' finiteness per step."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -16,6 +16,7 @@ sum and maximum, but their per-body maximum F_z is still kept.
 from __future__ import annotations
 
 import copy
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -48,6 +49,8 @@ _STATS = (
     "top_sy",
 )
 """The per-episode statistics, zero at an episode's start."""
+_ROWS_PER_THREAD = 64
+"""Fewer simulations than this per thread and the C pass runs in the calling thread alone."""
 
 
 def body_sums(xp: Any, force: Any, acc: Any, gravity: Any, mask: Any, mass2: Any, valid: Any) -> tuple[Any, ...]:
@@ -89,9 +92,15 @@ class DamageAccumulator:
         xp: Any = numpy_xp,
         device: Any = None,
         dtype: Any = None,
+        threads: int = 1,
     ):
         self.nsim, self.nbody, self.dt = nsim, len(damage_mask), dt
         self.xp, self.device = xp, device
+        self.threads = max(1, threads)
+        """Threads the C pass may split a chunk's simulations over (numpy only): where it runs while
+        the simulator's threads wait (the training task's step), not beside them (the free falls'
+        pipeline)."""
+        self._pool: ThreadPoolExecutor | None = None
         mask = np.ascontiguousarray(damage_mask, bool)
         if not mask.any():
             raise ValueError("damage_mask counts no body")
@@ -149,6 +158,7 @@ class DamageAccumulator:
         acc: Any,
         valid: Any,
         gravity: np.ndarray | None = None,
+        records: Any = None,
     ) -> dict[str, Any]:
         """Fold in one chunk: for simulations `ids` (n,), records of K steps starting at `step0` (n,).
 
@@ -156,21 +166,34 @@ class DamageAccumulator:
         contact sensor reports it) and the acceleration of its centre of mass, `gravity` (3,) added
         to it (an accelerometer's reading plus gravity, without a copy: arrays may be strided views
         of the simulator's records); joint_force: (n, K, njoint); valid: (n, K) which records belong
-        to the episode. Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need
-        them.
+        to the episode. records: the whole (n, K, columns) record the forces and accelerations are
+        views of; given, a step counts only if it is valid and it and every earlier step of the
+        chunk are finite in `records` and `joint_force` (checked in the pass that reads them anyway,
+        on numpy). Returns the per-step sums S_c, S_y, S_m, each (n, K), for rewards that need them,
+        the steps that counted ("valid", (n, K)) and, with `records`, which steps were finite
+        ("finite", (n, K)).
         """
         xp = self.xp
         n, k = valid.shape
         g = np.zeros(3) if gravity is None else np.asarray(gravity, float)
+        finite = None
         if is_numpy(xp):
             step_norm2, sc, step_fz, sm = (np.empty((n, k)) for _ in range(4))
             step_body = np.empty((n, k), np.int64)
             body_fz = np.empty((n, self.nbody))
-            _fold.body_sums(
-                sensed_force, acc, g, self.mask, self.mass2, np.asarray(valid, bool),
-                step_norm2, sc, step_fz, step_body, sm, body_fz,
-            )  # fmt: skip
+            valid = np.asarray(valid, bool)
+            outs = [step_norm2, sc, step_fz, step_body, sm, body_fz]
+            checked: tuple[Any, ...] = ()
+            if records is not None:
+                finite = np.empty((n, k), bool)
+                checked = (records, joint_force, finite)
+            self._c_pass((sensed_force, acc, valid, *outs, *checked), (g, self.mask, self.mass2))
+            if finite is not None:
+                valid = valid & np.logical_and.accumulate(finite, axis=1)
         else:
+            if records is not None:
+                finite = xp.isfinite(xp.sum(records, axis=2) + xp.sum(joint_force, axis=2))
+                valid = valid & xp.astype(xp.cumulative_prod(xp.astype(finite, xp.int8), axis=1), xp.bool)
             gravity_t = xp.asarray(g, dtype=sensed_force.dtype, device=self.device)
             step_norm2, sc, step_fz, step_body, sm, body_fz = body_sums(
                 xp, sensed_force, acc, gravity_t, self.mask, self.mass2, valid
@@ -204,7 +227,28 @@ class DamageAccumulator:
             keep = valid & (cols < self.trace.shape[1])
             sims = xp.broadcast_to(ids[:, None], cols.shape)
             self.trace[sims[keep], cols[keep]] = -sensed_force[..., 2][keep]
-        return {"sc": sc, "sy": sy, "sm": sm}
+        out = {"sc": sc, "sy": sy, "sm": sm, "valid": valid}
+        return out if finite is None else {**out, "finite": finite}
+
+    def _c_pass(self, rows: tuple[Any, ...], shared: tuple[Any, ...]) -> None:
+        """`_fold.body_sums` over the per-simulation arrays `rows` (force, acc, valid, the outputs,
+        [records, joint, finite]) with the `shared` gravity, mask and mass2: in one call, or split by
+        simulations over `threads` threads (the pass lets go of the GIL; each block writes its own
+        rows of the outputs)."""
+        force, acc, valid, *rest = rows
+        n = valid.shape[0]
+        blocks = min(self.threads, n // _ROWS_PER_THREAD)
+        if blocks <= 1:
+            _fold.body_sums(force, acc, *shared, valid, *rest)
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="damage")
+        edges = np.linspace(0, n, blocks + 1).astype(int)
+        parts = [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+        blocks_args = [(force[p], acc[p], *shared, valid[p], *(x[p] for x in rest)) for p in parts]
+        futures = [self._pool.submit(_fold.body_sums, *args) for args in blocks_args]
+        for future in futures:
+            future.result()
 
     def _yank(self, ids: Any, joint_force: Any, valid: Any) -> Any:
         xp = self.xp

@@ -237,19 +237,21 @@ def fold_chunk(
     trunk_v = sens[:, :, fm.trunk_vel_slice]
     joint_force = rec["actuator_force"][:, :, fm.arm_actuator_ids]
 
-    # NaN and inf propagate into sums: one pass instead of an elementwise isfinite
-    finite = xp.isfinite(xp.sum(sens, axis=2) + xp.sum(joint_force, axis=2))
     cols = xp.arange(k, device=acc.device)[None, :]
-    valid = xp.astype(xp.cumulative_prod(xp.astype(finite, xp.int8), axis=1), xp.bool)
-    valid = valid & (step0[:, None] + cols < max_steps)
+    in_time = step0[:, None] + cols < max_steps
     speed2 = xp.sum(trunk_v * trunk_v, axis=2)
     still = (trunk_z < ground.trunk_height_m) & (speed2 < ground.max_speed_mps**2)
     run = run_length(still, settled[ids])
     settled[ids] = run[:, -1]
-    reached = (run >= settle_needed) & valid
-    landed = xp.any(reached, axis=1)
-    valid = valid & (~landed[:, None] | (cols <= xp.argmax(xp.astype(reached, xp.int8), axis=1)[:, None]))
-    sums = acc.update(ids, step0, force, joint_force, sensed_acc, valid, gravity=fm.gravity)
+    # the ground rule as if every record were finite; the accumulator's pass then drops each step from
+    # the first non-finite one on, which leaves exactly the steps of the rule on the finite prefix:
+    # a landing before that step stands, one at or after it never happened
+    reached = (run >= settle_needed) & in_time
+    lands = xp.any(reached, axis=1)
+    valid = in_time & (~lands[:, None] | (cols <= xp.argmax(xp.astype(reached, xp.int8), axis=1)[:, None]))
+    sums = acc.update(ids, step0, force, joint_force, sensed_acc, valid, gravity=fm.gravity, records=sens)
+    valid, finite = sums.pop("valid"), sums.pop("finite")
+    landed = xp.any(reached & valid, axis=1)
     return Chunk(valid, landed, xp.all(finite, axis=1), sums)
 
 
