@@ -260,9 +260,13 @@ def test_force_reruns_done_runs_and_retry_failed_leaves_done_ones(runner):
 
 
 def test_bench_train_prints_the_ratio_and_the_split(runner):
-    result = invoke(runner, "bench", "train", "--num-envs", "8", "--horizon", "4", "--steps", "2", "--iterations", "1")
+    result = invoke(
+        runner, "bench", "train", "--num-envs", "8", "--horizon", "4", "--steps", "2", "--iterations", "1",
+        "--policy-seed", "3",
+    )  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert "ratio" in result.output and "simulation" in result.output and "learning" in result.output
+    assert "ratio to the bare engine" in result.output and "ratio to the loop's own physics" in result.output
+    assert "seed 3" in result.output and "simulation" in result.output and "learning" in result.output
     assert runner.invoke(app, ["bench", "train", "--control-hz", "30"]).exit_code == 2
 
 

@@ -265,6 +265,27 @@ def test_the_bench_profile_splits_a_step_into_its_parts_and_puts_everything_back
     assert task_module.fold_chunk is fold and env.task.observe == observe and type(env.task.sim).__name__ != "_Timed"
 
 
+def test_the_bench_twin_replays_the_loops_own_physics_exactly():
+    """`bench train`'s same-physics baseline: a twin simulator given the loop's simulator calls of
+    each env step (the resets of finished falls, the arm targets) ends bit-identical to the loop's,
+    and the task keeps its own simulator after."""
+    from ballbot_lab.bench.train import lockstep
+    from ballbot_lab.engines.cpu import BatchSimulator
+
+    env = FallVecEnv(FallTask(SPEC, 4, nthread=1, seed=0))
+    sim = env.task.sim
+    rng = np.random.default_rng(0)
+    states = [env.task.draw_state(rng, "along") for _ in range(4)]
+    twin = BatchSimulator(env.task.fm.model, 4, nthread=1)
+    moves = torch.Generator().manual_seed(0)
+    _, loop_s, twin_s = lockstep(env, lambda obs: torch.rand(4, 14, generator=moves) * 2 - 1, states, 40, twin=twin)
+    assert env.task.sim is sim and loop_s > 0 and twin_s > 0
+    assert (env.task.control_steps < 40).any()  # falls ended and restarted on the way
+    ids = np.arange(4)
+    for field in ("qpos", "qvel", "ctrl"):
+        np.testing.assert_array_equal(twin.get(field, ids), sim.get(field, ids), err_msg=field)
+
+
 def test_a_bf16_update_stays_finite_and_close_to_fp32_on_the_same_batch():
     from ballbot_lab.bench.train import collect_batch, update_on_copy
 

@@ -511,6 +511,13 @@ def test_ch3_quick_both_bent_is_ch3_quick_s_both_bent_column():
     assert len(column) == 6 * 3 + 1 and quick == column  # the reflex learns nothing: one run, not one per seed
 
 
+def test_ch3_quick_left_bent_is_ch3_quick_s_left_bent_column():
+    """sweeps/ch3-quick-left-bent.toml trains ch3-quick's left_bent runs, every method and seed."""
+    column = {r.id for r in _shipped("ch3-quick-left-bent.toml")}
+    quick = {r.id for r in _shipped("ch3-quick.toml") if r.spec.arms == "left_bent"}
+    assert len(column) == 6 * 3 + 1 and quick == column
+
+
 def test_tune_has_help_with_an_example_and_is_in_the_readme():
     result = cli("tune", "--help")
     assert result.exit_code == 0 and "Example: ballbot-lab tune" in result.output

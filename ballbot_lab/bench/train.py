@@ -5,6 +5,10 @@ engine on the same model, and the split of a PPO iteration into simulation and l
 The bare engine steps the same number of robots, `decimation` simulator steps per env step, with
 `Batch.step` and nothing else; the loop with the policy runs rsl-rl's actor (inference) on the
 observations, the VecEnv's action integration, damage statistics, rewards and resets.
+
+The two are timed in lockstep (`lockstep`): one env step of the bare engine, then one of the loop,
+from the same falls, so that both see the machine at the same speed. A shared host's speed drifts
+by 10-30 % within seconds; timed one after the other, 9 s apart, the ratio moved by as much.
 """
 
 from __future__ import annotations
@@ -46,10 +50,23 @@ class TrainBench:
     parts: dict[str, float] = field(default_factory=dict)
     """Seconds per env step of each part of the loop with the policy (`PARTS`), from one extra,
     instrumented repetition; "other" is what the named parts leave (VecEnv bookkeeping, tensors)."""
+    bare_s_in_parts: float = 0.0
+    """The bare engine's seconds per env step in that repetition's lockstep, beside parts["physics"]:
+    what the loop's own physics costs more (the policy's arm motion, recording, caches)."""
+    replay_env_steps_per_s: float = 0.0
+    """A twin simulator on its own, given exactly the loop's simulator calls of each env step (its
+    resets, arm targets and rollouts, without recording): the loop's own physics, no loop."""
+    policy_seed: int = 0
+    """torch's seed for the untrained policy: its arm motions, and so the physics, depend on it."""
 
     @property
     def ratio(self) -> float:
         return self.policy_env_steps_per_s / self.bare_env_steps_per_s
+
+    @property
+    def ratio_same_physics(self) -> float:
+        """The loop against its own physics on the twin: what is lost between control steps."""
+        return self.policy_env_steps_per_s / self.replay_env_steps_per_s
 
 
 PARTS = ("physics", "damage", "rewards", "observation", "resets", "policy", "other")
@@ -100,20 +117,91 @@ def _instrumented(env: Any, spent: dict[str, float]) -> Iterator[None]:
         task_module.fold_chunk, task_module.reward_terms, task.sim, task.observe, task.reset = saved
 
 
-def profile_parts(env: Any, policy: Callable[[Any], Any], states: list, steps: int) -> dict[str, float]:
+def profile_parts(
+    env: Any, policy: Callable[[Any], Any], states: list, steps: int, bare: Callable[[], None] | None = None
+) -> dict[str, float]:
     """Seconds per env step of each of `PARTS`, the loop with the policy instrumented. The resets'
-    own observation is counted under resets' caller, `observation` (as in an uninstrumented loop)."""
+    own observation is counted under resets' caller, `observation` (as in an uninstrumented loop).
+    With `bare` (one env step of the bare engine), it runs in lockstep with the loop, and its
+    seconds per env step are returned as "bare" beside the parts."""
     spent = dict.fromkeys(PARTS, 0.0)
-    timed_policy = _timed(policy, "policy", spent)
-    env.task.reset(states=states)
-    obs = env.get_observations()
-    with _instrumented(env, spent), torch.inference_mode():
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            obs, _, _, _ = env.step(timed_policy(obs))
-        total = time.perf_counter() - t0
+    with _instrumented(env, spent):
+        bare_s, total, _ = lockstep(env, _timed(policy, "policy", spent), states, steps, bare)
     spent["other"] = total - sum(v for k, v in spent.items() if k != "other")
-    return {k: v / (steps * env.num_envs) for k, v in spent.items()}
+    per_step = {k: v / (steps * env.num_envs) for k, v in spent.items()}
+    return per_step if bare is None else {**per_step, "bare": bare_s / (steps * env.num_envs)}
+
+
+def lockstep(
+    env: Any,
+    policy: Callable[[Any], Any],
+    states: list,
+    steps: int,
+    bare: Callable[[], None] | None = None,
+    twin: Any = None,
+) -> tuple[float, float, float]:
+    """(seconds of the bare engine, of the loop, of the twin) over `steps` env steps of `env` from
+    `states` with `policy`: each env step of the loop right after one of `bare`, and right before
+    the twin simulator (`engines.cpu.BatchSimulator`) replays that step's simulator calls (0 for
+    each left out)."""
+    task = env.task
+    mirror = _Mirror(task.sim) if twin is not None else None
+    if mirror is not None:
+        task.sim = mirror
+    try:
+        task.reset(states=states)
+        obs = env.get_observations()
+        if mirror is not None:
+            mirror.replay(twin)
+        bare_s = loop_s = twin_s = 0.0
+        with torch.inference_mode():
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                if bare is not None:
+                    bare()
+                t1 = time.perf_counter()
+                obs, _, _, _ = env.step(policy(obs))
+                t2 = time.perf_counter()
+                if mirror is not None:
+                    mirror.replay(twin)
+                t3 = time.perf_counter()
+                bare_s, loop_s, twin_s = bare_s + t1 - t0, loop_s + t2 - t1, twin_s + t3 - t2
+    finally:
+        if mirror is not None:
+            task.sim = mirror.inner
+    return bare_s, loop_s, twin_s
+
+
+class _Mirror:
+    """Stands in for the task's simulator: every call passes through, and those that change the
+    simulations (resets, writes, forward passes, rollouts) are kept to be replayed on a twin."""
+
+    CALLS = ("reset", "set", "forward", "rollout")
+
+    def __init__(self, inner: Any):
+        self.inner = inner
+        self.calls: list[tuple[str, tuple, dict]] = []
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self.inner, name)
+        if name not in self.CALLS:
+            return value
+
+        def call(*args: Any, **kwargs: Any) -> Any:
+            self.calls.append((name, args, kwargs))
+            return value(*args, **kwargs)
+
+        return call
+
+    def replay(self, twin: Any) -> None:
+        """The kept calls on `twin`, in order (rollouts without records), then forgotten. The
+        arrays are the loop's own (its buffers hold them until its next step): no copies."""
+        for name, args, kwargs in self.calls:
+            if name == "rollout":
+                twin.rollout(*args, control=kwargs.get("control"), record=())
+            else:
+                getattr(twin, name)(*args, **kwargs)
+        self.calls.clear()
 
 
 def collect_batch(runner: Any) -> None:
@@ -202,15 +290,19 @@ def bench_train(
     iterations: int = 3,
     nthread: int = 0,
     repeats: int = 2,
+    policy_seed: int = 0,
 ) -> TrainBench:
+    from ballbot_lab.engines.cpu import BatchSimulator
     from ballbot_lab.falls.vecenv import FallVecEnv
     from ballbot_lab.rl.train import make_runner
 
     spec = bench_spec(num_envs, horizon, control_hz)
     env = FallVecEnv(FallTask(spec, num_envs, nthread=nthread, seed=0))
-    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints its model summary
+    with contextlib.redirect_stdout(io.StringIO()), torch.random.fork_rng():  # rsl-rl prints its model summary
+        torch.manual_seed(policy_seed)
         policy = make_runner(spec, env).get_inference_policy()
     bare = mjbatch.Batch(env.task.fm.model, num_envs, nthread=nthread)
+    twin = BatchSimulator(env.task.fm.model, num_envs, nthread=nthread)
     dec = env.task.decimation
     # the bare engine steps the same kind of falls (same initial states, arms held), so that both
     # loops pay for the same contacts
@@ -219,25 +311,24 @@ def bench_train(
     qpos = np.array([q for q, _, _ in states])
     ctrl = np.zeros((num_envs, env.task.fm.model.nu))
     ctrl[:, env.task.fm.arm_actuator_ids] = qpos[:, env.task.fm.arm_qpos_adr]
-    best_policy = best_bare = 0.0
-    for _ in range(repeats):
-        env.task.reset(states=states)
-        obs = env.get_observations()
-        t0 = time.perf_counter()
-        with torch.inference_mode():
-            for _ in range(steps):
-                obs, _, _, _ = env.step(policy(obs))
-        best_policy = max(best_policy, num_envs * steps / (time.perf_counter() - t0))
+    qvel = np.array([v for _, v, _ in states])
 
+    def bare_step() -> None:
+        bare.step(nstep=dec)
+
+    def bare_from_the_falls() -> Callable[[], None]:
         bare.reset()
-        bare.bind("qpos")[:], bare.bind("qvel")[:], bare.bind("ctrl")[:] = qpos, [v for _, v, _ in states], ctrl
+        bare.bind("qpos")[:], bare.bind("qvel")[:], bare.bind("ctrl")[:] = qpos, qvel, ctrl
         bare.forward()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            bare.step(nstep=dec)
-        best_bare = max(best_bare, num_envs * steps / (time.perf_counter() - t0))
+        return bare_step
 
-    parts = profile_parts(env, policy, states, steps)
+    bare_s = policy_s = twin_s = 0.0
+    for _ in range(repeats):
+        b, p, t = lockstep(env, policy, states, steps, bare_from_the_falls(), twin)
+        bare_s, policy_s, twin_s = bare_s + b, policy_s + p, twin_s + t
+    env_steps = num_envs * steps * repeats
+    parts = profile_parts(env, policy, states, steps, bare_from_the_falls())
+    bare_in_parts = parts.pop("bare")
     with contextlib.redirect_stdout(io.StringIO()):
         runner = make_runner(spec, env)
     collect_batch(runner)
@@ -250,11 +341,14 @@ def bench_train(
         num_envs,
         dec,
         spec.physics.hz,
-        best_bare,
-        best_policy,
+        env_steps / bare_s,
+        env_steps / policy_s,
         result.iterations,
         result.sim_s / result.iterations,
         result.learn_s / result.iterations,
         update_s,
         parts,
+        bare_in_parts,
+        env_steps / twin_s,
+        policy_seed,
     )

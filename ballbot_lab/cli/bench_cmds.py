@@ -59,12 +59,16 @@ def train(
     steps: Annotated[int, typer.Option(min=1, help="Env steps timed per repetition.")] = 48,
     iterations: Annotated[int, typer.Option(min=1, help="PPO iterations timed for the split.")] = 3,
     threads: Annotated[int, typer.Option(min=0, help="Batch threads (0: one per CPU).")] = 0,
+    policy_seed: Annotated[
+        int, typer.Option(min=0, help="torch seed of the untrained policy (its arm motions set the physics).")
+    ] = 0,
     engine: Engine = None,
     device: Device = None,
 ) -> None:
     """Env steps/s with the policy in the loop against the bare batch engine (the 12.5 Hz method by
-    default), and the time of a PPO iteration split into simulation and learning. With --engine
-    warp: the same short training on the CPU engine and on MuJoCo Warp, side by side.
+    default; the two timed in lockstep, one env step of each in turn), and the time of a PPO
+    iteration split into simulation and learning. With --engine warp: the same short training on the
+    CPU engine and on MuJoCo Warp, side by side.
 
     Example: ballbot-lab bench train --num-envs 512 --control-hz 12.5 ;
     ballbot-lab bench train --engine warp --num-envs 4096
@@ -87,21 +91,30 @@ def train(
             )
         return
     r = bench_train(
-        num_envs=num_envs, horizon=horizon, control_hz=control_hz, steps=steps, iterations=iterations, nthread=threads
+        num_envs=num_envs,
+        horizon=horizon,
+        control_hz=control_hz,
+        steps=steps,
+        iterations=iterations,
+        nthread=threads,
+        policy_seed=policy_seed,
     )
     typer.echo(
         f"{r.num_envs} robots, controller {control_hz:g} Hz / simulator 200 Hz, physics {r.physics_hz:g} Hz "
-        f"({r.decimation} physics steps per env step)"
+        f"({r.decimation} physics steps per env step); untrained policy, seed {r.policy_seed}; timed in lockstep"
     )
-    typer.echo(f"bare batch engine  : {r.bare_env_steps_per_s:10,.0f} env steps/s")
-    typer.echo(f"policy in the loop : {r.policy_env_steps_per_s:10,.0f} env steps/s")
-    typer.echo(f"ratio              : {r.ratio:.3f}  (target >= 0.9)")
+    typer.echo(f"bare batch engine, arms held      : {r.bare_env_steps_per_s:10,.0f} env steps/s")
+    typer.echo(f"the loop's own physics, no loop   : {r.replay_env_steps_per_s:10,.0f} env steps/s")
+    typer.echo(f"policy in the loop                : {r.policy_env_steps_per_s:10,.0f} env steps/s")
+    typer.echo(f"ratio to the bare engine          : {r.ratio:.3f}  (target >= 0.9)")
+    typer.echo(f"ratio to the loop's own physics   : {r.ratio_same_physics:.3f}  (what is lost between control steps)")
     fp32, bf16 = r.update_s["fp32"], r.update_s["bf16"]
     typer.echo(f"one PPO update on the same batch: fp32 {fp32:.2f} s, bf16 autocast {bf16:.2f} s ({fp32 / bf16:.2f}x)")
     total = sum(r.parts.values())
     typer.echo("one env step with the policy, by part (an extra, instrumented repetition):")
     for part, seconds in r.parts.items():
-        typer.echo(f"  {part:<12} {seconds * 1e6:8.1f} us per robot  {100 * seconds / total:5.1f} %")
+        beside = f"  (the bare engine in the same steps: {r.bare_s_in_parts * 1e6:.1f} us)" if part == "physics" else ""
+        typer.echo(f"  {part:<12} {seconds * 1e6:8.1f} us per robot  {100 * seconds / total:5.1f} %{beside}")
     typer.echo(
         f"PPO iteration ({horizon} steps x {num_envs} robots, {r.iterations} timed): "
         f"simulation {r.collection_s_per_iteration:.2f} s + learning {r.learning_s_per_iteration:.2f} s"
