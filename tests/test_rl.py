@@ -251,6 +251,50 @@ def test_train_does_not_change_torch_threads(tmp_path):
     assert torch.get_num_threads() == threads
 
 
+def test_the_robots_step_on_the_collection_threads_and_the_update_on_the_cpus(tmp_path, monkeypatch):
+    from rsl_rl.algorithms import PPO
+
+    from ballbot_lab.rl import train as train_module
+
+    seen: dict[str, list[int]] = {"update": [], "iteration": []}
+    update = PPO.update
+
+    def counted(self, *args, **kwargs):
+        seen["update"].append(torch.get_num_threads())
+        return update(self, *args, **kwargs)
+
+    monkeypatch.setattr(PPO, "update", counted)
+    monkeypatch.setattr(train_module, "update_threads", lambda: 3)
+    outer = torch.get_num_threads()
+    train(
+        with_iterations(SPEC, 2),
+        tmp_path,
+        nthread=1,
+        env_factory=fall_env,
+        on_iteration=lambda it, values: seen["iteration"].append(torch.get_num_threads()),
+    )
+    assert seen == {"update": [3, 3], "iteration": [train_module.COLLECTION_THREADS] * 2}
+    assert torch.get_num_threads() == outer
+
+
+def test_a_training_does_not_depend_on_the_collection_threads(tmp_path, monkeypatch):
+    """What the robots' stepping runs on torch threads for is speed only: the policy's samples, the
+    rewards, the weights and the curves are the same on 1 or 2 (but the logged mean action std, a
+    float32 mean summed in another order)."""
+    from ballbot_lab.rl import train as train_module
+
+    spec = with_iterations(dataclasses.replace(SPEC, ppo=dataclasses.replace(TINY, num_envs=64, minibatch_size=128)), 2)
+    results = []
+    for threads in (1, 2):
+        monkeypatch.setattr(train_module, "COLLECTION_THREADS", threads)
+        results.append(train(spec, tmp_path / str(threads), nthread=1, env_factory=fall_env))
+    one, two = results
+    curves = [[row for row in r.curves if not row[0].startswith(("time/", "policy/action_std"))] for r in results]
+    assert curves[0] == curves[1] and len(curves[0]) > 20
+    for name, weights in actor_weights(one.checkpoint).items():
+        assert torch.equal(weights, actor_weights(two.checkpoint)[name]), name
+
+
 def test_the_bench_profile_splits_a_step_into_its_parts_and_puts_everything_back():
     from ballbot_lab.bench.train import PARTS, profile_parts
     from ballbot_lab.falls import task as task_module

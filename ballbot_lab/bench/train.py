@@ -218,14 +218,16 @@ def collect_batch(runner: Any) -> None:
 def update_on_copy(runner: Any, *, bf16: bool, seed: int = 0) -> tuple[dict[str, float], float]:
     """One PPO update of a copy of `runner`'s algorithm on its filled storage, fp32 or under bf16
     autocast (the mini-batch order seeded): its losses and its seconds. The runner is unchanged."""
-    from ballbot_lab.rl.train import bf16_update
+    from ballbot_lab.rl.train import bf16_update, torch_threads, update_threads
 
     alg = copy.deepcopy(runner.alg)
     update = bf16_update(alg.update) if bf16 else alg.update
     torch.manual_seed(seed)
-    t0 = time.perf_counter()
-    losses = update()
-    return {k: float(v) for k, v in losses.items()}, time.perf_counter() - t0
+    with torch_threads(update_threads()):  # as a training updates
+        t0 = time.perf_counter()
+        losses = update()
+        seconds = time.perf_counter() - t0
+    return {k: float(v) for k, v in losses.items()}, seconds
 
 
 @dataclass(frozen=True)
@@ -294,7 +296,7 @@ def bench_train(
 ) -> TrainBench:
     from ballbot_lab.engines.cpu import BatchSimulator
     from ballbot_lab.falls.vecenv import FallVecEnv
-    from ballbot_lab.rl.train import make_runner
+    from ballbot_lab.rl.train import COLLECTION_THREADS, make_runner, torch_threads
 
     spec = bench_spec(num_envs, horizon, control_hz)
     env = FallVecEnv(FallTask(spec, num_envs, nthread=nthread, seed=0))
@@ -323,11 +325,12 @@ def bench_train(
         return bare_step
 
     bare_s = policy_s = twin_s = 0.0
-    for _ in range(repeats):
-        b, p, t = lockstep(env, policy, states, steps, bare_from_the_falls(), twin)
-        bare_s, policy_s, twin_s = bare_s + b, policy_s + p, twin_s + t
+    with torch_threads(COLLECTION_THREADS):  # as a training steps its robots
+        for _ in range(repeats):
+            b, p, t = lockstep(env, policy, states, steps, bare_from_the_falls(), twin)
+            bare_s, policy_s, twin_s = bare_s + b, policy_s + p, twin_s + t
+        parts = profile_parts(env, policy, states, steps, bare_from_the_falls())
     env_steps = num_envs * steps * repeats
-    parts = profile_parts(env, policy, states, steps, bare_from_the_falls())
     bare_in_parts = parts.pop("bare")
     with contextlib.redirect_stdout(io.StringIO()):
         runner = make_runner(spec, env)

@@ -219,9 +219,7 @@ def train(
         for key, it, value in session.history["curves"]:
             if key == validation.key:
                 session.prune_check(int(it), float(value))
-    threads = torch.get_num_threads()
-    torch.set_num_threads(_torch_threads())
-    try:
+    with torch_threads(COLLECTION_THREADS):  # the PPO update takes `update_threads()` (TrainRunner.begin)
         seed = _seed_everything(spec.seed, session.done)
         env = env_factory(spec, spec.ppo.num_envs, nthread=nthread, seed=seed)
         runner = _train_runner(session, env, run_dir / TENSORBOARD)
@@ -230,8 +228,6 @@ def train(
         _export(runner, session.ckpt_dir, progress)
         if session.best is not None:
             _export_best(runner, session, progress)
-    finally:
-        torch.set_num_threads(threads)
     return TrainResult(
         checkpoint=session.ckpt_dir / f"model_{session.end}.pt",
         torchscript=session.ckpt_dir / TORCHSCRIPT,
@@ -480,6 +476,7 @@ def _train_runner_class() -> type:
             self.logger.log = self.after_iteration
             if session.spec.ppo.bf16:
                 self.alg.update = bf16_update(self.alg.update, self.device)
+            self.alg.update = with_threads(self.alg.update, update_threads())
 
         def after_iteration(self, **kw: Any) -> None:
             """rsl-rl's log call after iteration `kw["it"]` (0-based): its report (shown with
@@ -618,7 +615,36 @@ def _stream_seed(seed: int, done: int) -> int:
     return int(np.random.SeedSequence([seed, done]).generate_state(1)[0])
 
 
-def _torch_threads() -> int:
+COLLECTION_THREADS = 1
+"""torch's threads while the robots step (the policy's inference on the observations, the VecEnv's
+tensors, the validations): with more, OpenMP's workers spin-wait after each of the inference's
+parallel regions and take the cores MuJoCo's rollout starts on right after it (docs/training.md,
+"torch's threads"). The PPO update, where MuJoCo is idle, gets `update_threads()`."""
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """torch's intra-op threads set to `threads` for the block, put back after."""
+    outer = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(outer)
+
+
+def with_threads(update: Callable[[], dict[str, float]], threads: int) -> Callable[[], dict[str, float]]:
+    """rsl-rl's `PPO.update` on `threads` torch threads, whatever the collection around it uses."""
+
+    @functools.wraps(update)
+    def wrapped() -> dict[str, float]:
+        with torch_threads(threads):
+            return update()
+
+    return wrapped
+
+
+def update_threads() -> int:
     """Torch threads for the PPO update (MuJoCo's threads are idle then): the CPUs this process may
     use, at most 8 (a (256, 128, 64) MLP gains nothing beyond)."""
     try:
