@@ -278,9 +278,10 @@ def test_the_robots_step_on_the_collection_threads_and_the_update_on_the_cpus(tm
 
 
 def test_a_training_does_not_depend_on_the_collection_threads(tmp_path, monkeypatch):
-    """What the robots' stepping runs on torch threads for is speed only: the policy's samples, the
-    rewards, the weights and the curves are the same on 1 or 2 (but the logged mean action std, a
-    float32 mean summed in another order)."""
+    """The torch threads a training's robots step on change its speed only: at 64 robots the
+    policy's samples, the rewards, the weights and the curves are the same on 1 or 2 (but the logged
+    mean action std, a float32 mean summed in another order). (Batches of 5-7 and 9-11 rows take
+    another kernel on 2 threads, docs/training.md.)"""
     from ballbot_lab.rl import train as train_module
 
     spec = with_iterations(dataclasses.replace(SPEC, ppo=dataclasses.replace(TINY, num_envs=64, minibatch_size=128)), 2)

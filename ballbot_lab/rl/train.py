@@ -365,7 +365,11 @@ def _validate(runner: Any, session: _Session, n: int, values: dict[str, float]) 
             return out.cpu().numpy().astype(np.float64)
 
         start = time.perf_counter()
-        score = float(session.validation.measure(act))
+        # on the update's threads, as before the collection had one of its own: the inference on the
+        # shrinking batches of a validation's finishing falls is not bit-identical across thread
+        # counts, and a score should be what measuring the exported policy again gives
+        with torch_threads(update_threads()):
+            score = float(session.validation.measure(act))
     finally:
         runner.alg.train_mode()
     values[session.validation.key] = score
@@ -616,10 +620,10 @@ def _stream_seed(seed: int, done: int) -> int:
 
 
 COLLECTION_THREADS = 1
-"""torch's threads while the robots step (the policy's inference on the observations, the VecEnv's
-tensors, the validations): with more, OpenMP's workers spin-wait after each of the inference's
-parallel regions and take the cores MuJoCo's rollout starts on right after it (docs/training.md,
-"torch's threads"). The PPO update, where MuJoCo is idle, gets `update_threads()`."""
+"""torch's threads while a training's robots step (the policy's inference on the observations, the
+VecEnv's tensors): with more, OpenMP's workers spin-wait after each of the inference's parallel
+regions and take the cores MuJoCo's rollout starts on right after it (docs/training.md, "torch's
+threads"). The PPO update, where MuJoCo is idle, and the validations get `update_threads()`."""
 
 
 @contextlib.contextmanager
