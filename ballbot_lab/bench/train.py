@@ -218,16 +218,14 @@ def collect_batch(runner: Any) -> None:
 def update_on_copy(runner: Any, *, bf16: bool, seed: int = 0) -> tuple[dict[str, float], float]:
     """One PPO update of a copy of `runner`'s algorithm on its filled storage, fp32 or under bf16
     autocast (the mini-batch order seeded): its losses and its seconds. The runner is unchanged."""
-    from ballbot_lab.rl.train import bf16_update, torch_threads, update_threads
+    from ballbot_lab.rl.train import bf16_update, update_threads, with_threads
 
     alg = copy.deepcopy(runner.alg)
-    update = bf16_update(alg.update) if bf16 else alg.update
+    update = with_threads(bf16_update(alg.update) if bf16 else alg.update, update_threads())  # as a training's
     torch.manual_seed(seed)
-    with torch_threads(update_threads()):  # as a training updates
-        t0 = time.perf_counter()
-        losses = update()
-        seconds = time.perf_counter() - t0
-    return {k: float(v) for k, v in losses.items()}, seconds
+    t0 = time.perf_counter()
+    losses = update()
+    return {k: float(v) for k, v in losses.items()}, time.perf_counter() - t0
 
 
 @dataclass(frozen=True)
